@@ -1,0 +1,93 @@
+"""Gain design on python-control StateSpace objects (the design side of the paper, Sec. V)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import control
+import numpy as np
+
+from . import _core
+
+
+def _sys(sys: Any) -> control.StateSpace:
+    if not isinstance(sys, control.StateSpace):
+        raise ValueError(f"sys must be a control.StateSpace, got {type(sys).__name__}")
+    return sys
+
+
+def damping_from_overshoot(overshoot: float) -> float:
+    """zeta with exp(-zeta pi / sqrt(1 - zeta^2)) = overshoot (Eq. 28)."""
+    if not 0.0 < overshoot < 1.0:
+        raise ValueError(f"overshoot must be in (0, 1), got {overshoot}")
+    ln = np.log(overshoot)
+    return float(-ln / np.sqrt(np.pi**2 + ln**2))
+
+
+def poles_from_specs(
+    overshoot: float = 0.05,
+    settling_time: float = 2.0,
+    extra: Any = (-30.0, -40.0),
+    round_zeta: float | None = 0.1,
+) -> np.ndarray:
+    """Dominant pair from overshoot (Eq. 28) and settling time (T_s = 4 / (zeta w_n), Eq. 30),
+    followed by the ``extra`` poles.
+
+    The paper rounds zeta = 0.690 (5 % overshoot) up to 0.7 (Eq. 29), which gives its
+    -2 +- 2.04j. ``round_zeta`` rounds zeta *up* to that step (more damping, so the overshoot
+    spec still holds); ``None`` keeps the exact zeta.
+    """
+    if not np.isfinite(settling_time) or settling_time <= 0:
+        raise ValueError(f"settling_time must be > 0, got {settling_time}")
+    z = damping_from_overshoot(overshoot)
+    if round_zeta is not None:
+        if not round_zeta > 0:
+            raise ValueError(f"round_zeta must be > 0 or None, got {round_zeta}")
+        z = min(np.ceil(z / round_zeta - 1e-9) * round_zeta, 0.999)
+    wn = 4.0 / (z * settling_time)
+    sigma, wd = z * wn, wn * np.sqrt(1.0 - z * z)
+    extra = np.atleast_1d(np.asarray(extra, dtype=complex))
+    if not np.all(np.isfinite(extra)):
+        raise ValueError("extra poles must be finite")
+    return np.concatenate([[complex(-sigma, wd), complex(-sigma, -wd)], extra])
+
+
+def controllable(sys: Any) -> bool:
+    """Rank of the reachability matrix equals the state dimension."""
+    s = _sys(sys)
+    return bool(np.linalg.matrix_rank(control.ctrb(s.A, s.B)) == s.nstates)
+
+
+def observable(sys: Any) -> bool:
+    """Rank of the observability matrix equals the state dimension."""
+    s = _sys(sys)
+    return bool(np.linalg.matrix_rank(control.obsv(s.A, s.C)) == s.nstates)
+
+
+def _poles(poles: Any, n: int) -> np.ndarray:
+    p = np.atleast_1d(np.asarray(poles, dtype=complex))
+    if p.shape != (n,):
+        raise ValueError(f"poles must have {n} entries, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("poles must be finite")
+    return p
+
+
+def state_feedback(sys: Any, poles: Any) -> np.ndarray:
+    """K (1 x n) with eig(A - B K) = poles, by python-control's place (u = K (r - x))."""
+    s = _sys(sys)
+    return np.asarray(control.place(s.A, s.B, _poles(poles, s.nstates)))
+
+
+def observer_gain(sys: Any, poles: Any) -> np.ndarray:
+    """L (n x p) with eig(A - L C) = poles (duality). Multi-output L is not unique: check it
+    by the eigenvalues of A - L C, not entry by entry."""
+    s = _sys(sys)
+    return np.asarray(control.place(s.A.T, s.C.T, _poles(poles, s.nstates))).T
+
+
+def place(a: Any, b: Any, poles: Any) -> np.ndarray:
+    """The Rust pole placement (KNV method 0; what the nonlinear observer calls every step)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    return _core.place(a, b, _poles(poles, a.shape[0]))

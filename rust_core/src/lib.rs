@@ -1,0 +1,12 @@
+//! rotpen core: the rotary (Furuta) pendulum of "Control methods for Inverted Rotary
+//! Pendulum" as a nonlinear plant, its Jacobians, integrators, pole placement and the
+//! control blocks of the paper's diagrams. Pure Rust: no Python, no FFI.
+
+pub mod integrate;
+pub mod model;
+pub mod params;
+pub mod plant;
+
+pub use model::{wrap_angle, Mat4, Pendulum, State, STATE_NAMES};
+pub use params::{Constraint, ParamError, ParamInfo, Params, NUM_PARAMS, PARAM_TABLE};
+pub use plant::{Plant, StepError};

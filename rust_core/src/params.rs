@@ -1,0 +1,198 @@
+//! Physical parameters of the rotary pendulum: the one table every other layer
+//! (Python API, FMU model descriptions, README) is generated from.
+
+use std::fmt;
+
+/// What a parameter must satisfy besides being finite.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Constraint {
+    /// Strictly positive (masses, lengths, inertias, resistance, gear ratio, efficiencies).
+    Positive,
+    /// Zero or positive (damping and back-EMF, which the energy invariant tests switch off).
+    NonNegative,
+}
+
+/// One row of the parameter table.
+#[derive(Debug, Clone, Copy)]
+pub struct ParamInfo {
+    pub name: &'static str,
+    pub unit: &'static str,
+    pub description: &'static str,
+    /// Value of the `paper` preset (reproduces the printed matrices).
+    pub paper: f64,
+    /// Value of the `table1` preset (Table I exactly as printed).
+    pub table1: f64,
+    pub constraint: Constraint,
+}
+
+/// A parameter that failed validation, named as in the table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamError {
+    pub name: String,
+    pub value: f64,
+    pub reason: &'static str,
+}
+
+impl fmt::Display for ParamError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "parameter {} = {} is invalid: {}", self.name, self.value, self.reason)
+    }
+}
+
+impl std::error::Error for ParamError {}
+
+macro_rules! param_table {
+    ($( $field:ident : $unit:literal, $desc:literal, $paper:expr, $table1:expr, $rule:ident; )*) => {
+        /// Physical constants of the Quanser SRV02 rotary pendulum, SI units.
+        #[allow(non_snake_case)]
+        #[derive(Debug, Clone, Copy, PartialEq)]
+        pub struct Params { $( #[doc = $desc] pub $field: f64, )* }
+
+        /// The parameter table, in the order of [`Params::to_array`].
+        pub const PARAM_TABLE: &[ParamInfo] = &[
+            $( ParamInfo { name: stringify!($field), unit: $unit, description: $desc,
+                           paper: $paper, table1: $table1, constraint: Constraint::$rule }, )*
+        ];
+
+        impl Params {
+            /// Values in table order.
+            pub fn to_array(&self) -> [f64; NUM_PARAMS] { [ $( self.$field, )* ] }
+
+            /// Builds from values in table order, validating every entry.
+            pub fn from_array(v: &[f64; NUM_PARAMS]) -> Result<Self, ParamError> {
+                let mut it = v.iter().copied();
+                // The macro expands one `next()` per field, in table order.
+                let p = Params { $( $field: it.next().unwrap_or(f64::NAN), )* };
+                p.validate()?;
+                Ok(p)
+            }
+
+            fn preset(paper: bool) -> Self {
+                Params { $( $field: if paper { $paper } else { $table1 }, )* }
+            }
+        }
+    };
+}
+
+param_table! {
+    m_r:   "kg",      "Mass of the rotary arm",                          0.257,  0.257,  Positive;
+    m_p:   "kg",      "Mass of the pendulum",                            0.127,  0.127,  Positive;
+    L_r:   "m",       "Length of the rotary arm (pivot to pendulum axis)", 0.085, 0.085, Positive;
+    L_p:   "m",       "Length of the pendulum",                          0.129,  0.129,  Positive;
+    J_r:   "kg m^2",  "Moment of inertia of the arm about its pivot",     0.0020, 0.0020, Positive;
+    J_p:   "kg m^2",  "Moment of inertia of the pendulum about its centre of mass", 0.0012, 0.0012, Positive;
+    k_t:   "N m/A",   "Motor current-torque constant",                   7.68e-3, 0.042, Positive;
+    k_m:   "V s/rad", "Motor back-EMF constant (0 switches back-EMF off)", 7.68e-3, 0.042, NonNegative;
+    K_g:   "1",       "Gearbox ratio",                                   70.0,   70.0,   Positive;
+    eta_m: "1",       "Motor efficiency",                                0.69,   0.69,   Positive;
+    eta_g: "1",       "Gearbox efficiency",                              0.90,   0.90,   Positive;
+    R_m:   "Ohm",     "Motor armature resistance",                       8.40,   8.40,   Positive;
+    B_r:   "N m s/rad", "Viscous damping of the arm",                    0.0015, 0.0015, NonNegative;
+    B_p:   "N m s/rad", "Viscous damping of the pendulum",               0.0005, 0.0005, NonNegative;
+    g:     "m/s^2",   "Gravitational acceleration",                      9.81,   9.81,   Positive;
+    V_max: "V",       "Motor input voltage limit",                       6.0,    6.0,    Positive;
+}
+
+/// Number of physical parameters.
+pub const NUM_PARAMS: usize = 16;
+const _: () = assert!(PARAM_TABLE.len() == NUM_PARAMS);
+
+impl Default for Params {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl Params {
+    /// The set that reproduces the paper's printed A and B (k_t = k_m = 7.68e-3).
+    pub fn paper() -> Self {
+        Self::preset(true)
+    }
+
+    /// Table I exactly as printed (k_t = k_m = 0.042); does not reproduce the printed matrices.
+    pub fn table1() -> Self {
+        Self::preset(false)
+    }
+
+    /// Checks every value against its table constraint; the error names the first bad field.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        for (info, value) in PARAM_TABLE.iter().zip(self.to_array()) {
+            let reason = if !value.is_finite() {
+                Some("must be finite")
+            } else {
+                match info.constraint {
+                    Constraint::Positive if value <= 0.0 => Some("must be > 0"),
+                    Constraint::NonNegative if value < 0.0 => Some("must be >= 0"),
+                    _ => None,
+                }
+            };
+            if let Some(reason) = reason {
+                return Err(ParamError { name: info.name.to_string(), value, reason });
+            }
+        }
+        Ok(())
+    }
+
+    /// Index of a parameter in table order, by its paper name.
+    pub fn index_of(name: &str) -> Option<usize> {
+        PARAM_TABLE.iter().position(|p| p.name == name)
+    }
+
+    /// Value by paper name.
+    pub fn get(&self, name: &str) -> Option<f64> {
+        Self::index_of(name).map(|i| self.to_array()[i])
+    }
+
+    /// Returns a validated copy with one value changed.
+    pub fn with(&self, name: &str, value: f64) -> Result<Self, ParamError> {
+        let i = Self::index_of(name).ok_or_else(|| ParamError {
+            name: name.to_string(),
+            value,
+            reason: "unknown parameter",
+        })?;
+        let mut v = self.to_array();
+        v[i] = value;
+        Self::from_array(&v)
+    }
+
+    /// Combined motor and gearbox efficiency eta = eta_m * eta_g.
+    pub fn eta(&self) -> f64 {
+        self.eta_m * self.eta_g
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid_and_differ_only_in_motor_constants() {
+        let (p, t) = (Params::paper(), Params::table1());
+        p.validate().unwrap();
+        t.validate().unwrap();
+        for (i, info) in PARAM_TABLE.iter().enumerate() {
+            let differ = p.to_array()[i] != t.to_array()[i];
+            assert_eq!(differ, info.name == "k_t" || info.name == "k_m", "{}", info.name);
+        }
+        assert_eq!(t.k_t, 0.042);
+        assert!((p.eta() - 0.621).abs() < 1e-12);
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let e = Params::paper().with("m_p", -0.1).unwrap_err();
+        assert_eq!(e.name, "m_p");
+        let e = Params::paper().with("B_r", f64::NAN).unwrap_err();
+        assert_eq!(e.name, "B_r");
+        assert!(Params::paper().with("B_p", 0.0).is_ok());
+        assert!(Params::paper().with("K_g", 0.0).is_err());
+        assert_eq!(Params::paper().with("nope", 1.0).unwrap_err().reason, "unknown parameter");
+    }
+
+    #[test]
+    fn array_round_trip() {
+        let p = Params::paper();
+        assert_eq!(Params::from_array(&p.to_array()).unwrap(), p);
+        assert_eq!(p.get("L_p"), Some(0.129));
+    }
+}

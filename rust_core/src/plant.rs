@@ -1,0 +1,123 @@
+//! A stateful plant: the model, its state and time, stepped at a control period with the
+//! input held over each step (zero-order hold), integrated by RK4 substeps.
+
+use crate::integrate::rk4;
+use crate::model::{Pendulum, State};
+use std::fmt;
+
+/// Why a step was refused; the plant state is unchanged when this is returned.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StepError {
+    /// dt must be finite and > 0.
+    BadStep(f64),
+    /// The input must be finite.
+    BadInput(f64),
+    /// The step produced a non-finite state (diverged); the state is kept as before the step.
+    Diverged,
+}
+
+impl fmt::Display for StepError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::BadStep(dt) => write!(f, "dt must be finite and > 0, got {dt}"),
+            Self::BadInput(u) => write!(f, "input voltage must be finite, got {u}"),
+            Self::Diverged => write!(f, "the step made the state non-finite"),
+        }
+    }
+}
+
+impl std::error::Error for StepError {}
+
+/// Checks a step size once, so the hot loop need not.
+pub fn check_dt(dt: f64) -> Result<(), StepError> {
+    if dt.is_finite() && dt > 0.0 {
+        Ok(())
+    } else {
+        Err(StepError::BadStep(dt))
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plant {
+    pub model: Pendulum,
+    pub state: State,
+    pub t: f64,
+    /// RK4 substeps per control step.
+    pub substeps: u32,
+}
+
+impl Plant {
+    pub fn new(model: Pendulum, x0: State, substeps: u32) -> Self {
+        Self { model, state: x0, t: 0.0, substeps: substeps.max(1) }
+    }
+
+    /// The state after holding `u` for `dt`, without changing the plant.
+    #[inline]
+    pub fn peek(&self, u: f64, dt: f64) -> State {
+        let m = &self.model;
+        rk4(|x| m.derivatives(x, u), &self.state, dt, self.substeps)
+    }
+
+    /// Advances one control step; on error nothing changes.
+    #[inline]
+    pub fn step(&mut self, u: f64, dt: f64) -> Result<&State, StepError> {
+        check_dt(dt)?;
+        if !u.is_finite() {
+            return Err(StepError::BadInput(u));
+        }
+        let next = self.peek(u, dt);
+        if !next.iter().all(|v| v.is_finite()) {
+            return Err(StepError::Diverged);
+        }
+        self.state = next;
+        self.t += dt;
+        Ok(&self.state)
+    }
+
+    /// Steps through `inputs`, writing the state after each step into `out` (4 values a step).
+    /// Stops at the first error and returns how many steps were completed.
+    pub fn run_into(&mut self, inputs: &[f64], dt: f64, out: &mut [f64]) -> Result<usize, (usize, StepError)> {
+        check_dt(dt).map_err(|e| (0, e))?;
+        for (i, (&u, row)) in inputs.iter().zip(out.chunks_exact_mut(4)).enumerate() {
+            let x = self.step(u, dt).map_err(|e| (i, e))?;
+            row.copy_from_slice(x.as_slice());
+        }
+        Ok(inputs.len().min(out.len() / 4))
+    }
+
+    pub fn reset(&mut self, x0: State) {
+        self.state = x0;
+        self.t = 0.0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_steps_leave_state_untouched() {
+        let mut p = Plant::new(Pendulum::paper(), State::new(0.0, 0.1, 0.0, 0.0), 1);
+        let before = p.clone();
+        assert_eq!(p.step(0.0, 0.0), Err(StepError::BadStep(0.0)));
+        assert!(p.step(0.0, -1e-3).is_err());
+        assert!(p.step(f64::NAN, 1e-3).is_err());
+        assert!(p.step(0.0, f64::INFINITY).is_err());
+        assert_eq!(p, before);
+        p.step(1.0, 1e-3).unwrap();
+        assert!((p.t - 1e-3).abs() < 1e-18);
+    }
+
+    #[test]
+    fn run_matches_repeated_steps() {
+        let mut a = Plant::new(Pendulum::paper(), State::new(0.0, 0.1, 0.0, 0.0), 2);
+        let mut b = a.clone();
+        let u: Vec<f64> = (0..100).map(|i| (i as f64 * 0.1).sin()).collect();
+        let mut out = vec![0.0; 400];
+        assert_eq!(a.run_into(&u, 1e-3, &mut out), Ok(100));
+        for (i, &ui) in u.iter().enumerate() {
+            let x = *b.step(ui, 1e-3).unwrap();
+            assert_eq!(&out[4 * i..4 * i + 4], x.as_slice());
+        }
+    }
+}

@@ -1,0 +1,43 @@
+"""An independent NumPy statement of the paper's corrected equations (Eq. 13-19), written
+from the paper and paper-notes.md without the Rust code, to check the Rust plant against."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def f_numpy(p, x, u):
+    th, al, thd, ald = x
+    s, c = np.sin(al), np.cos(al)
+    eta = p.eta_m * p.eta_g
+    H = np.array(
+        [
+            [p.J_r + 0.25 * p.m_p * p.L_p**2 * s**2 + p.m_p * p.L_r**2, -0.5 * p.m_p * p.L_p * p.L_r * c],
+            [-0.5 * p.m_p * p.L_p * p.L_r * c, p.J_p + 0.25 * p.m_p * p.L_p**2],
+        ]
+    )
+    C = np.array(
+        [
+            [
+                0.25 * p.m_p * p.L_p**2 * np.sin(2 * al) * ald
+                + eta * p.K_g**2 * p.k_t * p.k_m / p.R_m
+                + p.B_r,
+                0.5 * p.m_p * p.L_r * p.L_p * s * ald,
+            ],
+            [-0.125 * p.m_p * p.L_p**2 * np.sin(2 * al) * thd, p.B_p],
+        ]
+    )
+    G = np.array([0.0, -0.5 * p.m_p * p.L_p * p.g * s])
+    B = np.array([eta * p.K_g * p.k_t / p.R_m, 0.0])
+    qdd = np.linalg.solve(H, B * u - C @ np.array([thd, ald]) - G)
+    return np.array([thd, ald, qdd[0], qdd[1]])
+
+
+def energy_numpy(p, x):
+    th, al, thd, ald = x
+    v2 = 0.25 * p.L_p**2 * ald**2 - p.L_p * p.L_r * np.cos(al) * ald * thd + (
+        p.L_r**2 + 0.25 * p.L_p**2 * np.sin(al) ** 2
+    ) * thd**2
+    T = 0.5 * p.J_r * thd**2 + 0.5 * p.J_p * ald**2 + 0.5 * p.m_p * v2  # Eq. 6-7, corrected
+    V = 0.5 * p.m_p * p.g * p.L_p * np.cos(al)  # Eq. 8, corrected
+    return T + V
