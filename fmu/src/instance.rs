@@ -1,0 +1,412 @@
+//! The FMI-independent engine of one instance: values, time, the model cache, the mode of
+//! the state machine, value access rules, stepping, Model Exchange access and FMU-state
+//! (de)serialization. The FMI 2 and FMI 3 shells only translate C calls into these methods.
+
+use crate::model::{Causality, Model, StepError, Values, VarType, Variability};
+use crate::spec::Spec;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Interface {
+    ModelExchange,
+    CoSimulation,
+}
+
+/// States of the FMI state machine (FMI2 names in brackets where they differ).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    Instantiated,
+    Initialization,
+    Event,
+    ContinuousTime,
+    /// Co-Simulation step mode [stepComplete].
+    Step,
+    /// A step returned Discard [stepFailed].
+    StepFailed,
+    Terminated,
+    /// A panic was caught; only reset/free/get are allowed.
+    Error,
+}
+
+impl Mode {
+    pub const fn bit(self) -> u32 {
+        1 << (self as u32)
+    }
+
+    fn from_u8(b: u8) -> Option<Self> {
+        use Mode::*;
+        [Instantiated, Initialization, Event, ContinuousTime, Step, StepFailed, Terminated, Error].get(usize::from(b)).copied()
+    }
+}
+
+pub const ANY_MODE: u32 = u32::MAX;
+
+pub struct Instance {
+    pub spec: &'static Spec,
+    pub interface: Interface,
+    pub mode: Mode,
+    pub vals: Values,
+    pub time: f64,
+    model: Option<Box<dyn Model>>,
+    /// A fixed parameter changed since `initialize` ran.
+    params_dirty: bool,
+    /// Inputs or states changed since `evaluate` ran.
+    eval_dirty: bool,
+    pub next_event: Option<f64>,
+}
+
+const SNAPSHOT_MAGIC: &[u8; 8] = b"RPFMUST1";
+
+impl Instance {
+    pub fn new(spec: &'static Spec, interface: Interface) -> Self {
+        Self {
+            spec,
+            interface,
+            mode: Mode::Instantiated,
+            vals: spec.start_values(),
+            time: 0.0,
+            model: None,
+            params_dirty: true,
+            eval_dirty: true,
+            next_event: None,
+        }
+    }
+
+    /// Back to the state right after instantiation (start values, t = 0).
+    pub fn reset(&mut self) {
+        *self = Self::new(self.spec, self.interface);
+    }
+
+    pub fn n_states(&self) -> usize {
+        self.spec.states.len()
+    }
+
+    /// Builds the model and runs `initialize` if parameters changed, then evaluates.
+    /// Atomic: on error nothing changes.
+    fn prepare(&mut self) -> Result<(), String> {
+        if self.model.is_none() || self.params_dirty {
+            let model = (self.spec.def.create)(&self.vals)?;
+            let mut v = self.vals.clone();
+            model.initialize(&mut v, self.time)?;
+            model.evaluate(&mut v, self.time);
+            self.vals = v;
+            self.model = Some(model);
+            self.params_dirty = false;
+            self.eval_dirty = false;
+        }
+        self.refresh();
+        Ok(())
+    }
+
+    /// Re-evaluates calculated variables if inputs or states changed.
+    fn refresh(&mut self) {
+        if self.eval_dirty {
+            if let Some(m) = &self.model {
+                m.evaluate(&mut self.vals, self.time);
+                self.eval_dirty = false;
+            }
+        }
+    }
+
+    /// Makes calculated values current for reading in the present mode.
+    pub fn update(&mut self) -> Result<(), String> {
+        match self.mode {
+            Mode::Instantiated => Ok(()),
+            Mode::Initialization => self.prepare(),
+            _ => {
+                self.refresh();
+                Ok(())
+            }
+        }
+    }
+
+    /// Called by the shells when leaving initialization mode.
+    pub fn exit_initialization(&mut self) -> Result<(), String> {
+        self.prepare()
+    }
+
+    pub fn set_start_time(&mut self, t0: f64) -> Result<(), String> {
+        if !t0.is_finite() {
+            return Err(format!("start time {t0} is not finite"));
+        }
+        self.time = t0;
+        self.params_dirty = true;
+        Ok(())
+    }
+
+    fn row(&self, vr: u32, ty: VarType) -> Result<usize, String> {
+        let i = vr as usize;
+        match self.spec.vars.get(i) {
+            None => Err(format!("invalid value reference {vr} (the unit has {} variables)", self.spec.vars.len())),
+            Some(v) if v.ty != ty => Err(format!("value reference {vr} ({}) is {:?}, not {ty:?}", v.name, v.ty)),
+            Some(_) => Ok(i),
+        }
+    }
+
+    /// Reads values of type `ty`; `out` receives them in order.
+    pub fn get(&mut self, ty: VarType, vrs: &[u32], out: &mut [f64]) -> Result<(), String> {
+        if vrs.len() != out.len() {
+            return Err(format!("{} value references but {} values", vrs.len(), out.len()));
+        }
+        let rows = vrs.iter().map(|&vr| self.row(vr, ty)).collect::<Result<Vec<_>, _>>()?;
+        self.update()?;
+        for (o, i) in out.iter_mut().zip(rows) {
+            *o = if i == 0 { self.time } else { self.vals.var[i] };
+        }
+        Ok(())
+    }
+
+    /// Whether row `i` may be set in the current mode; the error says why not.
+    fn settable(&self, i: usize) -> Result<(), String> {
+        let v = &self.spec.vars[i];
+        let m = self.mode;
+        let before_init = matches!(m, Mode::Instantiated | Mode::Initialization);
+        let ok = match (v.causality, v.variability) {
+            (Causality::Parameter, Variability::Fixed) => before_init,
+            (Causality::Parameter, Variability::Tunable) => before_init || matches!(m, Mode::Event | Mode::Step),
+            (Causality::Input, Variability::Continuous) => {
+                before_init || matches!(m, Mode::Event | Mode::ContinuousTime | Mode::Step)
+            }
+            (Causality::Input, _) => before_init || matches!(m, Mode::Event | Mode::Step),
+            _ => {
+                return Err(format!(
+                    "{} (causality {:?}, variability {:?}) cannot be set",
+                    v.name, v.causality, v.variability
+                ))
+            }
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(format!("{} ({:?} {:?}) cannot be set in mode {m:?}", v.name, v.variability, v.causality))
+        }
+    }
+
+    /// Writes values of type `ty`, all or none.
+    pub fn set(&mut self, ty: VarType, vrs: &[u32], values: &[f64]) -> Result<(), String> {
+        if vrs.len() != values.len() {
+            return Err(format!("{} value references but {} values", vrs.len(), values.len()));
+        }
+        let mut rows = Vec::with_capacity(vrs.len());
+        for (&vr, &x) in vrs.iter().zip(values) {
+            let i = self.row(vr, ty)?;
+            self.settable(i)?;
+            self.spec.vars[i].check(x)?;
+            rows.push(i);
+        }
+        let mut v = self.vals.clone();
+        let mut params = false;
+        let mut tunable = false;
+        for (&i, &x) in rows.iter().zip(values) {
+            v.var[i] = x;
+            let row = &self.spec.vars[i];
+            if row.causality == Causality::Parameter {
+                params = true;
+                tunable |= row.variability == Variability::Tunable;
+            }
+        }
+        let running = !matches!(self.mode, Mode::Instantiated | Mode::Initialization);
+        if running && tunable {
+            // Rebuild the cache with the new parameters; keep the old one if they are rejected.
+            self.model = Some((self.spec.def.create)(&v)?);
+        }
+        self.vals = v;
+        self.params_dirty |= params && !running;
+        self.eval_dirty = true;
+        Ok(())
+    }
+
+    /// Co-Simulation step from `t` by `h`.
+    pub fn do_step(&mut self, t: f64, h: f64) -> Result<(), StepError> {
+        if !(h.is_finite() && h > 0.0) {
+            return Err(StepError::Error(format!("communicationStepSize must be finite and > 0, got {h}")));
+        }
+        let tol = 1e-9 * self.time.abs().max(1.0);
+        if !t.is_finite() || (t - self.time).abs() > tol {
+            return Err(StepError::Error(format!(
+                "currentCommunicationPoint = {t} but the instance is at t = {}",
+                self.time
+            )));
+        }
+        self.refresh();
+        let model = self.model.as_ref().ok_or_else(|| StepError::Error("the model is not initialized".into()))?;
+        let mut v = self.vals.clone();
+        model.do_step(&mut v, self.time, h)?;
+        let t1 = self.time + h;
+        model.evaluate(&mut v, t1);
+        if let Some(i) = v.var.iter().position(|x| !x.is_finite()) {
+            return Err(StepError::Discard(format!(
+                "the step to t = {t1} made {} non-finite; state kept at t = {}",
+                self.spec.vars[i].name, self.time
+            )));
+        }
+        self.vals = v;
+        self.time = t1;
+        Ok(())
+    }
+
+    pub fn set_time(&mut self, t: f64) -> Result<(), String> {
+        if !t.is_finite() {
+            return Err(format!("time {t} is not finite"));
+        }
+        self.time = t;
+        self.eval_dirty = true;
+        Ok(())
+    }
+
+    fn check_n(&self, n: usize, what: &str) -> Result<(), String> {
+        if n == self.n_states() {
+            Ok(())
+        } else {
+            Err(format!("{what}: the unit has {} continuous states, got n = {n}", self.n_states()))
+        }
+    }
+
+    pub fn continuous_states(&mut self, out: &mut [f64]) -> Result<(), String> {
+        self.check_n(out.len(), "continuous states")?;
+        self.update()?;
+        for (o, &i) in out.iter_mut().zip(&self.spec.states) {
+            *o = self.vals.var[i];
+        }
+        Ok(())
+    }
+
+    pub fn set_continuous_states(&mut self, x: &[f64]) -> Result<(), String> {
+        self.check_n(x.len(), "continuous states")?;
+        if let Some(k) = x.iter().position(|v| !v.is_finite()) {
+            return Err(format!("continuous state {k} ({}) = {} is not finite", self.spec.vars[self.spec.states[k]].name, x[k]));
+        }
+        for (&xi, &i) in x.iter().zip(&self.spec.states) {
+            self.vals.var[i] = xi;
+        }
+        self.eval_dirty = true;
+        Ok(())
+    }
+
+    /// Derivatives of the continuous states; Discard if they are not finite.
+    pub fn derivatives(&mut self, out: &mut [f64]) -> Result<(), StepError> {
+        self.check_n(out.len(), "derivatives").map_err(StepError::Error)?;
+        self.update().map_err(StepError::Error)?;
+        for (o, &i) in out.iter_mut().zip(&self.spec.derivatives) {
+            *o = self.vals.var[i];
+        }
+        if out.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            Err(StepError::Discard(format!("derivatives are not finite at t = {}", self.time)))
+        }
+    }
+
+    pub fn nominals(&self, out: &mut [f64]) -> Result<(), String> {
+        self.check_n(out.len(), "nominals")?;
+        for (o, &i) in out.iter_mut().zip(&self.spec.states) {
+            *o = self.spec.vars[i].nominal.unwrap_or(1.0);
+        }
+        Ok(())
+    }
+
+    /// Event mode: discrete update; returns the next time event.
+    pub fn update_discrete(&mut self) -> Result<Option<f64>, String> {
+        self.update()?;
+        let model = self.model.as_ref().ok_or("the model is not initialized")?;
+        self.next_event = model.update_discrete(&mut self.vals, self.time);
+        self.eval_dirty = true;
+        self.refresh();
+        Ok(self.next_event)
+    }
+
+    /// The complete instance state as bytes (also the in-memory FMU state, so get/set and
+    /// serialize/deserialize share one path and are bit-exact by construction).
+    pub fn serialize(&self) -> Vec<u8> {
+        let mut b = Vec::with_capacity(64 + 8 * (self.vals.var.len() + self.vals.internal.len()));
+        b.extend_from_slice(SNAPSHOT_MAGIC);
+        b.extend_from_slice(&token_hash(&self.spec.token).to_le_bytes());
+        b.push(self.mode as u8);
+        b.push(self.interface as u8);
+        b.push(u8::from(self.model.is_some()));
+        b.push(u8::from(self.params_dirty));
+        b.push(u8::from(self.eval_dirty));
+        b.push(u8::from(self.next_event.is_some()));
+        b.extend_from_slice(&[0, 0]);
+        b.extend_from_slice(&self.time.to_le_bytes());
+        b.extend_from_slice(&self.next_event.unwrap_or(0.0).to_le_bytes());
+        for part in [&self.vals.var, &self.vals.internal] {
+            b.extend_from_slice(&(part.len() as u64).to_le_bytes());
+            for x in part.iter() {
+                b.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        b
+    }
+
+    /// Restores a state produced by [`serialize`](Self::serialize) of the same unit and
+    /// interface type; atomic (on error nothing changes).
+    pub fn deserialize(&mut self, b: &[u8]) -> Result<(), String> {
+        let mut r = Reader { b, pos: 0 };
+        if r.take(8)? != SNAPSHOT_MAGIC {
+            return Err("not a rotpen FMU state".into());
+        }
+        if r.u64()? != token_hash(&self.spec.token) {
+            return Err(format!("the FMU state belongs to another unit than {}", self.spec.name()));
+        }
+        let flags = r.take(8)?;
+        let mode = Mode::from_u8(flags[0]).ok_or("corrupt FMU state (mode)")?;
+        if flags[1] != self.interface as u8 {
+            return Err("the FMU state belongs to another interface type".into());
+        }
+        let time = r.f64()?;
+        let next_event = r.f64()?;
+        let mut parts = [Vec::new(), Vec::new()];
+        for (k, part) in parts.iter_mut().enumerate() {
+            let n = r.u64()? as usize;
+            let expected = if k == 0 { self.vals.var.len() } else { self.vals.internal.len() };
+            if n != expected {
+                return Err(format!("corrupt FMU state (length {n}, expected {expected})"));
+            }
+            for _ in 0..n {
+                part.push(r.f64()?);
+            }
+        }
+        if r.pos != b.len() {
+            return Err(format!("corrupt FMU state ({} trailing bytes)", b.len() - r.pos));
+        }
+        let [var, internal] = parts;
+        let vals = Values { var, internal };
+        let model = if flags[2] != 0 { Some((self.spec.def.create)(&vals)?) } else { None };
+        self.mode = mode;
+        self.vals = vals;
+        self.time = time;
+        self.model = model;
+        self.params_dirty = flags[3] != 0;
+        self.eval_dirty = flags[4] != 0;
+        self.next_event = (flags[5] != 0).then_some(next_event);
+        Ok(())
+    }
+}
+
+fn token_hash(token: &str) -> u64 {
+    token.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
+        let end = self.pos.checked_add(n).filter(|&e| e <= self.b.len()).ok_or("truncated FMU state")?;
+        let s = &self.b[self.pos..end];
+        self.pos = end;
+        Ok(s)
+    }
+
+    fn u64(&mut self) -> Result<u64, String> {
+        let mut a = [0u8; 8];
+        a.copy_from_slice(self.take(8)?);
+        Ok(u64::from_le_bytes(a))
+    }
+
+    fn f64(&mut self) -> Result<f64, String> {
+        Ok(f64::from_bits(self.u64()?))
+    }
+}

@@ -1,0 +1,309 @@
+//! modelDescription.xml for FMI 2.0 and FMI 3.0, generated from the same [`Spec`] the shells
+//! dispatch on (never written by hand).
+//!
+//! FMI 2 `index` attributes (ModelStructure, `derivative`) are 1-based positions in
+//! ModelVariables, i.e. value reference + 1; FMI 3 uses value references directly.
+
+use crate::model::{Causality, Initial, Var, VarType, Variability};
+use crate::spec::{Spec, LOG_CATEGORIES};
+use std::fmt::Write;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FmiVersion {
+    V2,
+    V3,
+}
+
+impl FmiVersion {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "2" | "2.0" | "fmi2" => Some(Self::V2),
+            "3" | "3.0" | "fmi3" => Some(Self::V3),
+            _ => None,
+        }
+    }
+
+    /// Platform folder under `binaries/` for linux x86_64.
+    pub fn platform_dir(self) -> &'static str {
+        match self {
+            Self::V2 => "linux64",
+            Self::V3 => "x86_64-linux",
+        }
+    }
+}
+
+/// SI base-unit exponents (kg, m, s, A, K, mol, cd, rad) of every unit string a table uses.
+pub fn base_unit(unit: &str) -> Option<&'static [(&'static str, i32)]> {
+    Some(match unit {
+        "1" => &[],
+        "s" => &[("s", 1)],
+        "kg" => &[("kg", 1)],
+        "m" => &[("m", 1)],
+        "rad" => &[("rad", 1)],
+        "rad/s" => &[("s", -1), ("rad", 1)],
+        "rad/s^2" => &[("s", -2), ("rad", 1)],
+        "m/s^2" => &[("m", 1), ("s", -2)],
+        "kg m^2" => &[("kg", 1), ("m", 2)],
+        "V" => &[("kg", 1), ("m", 2), ("s", -3), ("A", -1)],
+        "Ohm" => &[("kg", 1), ("m", 2), ("s", -3), ("A", -2)],
+        "N m/A" => &[("kg", 1), ("m", 2), ("s", -2), ("A", -1)],
+        "V s/rad" => &[("kg", 1), ("m", 2), ("s", -2), ("A", -1), ("rad", -1)],
+        "N m s/rad" => &[("kg", 1), ("m", 2), ("s", -1), ("rad", -1)],
+        "N m" => &[("kg", 1), ("m", 2), ("s", -2)],
+        "V/rad" => &[("kg", 1), ("m", 2), ("s", -3), ("A", -1), ("rad", -1)],
+        "V s/rad^2" => &[("kg", 1), ("m", 2), ("s", -2), ("A", -1), ("rad", -2)],
+        "J" => &[("kg", 1), ("m", 2), ("s", -2)],
+        _ => return None,
+    })
+}
+
+fn esc(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => o.push_str("&amp;"),
+            '<' => o.push_str("&lt;"),
+            '>' => o.push_str("&gt;"),
+            '"' => o.push_str("&quot;"),
+            '\'' => o.push_str("&apos;"),
+            c => o.push(c),
+        }
+    }
+    o
+}
+
+fn num(x: f64) -> String {
+    if x == x.trunc() && x.abs() < 1e15 {
+        format!("{}", x as i64)
+    } else {
+        format!("{x:?}")
+    }
+}
+
+fn causality(c: Causality) -> &'static str {
+    match c {
+        Causality::Independent => "independent",
+        Causality::Parameter => "parameter",
+        Causality::CalculatedParameter => "calculatedParameter",
+        Causality::Input => "input",
+        Causality::Output => "output",
+        Causality::Local => "local",
+    }
+}
+
+fn variability(v: Variability) -> &'static str {
+    match v {
+        Variability::Constant => "constant",
+        Variability::Fixed => "fixed",
+        Variability::Tunable => "tunable",
+        Variability::Discrete => "discrete",
+        Variability::Continuous => "continuous",
+    }
+}
+
+fn initial(i: Initial) -> &'static str {
+    match i {
+        Initial::Exact => "exact",
+        Initial::Approx => "approx",
+        Initial::Calculated => "calculated",
+    }
+}
+
+fn start_text(v: &Var) -> String {
+    match v.ty {
+        VarType::Boolean => (if v.start != 0.0 { "true" } else { "false" }).into(),
+        _ => num(v.start),
+    }
+}
+
+/// Attributes common to both versions: name, valueReference, description, causality,
+/// variability, initial.
+fn common_attrs(vr: usize, v: &Var) -> String {
+    let mut a = format!(r#"name="{}" valueReference="{vr}""#, esc(&v.name));
+    if !v.description.is_empty() {
+        let _ = write!(a, r#" description="{}""#, esc(&v.description));
+    }
+    let _ = write!(a, r#" causality="{}" variability="{}""#, causality(v.causality), variability(v.variability));
+    if let Some(i) = v.initial {
+        let _ = write!(a, r#" initial="{}""#, initial(i));
+    }
+    a
+}
+
+/// Type-specific attributes; `index_of(vr)` maps a state's value reference to the
+/// version's reference for `derivative`.
+fn type_attrs(v: &Var, derivative: impl Fn(usize) -> usize) -> String {
+    let mut a = String::new();
+    if v.ty == VarType::Real {
+        if let Some(u) = v.unit {
+            let _ = write!(a, r#" unit="{}""#, esc(u));
+        }
+    }
+    if v.ty != VarType::Boolean {
+        if let Some(m) = v.min {
+            let _ = write!(a, r#" min="{}""#, num(m));
+        }
+        if let Some(m) = v.max {
+            let _ = write!(a, r#" max="{}""#, num(m));
+        }
+    }
+    if let Some(n) = v.nominal {
+        let _ = write!(a, r#" nominal="{}""#, num(n));
+    }
+    if v.has_start() {
+        let _ = write!(a, r#" start="{}""#, start_text(v));
+    }
+    if let Some(s) = v.derivative_of {
+        let _ = write!(a, r#" derivative="{}""#, derivative(s));
+    }
+    a
+}
+
+fn units_used(spec: &Spec) -> Result<Vec<&'static str>, String> {
+    let mut units: Vec<&'static str> = Vec::new();
+    for v in &spec.vars {
+        if let (VarType::Real, Some(u)) = (v.ty, v.unit) {
+            if base_unit(u).is_none() {
+                return Err(format!("{}: unit {u:?} of {} has no base-unit definition in xml.rs", spec.name(), v.name));
+            }
+            if !units.contains(&u) {
+                units.push(u);
+            }
+        }
+    }
+    Ok(units)
+}
+
+fn unit_definitions(out: &mut String, units: &[&str]) {
+    out.push_str("  <UnitDefinitions>\n");
+    for u in units {
+        let exps = base_unit(u).unwrap_or(&[]);
+        let attrs: String = exps.iter().map(|(k, e)| format!(r#" {k}="{e}""#)).collect();
+        let _ = writeln!(out, r#"    <Unit name="{}"><BaseUnit{attrs}/></Unit>"#, esc(u));
+    }
+    out.push_str("  </UnitDefinitions>\n");
+}
+
+fn log_categories(out: &mut String) {
+    out.push_str("  <LogCategories>\n");
+    for (name, desc) in LOG_CATEGORIES {
+        let _ = writeln!(out, r#"    <Category name="{name}" description="{}"/>"#, esc(desc));
+    }
+    out.push_str("  </LogCategories>\n");
+}
+
+/// Rows the standard lists as InitialUnknowns: calculated/approx outputs, calculated
+/// parameters, and states and derivatives with initial calculated/approx; ascending.
+fn initial_unknowns(spec: &Spec) -> Vec<usize> {
+    let calc = |v: &Var| matches!(v.initial, Some(Initial::Calculated | Initial::Approx));
+    let mut rows: Vec<usize> = (0..spec.vars.len())
+        .filter(|&i| {
+            let v = &spec.vars[i];
+            (v.causality == Causality::Output && calc(v))
+                || v.causality == Causality::CalculatedParameter
+                || ((spec.states.contains(&i) || spec.derivatives.contains(&i)) && calc(v))
+        })
+        .collect();
+    rows.dedup();
+    rows
+}
+
+fn header(spec: &Spec) -> String {
+    format!(
+        r#"modelName="{}" description="{}" author="rotpen" version="{}" generationTool="rotpen_fmu {}" variableNamingConvention="structured""#,
+        spec.name(),
+        esc(spec.def.description),
+        env!("CARGO_PKG_VERSION"),
+        env!("CARGO_PKG_VERSION")
+    )
+}
+
+pub fn model_description(spec: &Spec, version: FmiVersion) -> Result<String, String> {
+    match version {
+        FmiVersion::V2 => fmi2(spec),
+        FmiVersion::V3 => fmi3(spec),
+    }
+}
+
+fn fmi2(spec: &Spec) -> Result<String, String> {
+    let id = spec.name();
+    let caps = r#"canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="true" canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="false""#;
+    let mut o = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+    let _ = writeln!(o, r#"<fmiModelDescription fmiVersion="2.0" {} guid="{}" numberOfEventIndicators="0">"#, header(spec), spec.token);
+    if spec.def.model_exchange {
+        let _ = writeln!(o, r#"  <ModelExchange modelIdentifier="{id}" completedIntegratorStepNotNeeded="true" {caps}/>"#);
+    }
+    let _ = writeln!(
+        o,
+        r#"  <CoSimulation modelIdentifier="{id}" canHandleVariableCommunicationStepSize="true" canInterpolateInputs="false" maxOutputDerivativeOrder="0" canRunAsynchronuously="false" {caps}/>"#
+    );
+    unit_definitions(&mut o, &units_used(spec)?);
+    log_categories(&mut o);
+    let (t0, t1, h) = spec.def.default_experiment;
+    let _ = writeln!(o, r#"  <DefaultExperiment startTime="{}" stopTime="{}" stepSize="{}"/>"#, num(t0), num(t1), num(h));
+    o.push_str("  <ModelVariables>\n");
+    for (vr, v) in spec.vars.iter().enumerate() {
+        let _ = writeln!(o, "    <!-- index {} -->", vr + 1);
+        let _ = writeln!(o, "    <ScalarVariable {}>", common_attrs(vr, v));
+        let tag = match v.ty {
+            VarType::Real => "Real",
+            VarType::Integer => "Integer",
+            VarType::Boolean => "Boolean",
+        };
+        let _ = writeln!(o, "      <{tag}{}/>", type_attrs(v, |s| s + 1));
+        o.push_str("    </ScalarVariable>\n");
+    }
+    o.push_str("  </ModelVariables>\n  <ModelStructure>\n");
+    let outputs: Vec<usize> = (0..spec.vars.len()).filter(|&i| spec.vars[i].causality == Causality::Output).collect();
+    for (tag, rows) in [("Outputs", outputs), ("Derivatives", spec.derivatives.clone()), ("InitialUnknowns", initial_unknowns(spec))] {
+        if rows.is_empty() {
+            continue;
+        }
+        let _ = writeln!(o, "    <{tag}>");
+        for i in rows {
+            let _ = writeln!(o, r#"      <Unknown index="{}"/>"#, i + 1);
+        }
+        let _ = writeln!(o, "    </{tag}>");
+    }
+    o.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
+    Ok(o)
+}
+
+fn fmi3(spec: &Spec) -> Result<String, String> {
+    let id = spec.name();
+    let caps = r#"canBeInstantiatedOnlyOncePerProcess="false" canGetAndSetFMUState="true" canSerializeFMUState="true" providesDirectionalDerivatives="false" providesAdjointDerivatives="false""#;
+    let mut o = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+    let _ = writeln!(o, r#"<fmiModelDescription fmiVersion="3.0" {} instantiationToken="{}">"#, header(spec), spec.token);
+    if spec.def.model_exchange {
+        let _ = writeln!(o, r#"  <ModelExchange modelIdentifier="{id}" needsCompletedIntegratorStep="false" {caps}/>"#);
+    }
+    let _ = writeln!(
+        o,
+        r#"  <CoSimulation modelIdentifier="{id}" canHandleVariableCommunicationStepSize="true" hasEventMode="false" maxOutputDerivativeOrder="0" providesIntermediateUpdate="false" canReturnEarlyAfterIntermediateUpdate="false" {caps}/>"#
+    );
+    unit_definitions(&mut o, &units_used(spec)?);
+    log_categories(&mut o);
+    let (t0, t1, h) = spec.def.default_experiment;
+    let _ = writeln!(o, r#"  <DefaultExperiment startTime="{}" stopTime="{}" stepSize="{}"/>"#, num(t0), num(t1), num(h));
+    o.push_str("  <ModelVariables>\n");
+    for (vr, v) in spec.vars.iter().enumerate() {
+        let tag = match v.ty {
+            VarType::Real => "Float64",
+            VarType::Integer => "Int32",
+            VarType::Boolean => "Boolean",
+        };
+        let _ = writeln!(o, "    <{tag} {}{}/>", common_attrs(vr, v), type_attrs(v, |s| s));
+    }
+    o.push_str("  </ModelVariables>\n  <ModelStructure>\n");
+    for i in (0..spec.vars.len()).filter(|&i| spec.vars[i].causality == Causality::Output) {
+        let _ = writeln!(o, r#"    <Output valueReference="{i}"/>"#);
+    }
+    for &i in &spec.derivatives {
+        let _ = writeln!(o, r#"    <ContinuousStateDerivative valueReference="{i}"/>"#);
+    }
+    for i in initial_unknowns(spec) {
+        let _ = writeln!(o, r#"    <InitialUnknown valueReference="{i}"/>"#);
+    }
+    o.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
+    Ok(o)
+}

@@ -1,0 +1,188 @@
+"""Build the rotpen FMUs (FMI 2.0 and FMI 3.0, Model Exchange + Co-Simulation).
+
+The units, their variable tables and modelDescription.xml files all come from the Rust
+crate ``rotpen_fmu`` (``fmu/`` in the source tree); this module only runs cargo and zips:
+
+* ``cargo build --release -p rotpen_fmu`` builds one shared library exporting every
+  ``fmi2*`` and ``fmi3*`` function, plus the ``rotpen-fmu-xml`` tool;
+* ``rotpen-fmu-xml --list`` names the units, ``rotpen-fmu-xml UNIT 2|3`` prints the XML;
+* each ``.fmu`` gets ``modelDescription.xml`` and the library as
+  ``binaries/linux64/<unit>.so`` (FMI 2) or ``binaries/x86_64-linux/<unit>.so`` (FMI 3).
+
+Command line::
+
+    python -m rotpen.fmu build --out DIR [--unit NAME ...] [--version 2|3 ...] [--debug]
+    python -m rotpen.fmu list
+    python -m rotpen.fmu xml UNIT VERSION
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["Artifacts", "build", "build_library", "list_units", "main", "model_description", "source_root"]
+
+VERSIONS = ("2", "3")
+_PLATFORM = {"2": "linux64", "3": "x86_64-linux"}
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # fixed timestamps: the same sources give the same .fmu bytes
+
+
+@dataclass(frozen=True)
+class Artifacts:
+    """What ``cargo build -p rotpen_fmu`` produced."""
+
+    library: Path
+    xml_tool: Path
+
+
+def source_root() -> Path:
+    """The repository root (the FMUs are built from source: an editable install or a clone)."""
+    root = Path(__file__).resolve().parents[2]
+    if not (root / "fmu" / "Cargo.toml").is_file():
+        raise RuntimeError(
+            f"the rotpen source tree (with fmu/Cargo.toml) was not found at {root}; "
+            "building FMUs needs a clone of the repository and cargo"
+        )
+    return root
+
+
+def build_library(release: bool = True, quiet: bool = True) -> Artifacts:
+    """Runs cargo (default target dir, or ``$CARGO_TARGET_DIR``) and returns the artifacts."""
+    cmd = ["cargo", "build", "-p", "rotpen_fmu", "--message-format=json-render-diagnostics"]
+    if release:
+        cmd.insert(2, "--release")
+    proc = subprocess.run(
+        cmd,
+        cwd=source_root(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE if quiet else None,
+        text=True,
+    )
+    if proc.returncode != 0:
+        detail = proc.stderr[-4000:] if quiet and proc.stderr else ""
+        raise RuntimeError(f"{' '.join(cmd)} failed (exit {proc.returncode})\n{detail}")
+    library = tool = None
+    for line in proc.stdout.splitlines():
+        try:
+            msg = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if msg.get("reason") != "compiler-artifact":
+            continue
+        target = msg.get("target", {})
+        if target.get("name") == "rotpen_fmu" and "cdylib" in target.get("kind", []):
+            library = next((Path(f) for f in msg.get("filenames", []) if f.endswith(".so")), library)
+        elif target.get("name") == "rotpen-fmu-xml" and msg.get("executable"):
+            tool = Path(msg["executable"])
+    if library is None or tool is None:
+        raise RuntimeError("cargo did not report the rotpen_fmu library and the rotpen-fmu-xml tool")
+    return Artifacts(library, tool)
+
+
+def _tool(artifacts: Artifacts, *args: str) -> str:
+    proc = subprocess.run([str(artifacts.xml_tool), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"rotpen-fmu-xml {' '.join(args)}: {proc.stderr.strip()}")
+    return proc.stdout
+
+
+def list_units(artifacts: Artifacts | None = None) -> list[str]:
+    """Names (modelIdentifiers) of all units, from the Rust registry."""
+    artifacts = artifacts or build_library()
+    return _tool(artifacts, "--list").split()
+
+
+def model_description(unit: str, version: str | int, artifacts: Artifacts | None = None) -> str:
+    """The generated modelDescription.xml of ``unit`` for FMI ``version`` (2 or 3)."""
+    artifacts = artifacts or build_library()
+    return _tool(artifacts, unit, _version(version))
+
+
+def _version(v: str | int) -> str:
+    s = str(v).split(".")[0]
+    if s not in VERSIONS:
+        raise ValueError(f"FMI version must be 2 or 3, got {v!r}")
+    return s
+
+
+def _zip_entry(zf: zipfile.ZipFile, name: str, data: bytes, mode: int = 0o644) -> None:
+    info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.external_attr = mode << 16
+    zf.writestr(info, data)
+
+
+def build(
+    out_dir: str | os.PathLike[str],
+    units: Iterable[str] | None = None,
+    versions: Sequence[str | int] = VERSIONS,
+    release: bool = True,
+    quiet: bool = False,
+) -> dict[tuple[str, str], Path]:
+    """Builds every unit (or ``units``) for every FMI version into ``out_dir``.
+
+    Layout: ``out_dir/fmi2/<unit>.fmu`` and ``out_dir/fmi3/<unit>.fmu``. Returns
+    ``{(unit, "2" | "3"): path}`` and prints where the files are unless ``quiet``.
+    """
+    artifacts = build_library(release=release)
+    known = list_units(artifacts)
+    chosen = list(units) if units is not None else known
+    unknown = sorted(set(chosen) - set(known))
+    if unknown:
+        raise ValueError(f"unknown unit(s) {unknown}; known: {known}")
+    library = artifacts.library.read_bytes()
+    out = Path(out_dir)
+    result: dict[tuple[str, str], Path] = {}
+    for v in (_version(v) for v in versions):
+        folder = out / f"fmi{v}"
+        folder.mkdir(parents=True, exist_ok=True)
+        for unit in chosen:
+            xml = model_description(unit, v, artifacts)
+            path = folder / f"{unit}.fmu"
+            tmp = path.with_suffix(".fmu.tmp")
+            with zipfile.ZipFile(tmp, "w") as zf:
+                _zip_entry(zf, "modelDescription.xml", xml.encode())
+                _zip_entry(zf, f"binaries/{_PLATFORM[v]}/{unit}.so", library, 0o755)
+            tmp.replace(path)
+            result[(unit, v)] = path
+            if not quiet:
+                print(f"FMI {v}.0  {unit:<24} {path}")
+    return result
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m rotpen.fmu", description="Build the rotpen FMUs.")
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    b = sub.add_parser("build", help="build the .fmu files")
+    b.add_argument("--out", required=True, help="output directory (fmi2/ and fmi3/ are created in it)")
+    b.add_argument("--unit", action="append", help="only this unit (repeatable); default: all")
+    b.add_argument("--version", action="append", choices=VERSIONS, help="only this FMI version (repeatable)")
+    b.add_argument("--debug", action="store_true", help="debug build of the library")
+    sub.add_parser("list", help="list the units")
+    x = sub.add_parser("xml", help="print a generated modelDescription.xml")
+    x.add_argument("unit")
+    x.add_argument("version", choices=VERSIONS)
+    args = parser.parse_args(argv)
+    try:
+        if args.cmd == "build":
+            build(args.out, args.unit, args.version or VERSIONS, release=not args.debug)
+        elif args.cmd == "list":
+            print("\n".join(list_units()))
+        else:
+            sys.stdout.write(model_description(args.unit, args.version))
+    except (RuntimeError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
