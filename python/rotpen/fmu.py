@@ -88,7 +88,9 @@ def build_library(release: bool = True, quiet: bool = True) -> Artifacts:
 
 
 def _tool(artifacts: Artifacts, *args: str) -> str:
-    proc = subprocess.run([str(artifacts.xml_tool), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.run(
+        [str(artifacts.xml_tool), *args], capture_output=True, text=True
+    )
     if proc.returncode != 0:
         raise RuntimeError(f"rotpen-fmu-xml {' '.join(args)}: {proc.stderr.strip()}")
     return proc.stdout
