@@ -41,3 +41,20 @@ def energy_numpy(p, x):
     T = 0.5 * p.J_r * thd**2 + 0.5 * p.J_p * ald**2 + 0.5 * p.m_p * v2  # Eq. 6-7, corrected
     V = 0.5 * p.m_p * p.g * p.L_p * np.cos(al)  # Eq. 8, corrected
     return T + V
+
+
+def f_numpy_batch(p, x, u):
+    """f for many states at once: x (n, 4), u (n,), with the 2x2 solve written out."""
+    th, al, thd, ald = x.T
+    s, c = np.sin(al), np.cos(al)
+    eta = p.eta_m * p.eta_g
+    h11 = p.J_r + 0.25 * p.m_p * p.L_p**2 * s**2 + p.m_p * p.L_r**2
+    h12 = -0.5 * p.m_p * p.L_p * p.L_r * c
+    h22 = p.J_p + 0.25 * p.m_p * p.L_p**2
+    c11 = 0.25 * p.m_p * p.L_p**2 * np.sin(2 * al) * ald + eta * p.K_g**2 * p.k_t * p.k_m / p.R_m + p.B_r
+    c12 = 0.5 * p.m_p * p.L_r * p.L_p * s * ald
+    c21 = -0.125 * p.m_p * p.L_p**2 * np.sin(2 * al) * thd
+    r1 = eta * p.K_g * p.k_t / p.R_m * u - c11 * thd - c12 * ald
+    r2 = -c21 * thd - p.B_p * ald + 0.5 * p.m_p * p.L_p * p.g * s
+    det = h11 * h22 - h12 * h12
+    return np.column_stack([thd, ald, (h22 * r1 - h12 * r2) / det, (h11 * r2 - h12 * r1) / det])

@@ -6,7 +6,7 @@ control blocks) under a python-control flavoured API.
 
 from __future__ import annotations
 
-from . import design
+from . import design, scenario
 from ._core import Plant, integrate_adaptive
 from .model import (
     C_MEASURED,
@@ -20,6 +20,7 @@ from .model import (
     nonlinear_system,
 )
 from .params import PARAM_NAMES, PARAM_TABLE, Params
+from .scenario import Run, run
 
 __version__ = "0.1.0"
 
@@ -32,6 +33,7 @@ __all__ = [
     "UPRIGHT",
     "Params",
     "Plant",
+    "Run",
     "derivatives",
     "design",
     "energy",
@@ -39,4 +41,6 @@ __all__ = [
     "jacobians",
     "linearize",
     "nonlinear_system",
+    "run",
+    "scenario",
 ]

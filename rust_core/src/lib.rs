@@ -2,11 +2,18 @@
 //! Pendulum" as a nonlinear plant, its Jacobians, integrators, pole placement and the
 //! control blocks of the paper's diagrams. Pure Rust: no Python, no FFI.
 
+pub mod batch;
+pub mod blocks;
+pub mod closed_loop;
 pub mod integrate;
+pub mod linalg;
 pub mod model;
 pub mod params;
+pub mod place;
 pub mod plant;
+pub mod rng;
 
+pub use closed_loop::{ClosedLoop, LoopConfig, LoopResult};
 pub use model::{wrap_angle, Mat4, Pendulum, State, STATE_NAMES};
 pub use params::{Constraint, ParamError, ParamInfo, Params, NUM_PARAMS, PARAM_TABLE};
 pub use plant::{Plant, StepError};

@@ -1,0 +1,172 @@
+"""`rotpen reproduce`: every shipped scenario, its files and figures, and a table of the
+paper's claims next to our numbers."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import design, scenario
+from .model import linearize
+from .params import Params
+
+PAPER_A3 = [0.0, 12.27, -8.67, -0.0764]
+PAPER_A4 = [0.0, 51.44, -3.49, -0.32]
+PAPER_B = [15.07, 6.0715]
+PAPER_EIG = [-9.777, -6.040, 0.0, 6.827]
+PAPER_K = [-13.97, 293.83, -8.32, 31.38]
+PAPER_L = [[1.37, -0.134], [-2.72, 8.64], [13.26, 12.51], [-0.296, 68.95]]
+
+
+@dataclass
+class Claim:
+    claim: str
+    paper: str
+    ours: str
+    holds: bool
+
+    def row(self) -> list[str]:
+        return [self.claim, self.paper, self.ours, "yes" if self.holds else "NO"]
+
+
+def _fmt(v, digits=4) -> str:
+    return "[" + ", ".join(f"{x:.{digits}g}" for x in v) + "]"
+
+
+def model_claims() -> list[Claim]:
+    sys_ = linearize(Params.paper())
+    a, b = np.asarray(sys_.A), np.asarray(sys_.B).ravel()
+    out = []
+    rel = max(
+        np.max(np.abs(a[2] - PAPER_A3) / np.maximum(np.abs(PAPER_A3), 1e-3)),
+        np.max(np.abs(a[3] - PAPER_A4) / np.maximum(np.abs(PAPER_A4), 1e-3)),
+    )
+    out.append(Claim("A rows 3-4 (printed to 3-4 digits)", _fmt(PAPER_A3 + PAPER_A4, 4),
+                     _fmt(list(a[2]) + list(a[3]), 4), bool(rel < 6e-3)))
+    out.append(Claim("B", _fmt(PAPER_B, 5), _fmt(b[2:], 5), bool(np.allclose(b[2:], PAPER_B, rtol=5e-4))))
+    eig = np.sort(np.linalg.eigvals(a).real)
+    out.append(Claim("eig(A)", _fmt(PAPER_EIG), _fmt(eig), bool(np.allclose(eig, PAPER_EIG, rtol=3e-4, atol=1e-9))))
+    poles = design.poles_from_specs()
+    out.append(Claim("dominant poles from 5 % / 2 s", "-2 +- 2.04j", f"{poles[0].real:.3f} +- {poles[0].imag:.3f}j",
+                     bool(abs(poles[0] - (-2 + 2.04j)) < 5e-3)))
+    K = design.state_feedback(sys_, poles).ravel()
+    out.append(Claim("K = place(A, B, poles)", _fmt(PAPER_K), _fmt(K), bool(np.allclose(K, PAPER_K, rtol=1.5e-3))))
+    L = design.observer_gain(sys_, [-4, -4.5, -5, -5.5])
+    eig_l = np.sort(np.linalg.eigvals(a - L @ np.asarray(sys_.C)).real)
+    eig_pl = np.sort(np.linalg.eigvals(a - np.asarray(PAPER_L) @ np.asarray(sys_.C)).real)
+    out.append(Claim("eig(A - L C) of the observer", "[-5.5, -5, -4.5, -4]",
+                     f"{_fmt(eig_l)} (paper's printed L gives {_fmt(eig_pl, 3)})",
+                     bool(np.allclose(eig_l, [-5.5, -5, -4.5, -4], rtol=1e-8))))
+    return out
+
+
+def run_claims(runs: dict[str, scenario.Run]) -> list[Claim]:
+    out = []
+    tr = runs.get("tracking")
+    if tr is not None:
+        m = tr.metrics
+        out.append(Claim("tracking: all 4 waypoints", "yes (Fig. 4)", f"{m['waypoints_reached']} of 4",
+                         m["waypoints_reached"] == 4))
+        out.append(Claim("tracking: |alpha| < 15 deg", "yes", f"max {m['max_abs_alpha_deg']:.2f} deg",
+                         m["requirements"]["alpha_below_15deg"]))
+        out.append(Claim("tracking: |V| < 6 V", "well below (Fig. 5)", f"max {m['max_abs_u']:.2f} V",
+                         m["requirements"]["voltage_within_6V"]))
+        ov = max(w["overshoot"] for w in m["waypoints"])
+        out.append(Claim("tracking: overshoot <= 5 %", "designed", f"max {100 * ov:.2f} %",
+                         m["requirements"]["overshoot_below_5pct"]))
+        st = [w["settling_time"] for w in m["waypoints"]]
+        worst = max(s if s is not None else np.inf for s in st)
+        out.append(Claim("tracking: 2 % settling < 2 s (from each waypoint switch, incl. the 5/(s+5) filter)",
+                         "designed", f"max {worst:.2f} s", m["requirements"]["settling_below_2s"]))
+    for name, what in (("tracking-noise", "noise"), ("observer", "linear observer + noise")):
+        r = runs.get(name)
+        if r is not None:
+            m = r.metrics
+            sd = r.scenario["sensor"]["noise_std"][0]
+            out.append(Claim(f"{name}: upright and tracking with {what} (std {sd:g} rad)", "yes (Fig. 6, 8)",
+                             f"{m['waypoints_reached']} of 4 waypoints, max |alpha| {m['max_abs_alpha_deg']:.2f} deg",
+                             m["waypoints_reached"] == 4 and m["upright_throughout"]))
+    for name in ("swing-up", "swing-up-nudge"):
+        r = runs.get(name)
+        if r is not None:
+            m = r.metrics
+            ok = bool(m["caught"] and not m["lost_after_catch"] and m["catch_time"] < 5 and m["reference_finished"])
+            out.append(Claim(f"{name}: caught and held, then tracked", "falls over once after the hand-over (Fig. 12)",
+                             f"caught at {m['catch_time']:.2f} s, lost after: {m['lost_after_catch']}, "
+                             f"waypoints {m['waypoints_reached']} of 4, max |V| {m['max_abs_u']:.2f}", ok))
+    rb = runs.get("_handover_robustness")
+    if rb is not None:
+        ours, paper = rb["ours"], rb["paper_switch"]
+        out.append(Claim(f"paper's failure fixed: hand-over over {rb['n']} random hanging starts",
+                         f"its bare 10 deg switch loses the pendulum: here {paper} of {rb['n']}",
+                         f"gated switch with hysteresis loses {ours} of {rb['n']}", ours == 0))
+    r = runs.get("nl-observer")
+    if r is not None:
+        m = r.metrics
+        tc = m["estimator_converged_1e-3_at"]
+        out.append(Claim("nl-observer: converges while the pendulum falls", "yes (Fig. 15, 16)",
+                         f"angle error < 1e-3 rad from t = {tc:.2f} s" if tc is not None else "never",
+                         tc is not None and tc <= 2.0))
+    for name, paper in (("swing-up-nl-observer", "fails (ode15s crashes, ode45 loses it)"),
+                        ("swing-up-ekf", "(not in the paper)")):
+        r = runs.get(name)
+        if r is not None:
+            m = r.metrics
+            ok = bool(m["error"] is None and m["caught"] and not m["lost_after_catch"] and m["reference_finished"])
+            rms = m["estimator_rms_after_1s"]["alpha"]
+            out.append(Claim(f"{name}: swing-up on the estimate", paper,
+                             f"caught at {m['catch_time']:.2f} s, held, all waypoints; alpha RMS error "
+                             f"after 1 s {rms:.2g} rad", ok))
+    return out
+
+
+def handover_robustness(n: int = 40, seed: int = 0) -> dict:
+    """Swing-ups from n random hanging starts with the paper's bare switch and with ours:
+    how often is the pendulum lost after the first catch?"""
+    rng = np.random.default_rng(seed)
+    lost = {"paper_switch": 0, "ours": 0}
+    for _ in range(n):
+        x0 = [rng.uniform(-1, 1), np.pi + rng.uniform(-1, 1), 0.0, 0.0]
+        for key in lost:
+            sc = scenario.load("swing-up")
+            sc.update(name="handover", x0=x0, duration=12.0)
+            sc["swing_up"]["paper_switch"] = key == "paper_switch"
+            m = scenario.run(sc).metrics
+            lost[key] += int(not m["caught"] or bool(m["lost_after_catch"]))
+    return {"n": n, **lost}
+
+
+def table(claims: list[Claim]) -> str:
+    rows = [["claim", "paper", "ours", "holds"]] + [c.row() for c in claims]
+    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+    widths[2] = min(widths[2], 70)
+    lines = []
+    for j, r in enumerate(rows):
+        lines.append(" | ".join(cell.ljust(w) for cell, w in zip(r, widths)))
+        if j == 0:
+            lines.append("-+-".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def reproduce(out_dir: str | Path = "results", figures: bool = True, quiet: bool = False) -> list[Claim]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {}
+    names = scenario.available()
+    for name in names:
+        r = scenario.run(name)
+        r.write(out, figures=figures)
+        runs[name] = r
+        if not quiet:
+            print(f"  {name:24s} -> {out / name}.csv, .json" + (", figures" if figures else ""))
+    runs["_handover_robustness"] = handover_robustness()
+    claims = model_claims() + run_claims(runs)
+    with open(out / "claims.json", "w") as f:
+        json.dump([c.__dict__ for c in claims], f, indent=2)
+    if not quiet:
+        print()
+        print(table(claims))
+    return claims

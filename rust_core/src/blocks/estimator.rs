@@ -1,0 +1,459 @@
+//! State estimators from y = [theta, alpha] and u: the paper's linear observer (Eq. 34), its
+//! nonlinear observer with the gain re-placed at every step (Eq. 45), and an extended Kalman
+//! filter as the standard alternative.
+//!
+//! Timing, the same for all three: at tick k, `update(y_k, dt)` brings the estimate from
+//! t_{k-1} to t_k with the input u_{k-1} held (the plant's zero-order hold) and the
+//! measurement interpolated linearly from y_{k-1} to y_k (a first-order hold: what a
+//! continuous-time observer fed by a sampled sensor sees best, and causal, since y_k is
+//! known at t_k). The controller then reads `estimate()` and the loop calls
+//! `set_input(u_k)`. The first `update` only records y_0 (the EKF also corrects with it).
+
+use crate::integrate::{rk4, rk4_tv};
+use crate::model::{Mat4, Pendulum, State};
+use crate::place::{place_observer, PlaceError};
+use nalgebra::{Complex, Matrix2, SMatrix, Vector2};
+use std::fmt;
+
+type Mat42 = SMatrix<f64, 4, 2>;
+type Mat24 = SMatrix<f64, 2, 4>;
+
+/// C = [I2 0]: theta and alpha are measured.
+pub fn output_matrix() -> Mat24 {
+    Mat24::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum EstimatorError {
+    BadConfig(String),
+    /// The estimate became non-finite; it is kept at its last finite value.
+    Diverged,
+    /// Pole placement failed at this estimate; the previous gain was kept.
+    Place(PlaceError),
+}
+
+impl fmt::Display for EstimatorError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::BadConfig(s) => write!(f, "{s}"),
+            Self::Diverged => write!(f, "the estimate became non-finite"),
+            Self::Place(e) => write!(f, "observer pole placement failed: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for EstimatorError {}
+
+fn check_finite(values: &[f64], name: &str) -> Result<(), EstimatorError> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(EstimatorError::BadConfig(format!("{name} must be finite")))
+    }
+}
+
+fn innovation(y: &[f64; 2], x: &State) -> Vector2<f64> {
+    Vector2::new(y[0] - x[0], y[1] - x[1])
+}
+
+/// y at fraction `s` of the step, between the previous and the current sample.
+#[inline]
+fn interpolate(y0: &[f64; 2], y1: &[f64; 2], s: f64) -> [f64; 2] {
+    [y0[0] + s * (y1[0] - y0[0]), y0[1] + s * (y1[1] - y0[1])]
+}
+
+/// The samples an estimator holds between ticks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Held {
+    y_prev: Option<[f64; 2]>,
+    u: f64,
+}
+
+impl Held {
+    const EMPTY: Self = Self { y_prev: None, u: 0.0 };
+}
+
+/// x_hat_dot = A x_hat + B u + L (y - C x_hat), discretized exactly for a held u and a
+/// linearly interpolated y.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearObserver {
+    pub a: Mat4,
+    pub b: State,
+    pub l: Mat42,
+    x_hat: State,
+    held: Held,
+    dt: f64,
+    phi: Mat4,
+    /// Response to [u, y] held at the step's start value.
+    gamma0: SMatrix<f64, 4, 3>,
+    /// Response to the step's ramp in [u, y] (per unit change over the step).
+    gamma1: SMatrix<f64, 4, 3>,
+}
+
+impl LinearObserver {
+    pub fn new(a: Mat4, b: State, l: Mat42, x_hat0: State) -> Result<Self, EstimatorError> {
+        check_finite(a.as_slice(), "observer.A")?;
+        check_finite(b.as_slice(), "observer.B")?;
+        check_finite(l.as_slice(), "observer.L")?;
+        check_finite(x_hat0.as_slice(), "observer.x0")?;
+        Ok(Self {
+            a,
+            b,
+            l,
+            x_hat: x_hat0,
+            held: Held::EMPTY,
+            dt: f64::NAN,
+            phi: Mat4::zeros(),
+            gamma0: SMatrix::zeros(),
+            gamma1: SMatrix::zeros(),
+        })
+    }
+
+    fn discretize(&mut self, dt: f64) {
+        // z = [x, w, w'] with w = [u, y] entering through [B L] and w' its constant slope:
+        // expm of the 10 x 10 block matrix gives the exact first-order-hold response.
+        let acl = self.a - self.l * output_matrix();
+        let mut m = SMatrix::<f64, 10, 10>::zeros();
+        m.fixed_view_mut::<4, 4>(0, 0).copy_from(&acl);
+        m.fixed_view_mut::<4, 1>(0, 4).copy_from(&self.b);
+        m.fixed_view_mut::<4, 2>(0, 5).copy_from(&self.l);
+        m.fixed_view_mut::<3, 3>(4, 7).copy_from(&nalgebra::Matrix3::identity());
+        let e = crate::linalg::expm(&(m * dt));
+        self.phi = e.fixed_view::<4, 4>(0, 0).into_owned();
+        self.gamma0 = e.fixed_view::<4, 3>(0, 4).into_owned();
+        // E13 multiplies the slope w' = dw / dt; fold the 1 / dt in here.
+        self.gamma1 = e.fixed_view::<4, 3>(0, 7).into_owned() / dt;
+        self.dt = dt;
+    }
+
+    pub fn estimate(&self) -> State {
+        self.x_hat
+    }
+
+    pub fn reset(&mut self, x_hat0: State) {
+        self.x_hat = x_hat0;
+        self.held = Held::EMPTY;
+    }
+
+    pub fn set_input(&mut self, u: f64) {
+        self.held.u = u;
+    }
+
+    pub fn update(&mut self, y: &[f64; 2], dt: f64) -> Result<(), EstimatorError> {
+        let Some(y0) = self.held.y_prev else {
+            self.held.y_prev = Some(*y);
+            return Ok(());
+        };
+        if dt != self.dt {
+            self.discretize(dt);
+        }
+        let u = self.held.u;
+        let w0 = nalgebra::Vector3::new(u, y0[0], y0[1]);
+        let dw = nalgebra::Vector3::new(0.0, y[0] - y0[0], y[1] - y0[1]);
+        let next = self.phi * self.x_hat + self.gamma0 * w0 + self.gamma1 * dw;
+        if !next.iter().all(|v| v.is_finite()) {
+            return Err(EstimatorError::Diverged);
+        }
+        self.x_hat = next;
+        self.held.y_prev = Some(*y);
+        Ok(())
+    }
+}
+
+/// x_hat_dot = f(x_hat, u) + L(x_hat) (y - C x_hat), with L(x_hat) placed on the analytic
+/// Jacobian at the current estimate at every step, held over the step, RK4-integrated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NonlinearObserver {
+    pub model: Pendulum,
+    pub poles: [Complex<f64>; 4],
+    pub substeps: u32,
+    x_hat: State,
+    held: Held,
+    l: Mat42,
+    /// Steps at which placement failed and the previous gain was kept.
+    pub place_failures: u64,
+}
+
+impl NonlinearObserver {
+    pub fn new(model: Pendulum, poles: [Complex<f64>; 4], x_hat0: State, substeps: u32) -> Result<Self, EstimatorError> {
+        check_finite(x_hat0.as_slice(), "observer.x0")?;
+        // Validate the poles once on the upright linearization, and start from that gain.
+        let (a, _) = model.jacobians(&State::zeros(), 0.0);
+        let l = place_observer(&a, &output_matrix(), &poles).map_err(EstimatorError::Place)?;
+        Ok(Self { model, poles, substeps: substeps.max(1), x_hat: x_hat0, held: Held::EMPTY, l, place_failures: 0 })
+    }
+
+    pub fn estimate(&self) -> State {
+        self.x_hat
+    }
+
+    /// The gain used in the last step.
+    pub fn gain(&self) -> Mat42 {
+        self.l
+    }
+
+    pub fn reset(&mut self, x_hat0: State) {
+        self.x_hat = x_hat0;
+        self.held = Held::EMPTY;
+        self.place_failures = 0;
+    }
+
+    pub fn set_input(&mut self, u: f64) {
+        self.held.u = u;
+    }
+
+    pub fn update(&mut self, y: &[f64; 2], dt: f64) -> Result<(), EstimatorError> {
+        let Some(y0) = self.held.y_prev else {
+            self.held.y_prev = Some(*y);
+            return Ok(());
+        };
+        let u = self.held.u;
+        let (a, _) = self.model.jacobians(&self.x_hat, u);
+        let result = match place_observer(&a, &output_matrix(), &self.poles) {
+            Ok(l) => {
+                self.l = l;
+                Ok(())
+            }
+            Err(e) => {
+                self.place_failures += 1;
+                Err(EstimatorError::Place(e))
+            }
+        };
+        let (m, l) = (&self.model, self.l);
+        let f = |s: f64, x: &State| m.derivatives(x, u) + l * innovation(&interpolate(&y0, y, s / dt), x);
+        let next = rk4_tv(f, &self.x_hat, dt, self.substeps);
+        if !next.iter().all(|v| v.is_finite()) {
+            return Err(EstimatorError::Diverged);
+        }
+        self.x_hat = next;
+        self.held.y_prev = Some(*y);
+        // A failed placement is reported but not fatal: the step ran with the previous gain.
+        result
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EkfConfig {
+    /// Process noise spectral density on the state derivatives (diagonal), per s.
+    pub q: [f64; 4],
+    /// Measurement noise variance on [theta, alpha], rad^2.
+    pub r: [f64; 2],
+    /// Initial covariance (diagonal).
+    pub p0: [f64; 4],
+}
+
+impl Default for EkfConfig {
+    fn default() -> Self {
+        Self { q: [1e-6, 1e-6, 1e-2, 1e-2], r: [1e-4, 1e-4], p0: [1.0, 1.0, 1.0, 1.0] }
+    }
+}
+
+/// Continuous-discrete extended Kalman filter on the same model: `update(y_k)` predicts
+/// from t_{k-1} with u_{k-1} and then corrects with y_k.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ekf {
+    pub model: Pendulum,
+    pub config: EkfConfig,
+    pub substeps: u32,
+    x_hat: State,
+    p: Mat4,
+    held: Held,
+}
+
+impl Ekf {
+    pub fn new(model: Pendulum, config: EkfConfig, x_hat0: State, substeps: u32) -> Result<Self, EstimatorError> {
+        check_finite(x_hat0.as_slice(), "ekf.x0")?;
+        let ok = config.q.iter().chain(&config.p0).all(|v| v.is_finite() && *v >= 0.0)
+            && config.r.iter().all(|v| v.is_finite() && *v > 0.0);
+        if !ok {
+            return Err(EstimatorError::BadConfig("ekf: q and p0 must be >= 0, r must be > 0".into()));
+        }
+        let p = Mat4::from_diagonal(&State::from(config.p0));
+        Ok(Self { model, config, substeps: substeps.max(1), x_hat: x_hat0, p, held: Held::EMPTY })
+    }
+
+    pub fn estimate(&self) -> State {
+        self.x_hat
+    }
+
+    pub fn covariance(&self) -> Mat4 {
+        self.p
+    }
+
+    pub fn reset(&mut self, x_hat0: State) {
+        self.x_hat = x_hat0;
+        self.p = Mat4::from_diagonal(&State::from(self.config.p0));
+        self.held = Held::EMPTY;
+    }
+
+    pub fn set_input(&mut self, u: f64) {
+        self.held.u = u;
+    }
+
+    pub fn update(&mut self, y: &[f64; 2], dt: f64) -> Result<(), EstimatorError> {
+        let (mut x, mut p) = (self.x_hat, self.p);
+        if self.held.y_prev.is_some() {
+            // Predict: the state by RK4, the covariance through the Jacobian's transition matrix.
+            let (m, u) = (&self.model, self.held.u);
+            let (a, _) = m.jacobians(&x, u);
+            x = rk4(|z| m.derivatives(z, u), &x, dt, self.substeps);
+            let phi = crate::linalg::expm(&(a * dt));
+            p = phi * p * phi.transpose() + Mat4::from_diagonal(&State::from(self.config.q)) * dt;
+        }
+        // Correct with y_k (Joseph form keeps P symmetric positive semi-definite).
+        let c = output_matrix();
+        let r = Matrix2::new(self.config.r[0], 0.0, 0.0, self.config.r[1]);
+        let s_inv = (c * p * c.transpose() + r).try_inverse().ok_or(EstimatorError::Diverged)?;
+        let k = p * c.transpose() * s_inv;
+        x += k * innovation(y, &x);
+        let ikc = Mat4::identity() - k * c;
+        p = ikc * p * ikc.transpose() + k * r * k.transpose();
+        p = (p + p.transpose()) * 0.5;
+        if !x.iter().chain(p.iter()).all(|v| v.is_finite()) {
+            return Err(EstimatorError::Diverged);
+        }
+        self.x_hat = x;
+        self.p = p;
+        self.held.y_prev = Some(*y);
+        Ok(())
+    }
+}
+
+/// The estimator in the loop, selected by configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Estimator {
+    Linear(LinearObserver),
+    Nonlinear(NonlinearObserver),
+    Ekf(Ekf),
+}
+
+impl Estimator {
+    pub fn estimate(&self) -> State {
+        match self {
+            Self::Linear(o) => o.estimate(),
+            Self::Nonlinear(o) => o.estimate(),
+            Self::Ekf(o) => o.estimate(),
+        }
+    }
+
+    pub fn update(&mut self, y: &[f64; 2], dt: f64) -> Result<(), EstimatorError> {
+        match self {
+            Self::Linear(o) => o.update(y, dt),
+            Self::Nonlinear(o) => o.update(y, dt),
+            Self::Ekf(o) => o.update(y, dt),
+        }
+    }
+
+    pub fn set_input(&mut self, u: f64) {
+        match self {
+            Self::Linear(o) => o.set_input(u),
+            Self::Nonlinear(o) => o.set_input(u),
+            Self::Ekf(o) => o.set_input(u),
+        }
+    }
+
+    pub fn reset(&mut self, x_hat0: State) {
+        match self {
+            Self::Linear(o) => o.reset(x_hat0),
+            Self::Nonlinear(o) => o.reset(x_hat0),
+            Self::Ekf(o) => o.reset(x_hat0),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::Plant;
+
+    fn poles() -> [Complex<f64>; 4] {
+        [-4.0, -4.5, -5.0, -5.5].map(|p| Complex::new(p, 0.0))
+    }
+
+    /// Runs an estimator against a plant with the loop's timing; returns the worst error
+    /// over the last `late` steps.
+    fn track(est: &mut Estimator, plant: &mut Plant, steps: usize, late: usize, u: impl Fn(usize) -> f64) -> f64 {
+        let dt = 1e-3;
+        let mut worst: f64 = 0.0;
+        for k in 0..steps {
+            est.update(&[plant.state[0], plant.state[1]], dt).unwrap();
+            if k + late >= steps {
+                worst = worst.max((plant.state - est.estimate()).amax());
+            }
+            est.set_input(u(k));
+            plant.step(u(k), dt).unwrap();
+        }
+        worst
+    }
+
+    #[test]
+    fn linear_observer_decays_exactly_like_a_minus_lc() {
+        let m = Pendulum::paper();
+        let (a, b) = m.jacobians(&State::zeros(), 0.0);
+        let l = place_observer(&a, &output_matrix(), &poles()).unwrap();
+        let e0 = State::new(0.1, -0.1, 0.3, 0.2);
+        let mut obs = LinearObserver::new(a, b, l, e0).unwrap();
+        // Plant at rest at the origin: the estimate is the error, e(t) = expm((A - L C) t) e0.
+        for _ in 0..=2000 {
+            obs.update(&[0.0, 0.0], 1e-3).unwrap();
+        }
+        let want = crate::linalg::expm(&((a - l * output_matrix()) * 2.0)) * e0;
+        assert!((obs.estimate() - want).amax() < 1e-12, "{} vs {}", obs.estimate(), want);
+    }
+
+    #[test]
+    fn linear_observer_tracks_the_linear_plant_with_a_ramp_hold() {
+        // With y interpolated linearly, a slowly varying input leaves only O(dt^2) error.
+        let m = Pendulum::paper();
+        let (a, b) = m.jacobians(&State::zeros(), 0.0);
+        let l = place_observer(&a, &output_matrix(), &poles()).unwrap();
+        let mut obs = LinearObserver::new(a, b, l, State::repeat(0.05)).unwrap();
+        let dt = 1e-3;
+        let (phi, gam) = crate::linalg::discretize_zoh(&a, &SMatrix::<f64, 4, 1>::from_column_slice(b.as_slice()), dt);
+        let mut x = State::zeros();
+        let mut worst: f64 = 0.0;
+        for k in 0..3000 {
+            obs.update(&[x[0], x[1]], dt).unwrap();
+            if k > 2500 {
+                worst = worst.max((x - obs.estimate()).amax());
+            }
+            // Stabilized by the paper's gain so the state stays bounded.
+            let kx = -13.98 * x[0] + 293.8 * x[1] - 8.33 * x[2] + 31.38 * x[3];
+            let u = -kx + 0.5 * (k as f64 * 1e-3 * 3.0).sin();
+            obs.set_input(u);
+            x = phi * x + gam * u;
+        }
+        assert!(worst < 1e-4, "{worst}");
+    }
+
+    #[test]
+    fn nonlinear_observer_converges_on_a_falling_pendulum() {
+        let m = Pendulum::paper();
+        let mut plant = Plant::new(m, State::new(0.0, 0.05, 0.0, 0.0), 2);
+        let obs = NonlinearObserver::new(m, poles(), State::repeat(0.5), 1).unwrap();
+        let mut est = Estimator::Nonlinear(obs);
+        let worst = track(&mut est, &mut plant, 4000, 1000, |_| 0.0);
+        assert!(worst < 1e-4, "{worst}");
+        let Estimator::Nonlinear(obs) = est else { unreachable!() };
+        assert_eq!(obs.place_failures, 0);
+    }
+
+    #[test]
+    fn ekf_converges_on_a_falling_pendulum() {
+        let m = Pendulum::paper();
+        let mut plant = Plant::new(m, State::new(0.0, 0.05, 0.0, 0.0), 2);
+        let mut est = Estimator::Ekf(Ekf::new(m, EkfConfig::default(), State::repeat(0.5), 1).unwrap());
+        let worst = track(&mut est, &mut plant, 4000, 1000, |_| 0.0);
+        assert!(worst < 1e-2, "{worst}");
+    }
+
+    #[test]
+    fn bad_configs_are_rejected() {
+        let m = Pendulum::paper();
+        assert!(NonlinearObserver::new(m, poles(), State::repeat(f64::NAN), 1).is_err());
+        let bad = EkfConfig { r: [0.0, 1.0], ..Default::default() };
+        assert!(Ekf::new(m, bad, State::zeros(), 1).is_err());
+        let l = Mat42::repeat(f64::INFINITY);
+        assert!(LinearObserver::new(Mat4::zeros(), State::zeros(), l, State::zeros()).is_err());
+    }
+}

@@ -1,0 +1,15 @@
+//! The blocks of the paper's Simulink diagrams (Fig. 7, 11, 14, 17), each a small
+//! discrete-time unit stepped at the control period, shared unchanged by the closed loop,
+//! the Python API and the FMUs.
+
+pub mod estimator;
+pub mod feedback;
+pub mod reference;
+pub mod sensor;
+pub mod swing_up;
+
+pub use estimator::{Ekf, EkfConfig, Estimator, EstimatorError, LinearObserver, NonlinearObserver};
+pub use feedback::StateFeedback;
+pub use reference::{ReferenceConfig, ReferenceGenerator};
+pub use sensor::{Sensor, SensorConfig};
+pub use swing_up::{Mode, SwingUp, SwingUpConfig};

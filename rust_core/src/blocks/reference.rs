@@ -1,0 +1,194 @@
+//! Reference generator: waypoints for theta, advanced by the hold rule of the authors'
+//! model, with theta_ref smoothed by the first-order filter a / (s + a).
+
+use crate::model::{wrap_angle, State};
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReferenceConfig {
+    /// Arm-angle waypoints, rad (paper: [30, -60, 45, -30] deg).
+    pub waypoints: Vec<f64>,
+    /// |theta - waypoint| below this counts as arrived, rad (3 deg).
+    pub position_tol: f64,
+    /// |alpha| below this, rad (3 deg).
+    pub alpha_tol: f64,
+    /// |theta_dot| and |alpha_dot| below this, rad/s (0.1).
+    pub speed_tol: f64,
+    /// How long all four conditions must hold before the next waypoint, s (3).
+    pub hold_time: f64,
+    /// Filter pole a of a / (s + a), rad/s (5).
+    pub filter_bandwidth: f64,
+}
+
+impl Default for ReferenceConfig {
+    fn default() -> Self {
+        let deg = std::f64::consts::PI / 180.0;
+        Self {
+            waypoints: vec![30.0 * deg, -60.0 * deg, 45.0 * deg, -30.0 * deg],
+            position_tol: 3.0 * deg,
+            alpha_tol: 3.0 * deg,
+            speed_tol: 0.1,
+            hold_time: 3.0,
+            filter_bandwidth: 5.0,
+        }
+    }
+}
+
+impl ReferenceConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.waypoints.is_empty() {
+            return Err("reference.waypoints must not be empty".into());
+        }
+        if self.waypoints.iter().any(|w| !w.is_finite()) {
+            return Err("reference.waypoints must be finite".into());
+        }
+        for (name, v) in [
+            ("position_tol", self.position_tol),
+            ("alpha_tol", self.alpha_tol),
+            ("speed_tol", self.speed_tol),
+            ("filter_bandwidth", self.filter_bandwidth),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("reference.{name} must be finite and > 0, got {v}"));
+            }
+        }
+        if !(self.hold_time.is_finite() && self.hold_time >= 0.0) {
+            return Err(format!("reference.hold_time must be >= 0, got {}", self.hold_time));
+        }
+        Ok(())
+    }
+}
+
+/// What the generator outputs at one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceOutput {
+    /// Filtered arm reference, rad.
+    pub theta_ref: f64,
+    /// The current (unfiltered) waypoint, rad.
+    pub waypoint: f64,
+    pub index: usize,
+    /// The last waypoint has been held for the hold time.
+    pub finished: bool,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReferenceGenerator {
+    pub config: ReferenceConfig,
+    index: usize,
+    held: f64,
+    filtered: f64,
+    finished: bool,
+    /// Added to every waypoint: a whole number of turns, so that after a swing-up that left the
+    /// arm several turns away the waypoints are the nearest equivalent angles.
+    offset: f64,
+}
+
+impl ReferenceGenerator {
+    pub fn new(config: ReferenceConfig) -> Result<Self, String> {
+        config.validate()?;
+        Ok(Self { config, index: 0, held: 0.0, filtered: 0.0, finished: false, offset: 0.0 })
+    }
+
+    /// Restarts at the first waypoint with the filter output at `theta_ref0`.
+    pub fn reset(&mut self, theta_ref0: f64) {
+        self.index = 0;
+        self.held = 0.0;
+        self.filtered = theta_ref0;
+        self.finished = false;
+        self.offset = 0.0;
+    }
+
+    /// Restarts from arm angle `theta` with the waypoints moved by the whole turns nearest to
+    /// it (the arm angle is periodic; a caught pendulum should not be dragged back turns).
+    pub fn reset_near(&mut self, theta: f64) {
+        self.reset(theta);
+        self.offset = std::f64::consts::TAU * (theta / std::f64::consts::TAU).round();
+    }
+
+    /// The whole turns added to the waypoints, rad.
+    pub fn offset(&self) -> f64 {
+        self.offset
+    }
+
+    pub fn index(&self) -> usize {
+        self.index
+    }
+
+    pub fn output(&self) -> ReferenceOutput {
+        ReferenceOutput {
+            theta_ref: self.filtered,
+            waypoint: self.config.waypoints[self.index] + self.offset,
+            index: self.index,
+            finished: self.finished,
+        }
+    }
+
+    /// Output at this tick from the state the controller sees, then advances by `dt`.
+    pub fn step(&mut self, x: &State, dt: f64) -> ReferenceOutput {
+        let out = self.output();
+        let c = &self.config;
+        let arrived = (x[0] - out.waypoint).abs() < c.position_tol
+            && wrap_angle(x[1]).abs() < c.alpha_tol
+            && x[2].abs() < c.speed_tol
+            && x[3].abs() < c.speed_tol;
+        self.held = if arrived { self.held + dt } else { 0.0 };
+        if self.held >= c.hold_time - 1e-12 {
+            if self.index + 1 < c.waypoints.len() {
+                self.index += 1;
+                self.held = 0.0;
+            } else {
+                self.finished = true;
+            }
+        }
+        // Exact discretization of a / (s + a) with the waypoint held over the step.
+        let decay = (-c.filter_bandwidth * dt).exp();
+        self.filtered = out.waypoint + (self.filtered - out.waypoint) * decay;
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn advances_only_after_hold_and_filters() {
+        let mut g = ReferenceGenerator::new(ReferenceConfig::default()).unwrap();
+        let wp = g.config.waypoints.clone();
+        let dt = 1e-3;
+        // Far away: never advances, filter approaches the waypoint with time constant 0.2 s.
+        for _ in 0..1000 {
+            g.step(&State::zeros(), dt);
+        }
+        assert_eq!(g.index(), 0);
+        let want = wp[0] * (1.0 - (-5.0f64).exp());
+        assert!((g.output().theta_ref - want).abs() < 1e-12);
+        // At the waypoint and still: advances after exactly 3 s.
+        let at = State::new(wp[0], 0.0, 0.0, 0.0);
+        for _ in 0..2999 {
+            g.step(&at, dt);
+        }
+        assert_eq!(g.index(), 0);
+        g.step(&at, dt);
+        assert_eq!(g.index(), 1);
+        // A moving pendulum resets the hold.
+        let moving = State::new(wp[1], 0.0, 0.0, 0.2);
+        for _ in 0..5000 {
+            g.step(&moving, dt);
+        }
+        assert_eq!(g.index(), 1);
+    }
+
+    #[test]
+    fn finishes_at_last_waypoint() {
+        let cfg = ReferenceConfig { waypoints: vec![0.1], hold_time: 0.01, ..Default::default() };
+        let mut g = ReferenceGenerator::new(cfg).unwrap();
+        for _ in 0..20 {
+            g.step(&State::new(0.1, 0.0, 0.0, 0.0), 1e-3);
+        }
+        assert!(g.output().finished);
+        assert!(ReferenceGenerator::new(ReferenceConfig { waypoints: vec![], ..Default::default() }).is_err());
+        g.reset_near(-20.1);
+        assert!((g.output().waypoint - (0.1 - 6.0 * std::f64::consts::PI)).abs() < 1e-12);
+        assert_eq!(g.output().theta_ref, -20.1);
+    }
+}

@@ -1,0 +1,83 @@
+//! Measurement: y = C x = [theta, alpha], optionally quantized like an encoder, plus seeded
+//! white Gaussian noise.
+
+use crate::model::State;
+use crate::rng::Rng;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorConfig {
+    /// Standard deviation of the noise on [theta, alpha], rad (the paper: order 1e-2).
+    pub noise_std: [f64; 2],
+    /// Encoder resolution, rad per count; 0 disables quantization.
+    pub quantization: f64,
+    pub seed: u64,
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        Self { noise_std: [0.0; 2], quantization: 0.0, seed: 0 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sensor {
+    pub config: SensorConfig,
+    rng: Rng,
+}
+
+impl Sensor {
+    pub fn new(config: SensorConfig) -> Result<Self, String> {
+        if config.noise_std.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {
+            return Err(format!("sensor.noise_std must be finite and >= 0, got {:?}", config.noise_std));
+        }
+        if !(config.quantization.is_finite() && config.quantization >= 0.0) {
+            return Err(format!("sensor.quantization must be >= 0, got {}", config.quantization));
+        }
+        Ok(Self { config, rng: Rng::new(config.seed) })
+    }
+
+    pub fn reset(&mut self) {
+        self.rng = Rng::new(self.config.seed);
+    }
+
+    pub fn measure(&mut self, x: &State) -> [f64; 2] {
+        let q = self.config.quantization;
+        let mut y = [x[0], x[1]];
+        for (i, yi) in y.iter_mut().enumerate() {
+            if q > 0.0 {
+                *yi = (*yi / q).round() * q;
+            }
+            let s = self.config.noise_std[i];
+            if s > 0.0 {
+                *yi += s * self.rng.normal();
+            }
+        }
+        y
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noiseless_is_exact_and_quantization_rounds() {
+        let mut s = Sensor::new(SensorConfig::default()).unwrap();
+        assert_eq!(s.measure(&State::new(0.3, -0.2, 1.0, 2.0)), [0.3, -0.2]);
+        let mut s = Sensor::new(SensorConfig { quantization: 0.01, ..Default::default() }).unwrap();
+        let y = s.measure(&State::new(0.304, -0.2049, 0.0, 0.0));
+        assert!((y[0] - 0.30).abs() < 1e-12 && (y[1] + 0.20).abs() < 1e-12);
+        assert!(Sensor::new(SensorConfig { noise_std: [-1.0, 0.0], ..Default::default() }).is_err());
+    }
+
+    #[test]
+    fn noise_is_seeded() {
+        let cfg = SensorConfig { noise_std: [0.01, 0.02], seed: 9, ..Default::default() };
+        let (mut a, mut b) = (Sensor::new(cfg).unwrap(), Sensor::new(cfg).unwrap());
+        let ya: Vec<_> = (0..100).map(|_| a.measure(&State::zeros())).collect();
+        let yb: Vec<_> = (0..100).map(|_| b.measure(&State::zeros())).collect();
+        assert_eq!(ya, yb);
+        let var: f64 = ya.iter().map(|y| y[1] * y[1]).sum::<f64>() / 100.0;
+        assert!(var.sqrt() > 0.01 && var.sqrt() < 0.03);
+    }
+}

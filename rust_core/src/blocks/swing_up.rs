@@ -1,0 +1,226 @@
+//! Energy swing-up (Eq. 38-43, with the sign corrected) and the switch to state feedback
+//! (Eq. 44) made to hold the catch.
+//!
+//! The energy law, with E the pendulum energy in the pivot frame and E_r = (1/2) m_p g L_p:
+//!   a = sat_{u_max}( mu (E_r - E) sign(alpha_dot cos alpha) )      (pivot acceleration)
+//!   V = R_m J_r a / (eta_g eta_m K_g k_t L_r) + K_g k_m theta_dot  (Eq. 43), saturated.
+//! The paper prints (E - E_r), which drains energy.
+//!
+//! What the paper's switch lacks, and why each addition is here:
+//! - **Energy gate**: hand over only when |E - E_r| < `catch_energy_tol` E_r. A pendulum that
+//!   arrives at 10 deg with much more energy than upright needs a large alpha_dot to be
+//!   stopped, which the saturated (+-6 V) state feedback cannot deliver; it falls over again.
+//! - **Arm-speed gate**: ... and only when |theta_dot| < `catch_max_arm_speed`. After a swing-up
+//!   driven by a still-converging estimate the arm can be spinning at 10 rad/s; the state
+//!   feedback then spends its whole +-6 V on the arm and drops the pendulum.
+//! - **Hysteresis**: once balancing, go back to the swing-up only past `release_angle`, not
+//!   at the catch angle, so that the feedback's first, saturated correction is not cut off
+//!   and the two laws do not chatter at the boundary.
+
+use crate::model::{wrap_angle, Pendulum, State};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    SwingUp = 0,
+    Balance = 1,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SwingUpConfig {
+    /// Energy gain mu, (m/s^2) / J.
+    pub mu: f64,
+    /// Pivot acceleration limit, m/s^2.
+    pub u_max: f64,
+    /// Voltage limit, V.
+    pub v_max: f64,
+    /// Hand over to state feedback when |alpha| is below this, rad (paper: 10 deg).
+    pub catch_angle: f64,
+    /// ... and |E - E_r| / E_r below this (infinity: the paper's switch).
+    pub catch_energy_tol: f64,
+    /// ... and |theta_dot| below this, rad/s (infinity: the paper's switch).
+    pub catch_max_arm_speed: f64,
+    /// Back to swing-up when |alpha| exceeds this, rad (paper: the catch angle).
+    pub release_angle: f64,
+}
+
+impl Default for SwingUpConfig {
+    fn default() -> Self {
+        let deg = std::f64::consts::PI / 180.0;
+        Self {
+            // Found by a (mu, u_max) scan: catches within ~2.5 s from hanging under +-6 V.
+            mu: 1000.0,
+            u_max: 6.0,
+            v_max: 6.0,
+            catch_angle: 10.0 * deg,
+            catch_energy_tol: 0.1,
+            catch_max_arm_speed: 4.0,
+            release_angle: 30.0 * deg,
+        }
+    }
+}
+
+impl SwingUpConfig {
+    /// The switch exactly as the paper has it (no gate, no hysteresis).
+    pub fn paper_switch(self) -> Self {
+        Self {
+            catch_energy_tol: f64::INFINITY,
+            catch_max_arm_speed: f64::INFINITY,
+            release_angle: self.catch_angle,
+            ..self
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, v) in [("mu", self.mu), ("u_max", self.u_max), ("v_max", self.v_max), ("catch_angle", self.catch_angle)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("swing_up.{name} must be finite and > 0, got {v}"));
+            }
+        }
+        if !(self.catch_energy_tol > 0.0) {
+            return Err(format!("swing_up.catch_energy_tol must be > 0, got {}", self.catch_energy_tol));
+        }
+        if !(self.catch_max_arm_speed > 0.0) {
+            return Err(format!("swing_up.catch_max_arm_speed must be > 0, got {}", self.catch_max_arm_speed));
+        }
+        if !(self.release_angle.is_finite() && self.release_angle >= self.catch_angle) {
+            return Err(format!(
+                "swing_up.release_angle must be finite and >= catch_angle, got {}",
+                self.release_angle
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SwingUp {
+    pub config: SwingUpConfig,
+    /// Pendulum inertia about its pivot (Eq. 38's J_p, which must be the pivot inertia).
+    j_pivot: f64,
+    /// E_r = (1/2) m_p g L_p.
+    e_ref: f64,
+    /// R_m J_r / (eta_g eta_m K_g k_t L_r): volts per m/s^2 of pivot acceleration.
+    volts_per_accel: f64,
+    /// K_g k_m: back-EMF compensation, V per rad/s.
+    back_emf: f64,
+    mode: Mode,
+}
+
+impl SwingUp {
+    pub fn new(model: &Pendulum, config: SwingUpConfig) -> Result<Self, String> {
+        config.validate()?;
+        let p = model.params();
+        Ok(Self {
+            config,
+            j_pivot: model.pendulum_pivot_inertia(),
+            e_ref: model.gravity_torque(),
+            volts_per_accel: p.R_m * p.J_r / (p.eta_g * p.eta_m * p.K_g * p.k_t * p.L_r),
+            back_emf: p.K_g * p.k_m,
+            mode: Mode::SwingUp,
+        })
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn reset(&mut self) {
+        self.mode = Mode::SwingUp;
+    }
+
+    /// Pendulum energy in the pivot frame (Eq. 39), J.
+    pub fn energy(&self, x: &State) -> f64 {
+        0.5 * self.j_pivot * x[3] * x[3] + self.e_ref * x[1].cos()
+    }
+
+    pub fn reference_energy(&self) -> f64 {
+        self.e_ref
+    }
+
+    /// Pivot acceleration of the energy law, m/s^2.
+    pub fn acceleration(&self, x: &State) -> f64 {
+        let s = x[3] * x[1].cos();
+        let sign = if s > 0.0 { 1.0 } else if s < 0.0 { -1.0 } else { 0.0 };
+        (self.config.mu * (self.e_ref - self.energy(x)) * sign).clamp(-self.config.u_max, self.config.u_max)
+    }
+
+    /// Eq. 43 voltage of the energy law, saturated.
+    pub fn swing_voltage(&self, x: &State) -> f64 {
+        (self.volts_per_accel * self.acceleration(x) + self.back_emf * x[2]).clamp(-self.config.v_max, self.config.v_max)
+    }
+
+    /// Updates the mode (the switch of Eq. 44 with the energy gate and hysteresis).
+    pub fn update_mode(&mut self, x: &State) -> Mode {
+        let alpha = wrap_angle(x[1]).abs();
+        let c = &self.config;
+        self.mode = match self.mode {
+            Mode::SwingUp => {
+                let energy_ok = ((self.energy(x) - self.e_ref) / self.e_ref).abs() < c.catch_energy_tol;
+                if alpha < c.catch_angle && energy_ok && x[2].abs() < c.catch_max_arm_speed {
+                    Mode::Balance
+                } else {
+                    Mode::SwingUp
+                }
+            }
+            Mode::Balance if alpha > c.release_angle => Mode::SwingUp,
+            Mode::Balance => Mode::Balance,
+        };
+        self.mode
+    }
+
+    /// The voltage of the current mode: the energy law, or `balance_voltage` (saturated).
+    pub fn output(&self, x: &State, balance_voltage: f64) -> f64 {
+        match self.mode {
+            Mode::SwingUp => self.swing_voltage(x),
+            Mode::Balance => balance_voltage.clamp(-self.config.v_max, self.config.v_max),
+        }
+    }
+
+    /// `update_mode` then `output`.
+    pub fn step(&mut self, x: &State, balance_voltage: f64) -> (f64, Mode) {
+        let mode = self.update_mode(x);
+        (self.output(x, balance_voltage), mode)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::Plant;
+
+    #[test]
+    fn corrected_sign_pumps_energy_in_and_papers_sign_drains_it() {
+        let m = Pendulum::paper();
+        let s = SwingUp::new(&m, SwingUpConfig { u_max: 2.0, ..Default::default() }).unwrap();
+        let dt = 1e-3;
+        let run = |flip: f64| {
+            let mut plant = Plant::new(m, State::new(0.0, std::f64::consts::PI - 0.3, 0.0, 0.0), 2);
+            let e0 = s.energy(&plant.state);
+            for _ in 0..1500 {
+                let x = plant.state;
+                let v = s.volts_per_accel * flip * s.acceleration(&x) + s.back_emf * x[2];
+                plant.step(v.clamp(-6.0, 6.0), dt).unwrap();
+            }
+            s.energy(&plant.state) - e0
+        };
+        assert!(run(1.0) > 0.02, "corrected law must add energy");
+        assert!(run(-1.0) < 0.0, "the paper's sign removes energy");
+    }
+
+    #[test]
+    fn switch_gates_on_energy_and_has_hysteresis() {
+        let m = Pendulum::paper();
+        let mut s = SwingUp::new(&m, SwingUpConfig::default()).unwrap();
+        // Near upright but far too fast: stays in swing-up.
+        assert_eq!(s.step(&State::new(0.0, 0.1, 0.0, 20.0), 1.0).1, Mode::SwingUp);
+        // Near upright with about the upright energy: catches and uses the balance voltage.
+        assert_eq!(s.step(&State::new(0.0, 0.1, 0.0, 0.1), 1.5), (1.5, Mode::Balance));
+        // Between catch and release angles: keeps balancing.
+        assert_eq!(s.step(&State::new(0.0, 0.4, 0.0, 0.0), 9.0), (6.0, Mode::Balance));
+        assert_eq!(s.step(&State::new(0.0, 0.6, 0.0, 0.0), 0.0).1, Mode::SwingUp);
+        // The paper's switch releases at the catch angle.
+        let mut p = SwingUp::new(&m, SwingUpConfig::default().paper_switch()).unwrap();
+        assert_eq!(p.step(&State::new(0.0, 0.1, 0.0, 20.0), 0.0).1, Mode::Balance);
+        assert_eq!(p.step(&State::new(0.0, 0.2, 0.0, 0.0), 0.0).1, Mode::SwingUp);
+    }
+}

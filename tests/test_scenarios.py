@@ -1,0 +1,209 @@
+"""The paper's experiments as scenarios (issue: closed loop): what each must show, the CSV
+replay against an independent integrator, the figures, and bad scenario input."""
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import rotpen
+from reference_model import f_numpy_batch
+from rotpen import scenario
+from scipy.integrate import solve_ivp
+
+DEG = np.pi / 180
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {name: rotpen.run(name) for name in scenario.available()}
+
+
+def waypoint_order(run):
+    wp = run["waypoint"]
+    wp = wp[np.isfinite(wp)]
+    return [int(v) for i, v in enumerate(wp) if i == 0 or v != wp[i - 1]]
+
+
+def test_tracking_reaches_all_waypoints_within_limits(runs):
+    r = runs["tracking"]
+    m = r.metrics
+    assert waypoint_order(r) == [0, 1, 2, 3] and m["reference_finished"]
+    assert m["max_abs_u"] < 6.0
+    assert m["max_abs_alpha_deg"] < 15.0
+    assert all(w["overshoot"] <= 0.05 for w in m["waypoints"])
+    # and it really goes where it is told: the last waypoint, -30 deg
+    assert abs(r["theta"][-1] - (-30 * DEG)) < 0.5 * DEG
+
+
+@pytest.mark.parametrize("name", ["tracking-noise", "observer"])
+def test_noise_and_observer_still_track_upright(runs, name):
+    r = runs[name]
+    assert waypoint_order(r) == [0, 1, 2, 3] and r.metrics["reference_finished"]
+    assert r.metrics["upright_throughout"]
+    assert np.max(np.abs(r["alpha"])) < 15 * DEG
+    assert np.std(r["y_alpha"] - r["alpha"]) > 0.5 * r.scenario["sensor"]["noise_std"][1]
+
+
+def test_literal_paper_noise_stays_upright(runs):
+    r = runs["tracking-noise-1e-2"]
+    assert r.metrics["upright_throughout"]
+
+
+@pytest.mark.parametrize("name", ["swing-up", "swing-up-nudge", "swing-up-nl-observer", "swing-up-ekf"])
+def test_swing_up_is_caught_held_and_then_tracks(runs, name):
+    r = runs[name]
+    m = r.metrics
+    assert m["error"] is None
+    assert m["caught"] and m["catch_time"] < 5.0
+    assert m["lost_after_catch"] is False
+    assert np.all(np.abs(r["u"]) <= 6.0 + 1e-12)
+    assert waypoint_order(r) == [0, 1, 2, 3] and m["reference_finished"]
+    k = int(np.argmax(r["mode"] == 1))
+    assert np.all(r["mode"][k:] == 1)
+    # swing-up really started hanging
+    assert abs(np.cos(r["alpha"][0]) + 1) < 0.2
+
+
+def test_nl_observer_converges_within_2s_while_falling(runs):
+    r = runs["nl-observer"]
+    m = r.metrics
+    assert m["estimator_converged_1e-3_at"] is not None and m["estimator_converged_1e-3_at"] <= 2.0
+    assert np.max(np.abs(np.cos(r["alpha"]) - 1)) > 1.0  # it did fall
+    late = r["t"] >= 2.0
+    for n in ("theta", "alpha"):
+        assert np.max(np.abs(r[n][late] - r[n + "_hat"][late])) < 1e-3
+    assert m["estimator_warnings"] == 0
+
+
+def test_paper_sign_swing_up_is_reported_fixed():
+    from rotpen.reproduce import handover_robustness
+
+    rb = handover_robustness(n=6, seed=3)
+    assert rb["ours"] == 0
+
+
+def test_runs_are_deterministic():
+    a, b = rotpen.run("observer"), rotpen.run("observer")
+    for col in a.data:
+        np.testing.assert_array_equal(a.data[col], b.data[col])
+    sc = scenario.load("observer")
+    sc["sensor"]["seed"] = 99
+    c = rotpen.run(sc)
+    assert not np.array_equal(a["y_alpha"], c["y_alpha"])
+
+
+# --- files: CSV replay, JSON, figures --------------------------------------------------------
+
+REQUIRED = ["t", "theta", "alpha", "theta_dot", "alpha_dot", "u", "theta_ref"]
+
+
+@pytest.mark.parametrize("name", ["tracking", "observer", "swing-up", "swing-up-nl-observer", "nl-observer"])
+def test_csv_replays_with_an_independent_integrator(runs, name, tmp_path):
+    r = runs[name]
+    r.write(tmp_path, figures=False)
+    with open(tmp_path / f"{name}.csv") as f:
+        rows = list(csv.reader(f))
+    header, data = rows[0], np.array(rows[1:], dtype=float)
+    for c in REQUIRED:
+        assert c in header
+    if r.scenario["estimator"]["type"] != "none":
+        for c in ["theta_hat", "alpha_hat", "theta_dot_hat", "alpha_dot_hat", "y_theta", "y_alpha"]:
+            assert c in header
+    if r.scenario["swing_up"]["enabled"]:
+        assert "mode" in header
+    col = {c: data[:, i] for i, c in enumerate(header)}
+    x = np.column_stack([col[c] for c in ("theta", "alpha", "theta_dot", "alpha_dot")])
+    u = col["u"]
+    dt = r.scenario["dt"]
+    np.testing.assert_allclose(np.diff(col["t"]), dt, atol=1e-12)
+    # Every step at once: x_k held with u_k over dt by DOP853 must land on x_{k+1}.
+    p = r.params
+    n = x.shape[0] - 1
+
+    def f(_t, z):
+        return f_numpy_batch(p, z.reshape(n, 4), u[:n]).ravel()
+
+    sol = solve_ivp(f, (0, dt), x[:-1].ravel(), method="DOP853", rtol=1e-11, atol=1e-12)
+    assert sol.success
+    replay = sol.y[:, -1].reshape(n, 4)
+    np.testing.assert_allclose(replay, x[1:], atol=1e-8, rtol=1e-8)
+
+
+def test_json_has_the_metrics(runs, tmp_path):
+    import json
+
+    runs["tracking"].write(tmp_path, figures=False)
+    d = json.load(open(tmp_path / "tracking.json"))
+    m = d["metrics"]
+    for key in ["max_abs_u", "max_abs_alpha_deg", "waypoints", "requirements"]:
+        assert key in m
+    assert {"overshoot", "settling_time"} <= set(m["waypoints"][0])
+    assert d["gains"]["K"] == pytest.approx([-13.977, 293.838, -8.328, 31.379], rel=1e-3)
+
+
+def test_figures_are_non_empty_images(runs, tmp_path):
+    import matplotlib.image as mpimg
+
+    n = 0
+    for name in ["linear-vs-nonlinear", "tracking", "observer", "swing-up", "nl-observer", "swing-up-nl-observer"]:
+        paths = runs[name].write(tmp_path / name)
+        pngs = [p for p in paths if p.suffix == ".png"]
+        assert pngs and len(pngs) == len(runs[name].scenario["figures"])
+        for p in pngs:
+            img = mpimg.imread(p)
+            assert img.shape[0] > 200 and img.shape[1] > 300
+            assert np.std(img[..., :3]) > 0.05  # not blank
+            n += 1
+    assert n >= 10
+
+
+# --- input handling --------------------------------------------------------------------------
+
+
+def test_run_accepts_name_path_and_dict(tmp_path):
+    p = tmp_path / "mine.toml"
+    p.write_text('duration = 2.0\n[reference]\nwaypoints_deg = [10.0]\n')
+    a = rotpen.run(p)
+    assert a.name == "mine" and a["t"].size == 2000
+    b = rotpen.run({"duration": 2.0, "reference": {"waypoints_deg": [10.0]}})
+    np.testing.assert_array_equal(a["theta"], b["theta"])
+
+
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        ({"durations": 1.0}, "durations"),
+        ({"controller": {"gain": 1}}, "controller.gain"),
+        ({"params": {"m_p": -1.0}}, "m_p"),
+        ({"params": {"mass": 1.0}}, "mass"),
+        ({"dt": 0.0}, "dt"),
+        ({"x0": [0, 0, 0]}, "x0"),
+        ({"sensor": {"noise_std": [-0.1, 0.0]}}, "noise_std"),
+        ({"reference": {"waypoints_deg": []}}, "waypoints"),
+        ({"estimator": {"type": "magic"}}, "estimator"),
+        ({"swing_up": {"enabled": True, "mu": -1.0}}, "mu"),
+        ({"controller": {"K": [1.0, float("nan"), 0, 0]}}, "K"),
+    ],
+)
+def test_bad_scenarios_raise_value_error(bad, match):
+    with pytest.raises(ValueError, match=match):
+        rotpen.run(bad)
+
+
+def test_unknown_scenario_name():
+    with pytest.raises(ValueError, match="no scenario"):
+        rotpen.run("no-such-scenario")
+
+
+def test_cli_run_and_list(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "rotpen", "run", "linear-vs-nonlinear", "--out", str(tmp_path)],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "linear-vs-nonlinear.csv").exists()
+    assert (tmp_path / "linear-vs-nonlinear_fig3.png").exists()
+    out = subprocess.run([sys.executable, "-m", "rotpen", "list"], capture_output=True, text=True)
+    assert "swing-up-nl-observer" in out.stdout
+    out = subprocess.run([sys.executable, "-m", "rotpen", "run", "nope"], capture_output=True, text=True)
+    assert out.returncode == 2 and "no scenario" in out.stderr
