@@ -1,0 +1,614 @@
+"""Misuse of the FMU C API through ctypes, each case in its own subprocess so a crash is caught.
+
+Run as a script (``python test_fmu_misuse.py LIBRARY GUID CASE``) this file is the child:
+it loads the shared library, runs one case and exits 0 only if every call returned the
+expected status. The pytest side builds the FMUs and runs every case.
+
+Signatures come from fmpy's own declarations of the FMI 2.0 / 3.0 functions, so the calls
+use exactly the standard C types.
+"""
+
+from __future__ import annotations
+
+import ctypes as ct
+import shutil
+import subprocess
+import sys
+import types
+import typing
+from pathlib import Path
+
+OK, WARNING, DISCARD, ERROR, FATAL = range(5)
+
+
+# ---------------------------------------------------------------- child side
+
+
+def _signatures(prefix: str) -> dict[str, tuple[list, object]]:
+    if prefix == "fmi2":
+        from fmpy import fmi2 as m
+
+        classes = [m.FMU2Model, m.FMU2Slave]
+    else:
+        from fmpy import fmi3 as m
+
+        classes = [m.FMU3Model, m.FMU3Slave, m.FMU3ScheduledExecution]
+    out = {}
+    for cls in classes:
+        for name in dir(cls):
+            if name.startswith(prefix) and name not in out:
+                hints = typing.get_type_hints(getattr(cls, name))
+                ret = hints.pop("return", None)
+                args = []
+                for t in hints.values():
+                    if isinstance(t, types.UnionType) or typing.get_origin(t) is typing.Union:
+                        t = typing.get_args(t)[0]
+                    args.append(t)
+                out[name] = (args, ret)
+    return out
+
+
+class Child:
+    def __init__(self, lib_path: str, guid: str, prefix: str):
+        self.lib = ct.CDLL(lib_path)
+        self.guid = guid.encode()
+        self.prefix = prefix
+        self.sigs = _signatures(prefix)
+        self.failures: list[str] = []
+        self.messages: list[tuple[int, str, str]] = []
+        for name, (args, ret) in self.sigs.items():
+            f = getattr(self.lib, name)  # AttributeError: a function is not exported
+            f.argtypes = args
+            f.restype = {int: ct.c_int, type(None): None, bytes: ct.c_char_p}.get(ret, ret)
+        if prefix == "fmi2":
+            from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+            def log2(env, name, status, category, message):
+                self.messages.append((status, category.decode(), message.decode()))
+
+            self._logger = fmi2CallbackLoggerTYPE(log2)
+            self.callbacks = fmi2CallbackFunctions()
+            self.callbacks.logger = self._logger
+            self.no_logger = fmi2CallbackFunctions()
+        else:
+            from fmpy.fmi3 import fmi3LogMessageCallback
+
+            def log3(env, status, category, message):
+                self.messages.append((status, category.decode(), message.decode()))
+
+            self._logger = fmi3LogMessageCallback(log3)
+
+    def f(self, name):
+        return getattr(self.lib, name)
+
+    def check(self, cond: bool, what: str) -> None:
+        if not cond:
+            self.failures.append(what)
+
+    def expect(self, status: int, expected: int | tuple[int, ...], what: str) -> None:
+        exp = expected if isinstance(expected, tuple) else (expected,)
+        self.check(status in exp, f"{what}: status {status}, expected {exp}")
+
+    def logged(self, text: str) -> bool:
+        return any(text in m for _, _, m in self.messages)
+
+    # -- instances
+    def new(self, kind: str, guid: bytes | None = None, name: bytes | None = b"inst", logger: bool = True):
+        guid = self.guid if guid is None else guid
+        if self.prefix == "fmi2":
+            cb = ct.byref(self.callbacks if logger else self.no_logger)
+            return self.f("fmi2Instantiate")(name, 0 if kind == "me" else 1, guid, b"", cb, 0, 0)
+        log = self._logger if logger else type(self._logger)()
+        if kind == "me":
+            return self.f("fmi3InstantiateModelExchange")(name, guid, b"", False, False, None, log)
+        null_update = ct.cast(None, self.sigs["fmi3InstantiateCoSimulation"][0][11])
+        return self.f("fmi3InstantiateCoSimulation")(
+            name, guid, b"", False, False, False, False, None, 0, None, log, null_update
+        )
+
+    def free(self, c) -> None:
+        self.f(f"{self.prefix}FreeInstance")(c)
+
+
+def vrs(*v):
+    return (ct.c_uint * len(v))(*v)
+
+
+def doubles(*v):
+    return (ct.c_double * len(v))(*v)
+
+
+VR_V_M, VR_THETA, VR_STATE, VR_SUBSTEPS, VR_SATURATE = 1, 2, 4, 32, 33
+
+
+def drive2(h: Child, kind: str, state: str):
+    """A fresh FMI 2 instance in `state`: inst, init, event, cont, step, failed, term."""
+    c = h.new(kind)
+    f = h.f
+    if state == "inst":
+        return c
+    h.expect(f("fmi2SetupExperiment")(c, 0, 0.0, 0.0, 0, 0.0), OK, "setup")
+    h.expect(f("fmi2EnterInitializationMode")(c), OK, "enter init")
+    if state == "init":
+        return c
+    h.expect(f("fmi2ExitInitializationMode")(c), OK, "exit init")
+    if state in ("event", "step"):
+        return c
+    if state == "cont":
+        from fmpy.fmi2 import fmi2EventInfo
+
+        info = fmi2EventInfo()
+        h.expect(f("fmi2NewDiscreteStates")(c, ct.byref(info)), OK, "new discrete states")
+        h.expect(f("fmi2EnterContinuousTimeMode")(c), OK, "enter continuous")
+        return c
+    if state == "failed":
+        h.expect(f("fmi2SetReal")(c, vrs(VR_V_M), 1, doubles(1e300)), OK, "huge input")
+        h.expect(f("fmi2DoStep")(c, 0.0, 0.01, 1), DISCARD, "diverging step")
+        return c
+    assert state == "term"
+    h.expect(f("fmi2Terminate")(c), OK, "terminate")
+    return c
+
+
+def drive3(h: Child, kind: str, state: str):
+    c = h.new(kind)
+    f = h.f
+    if state == "inst":
+        return c
+    h.expect(f("fmi3EnterInitializationMode")(c, False, 0.0, 0.0, False, 0.0), OK, "enter init")
+    if state == "init":
+        return c
+    h.expect(f("fmi3ExitInitializationMode")(c), OK, "exit init")
+    if state in ("event", "step"):
+        return c
+    if state == "cont":
+        h.expect(_update3(h, c), OK, "update discrete")
+        h.expect(f("fmi3EnterContinuousTimeMode")(c), OK, "enter continuous")
+        return c
+    assert state == "term"
+    h.expect(f("fmi3Terminate")(c), OK, "terminate")
+    return c
+
+
+def _update3(h, c):
+    b = [ct.c_bool() for _ in range(5)]
+    t = ct.c_double()
+    return h.f("fmi3UpdateDiscreteStates")(c, *[ct.byref(x) for x in b], ct.byref(t))
+
+
+# Calls with valid arguments and the states the standard allows them in.
+def calls2():
+    from fmpy.fmi2 import fmi2EventInfo
+
+    b = ct.c_int()
+    x = doubles(0, 0, 0, 0)
+    info = fmi2EventInfo()
+    r = ct.c_double()
+    i = ct.c_int()
+    every = {"inst", "init", "event", "cont", "step", "failed", "term"}
+    return [
+        ("fmi2SetDebugLogging", lambda c: (c, 1, 0, None), every),
+        ("fmi2SetupExperiment", lambda c: (c, 0, 0.0, 0.0, 0, 0.0), {"inst"}),
+        ("fmi2EnterInitializationMode", lambda c: (c,), {"inst"}),
+        ("fmi2ExitInitializationMode", lambda c: (c,), {"init"}),
+        ("fmi2Terminate", lambda c: (c,), {"event", "cont", "step", "failed"}),
+        ("fmi2GetReal", lambda c: (c, vrs(VR_THETA), 1, x), {"init", "event", "cont", "step", "failed", "term"}),
+        (
+            "fmi2GetInteger",
+            lambda c: (c, vrs(VR_SUBSTEPS), 1, ct.byref(i)),
+            {"init", "event", "cont", "step", "failed", "term"},
+        ),
+        (
+            "fmi2GetBoolean",
+            lambda c: (c, vrs(VR_SATURATE), 1, ct.byref(b)),
+            {"init", "event", "cont", "step", "failed", "term"},
+        ),
+        ("fmi2SetReal", lambda c: (c, vrs(VR_V_M), 1, doubles(0.5)), {"inst", "init", "event", "cont", "step"}),
+        ("fmi2SetInteger", lambda c: (c, vrs(VR_SUBSTEPS), 1, (ct.c_int * 1)(2)), {"inst", "init"}),
+        ("fmi2SetBoolean", lambda c: (c, vrs(VR_SATURATE), 1, (ct.c_int * 1)(1)), {"inst", "init"}),
+        ("fmi2EnterEventMode", lambda c: (c,), {"event", "cont"}),
+        ("fmi2NewDiscreteStates", lambda c: (c, ct.byref(info)), {"event"}),
+        ("fmi2EnterContinuousTimeMode", lambda c: (c,), {"event"}),
+        ("fmi2CompletedIntegratorStep", lambda c: (c, 1, ct.byref(b), ct.byref(i)), {"cont"}),
+        ("fmi2SetTime", lambda c: (c, 0.0), {"event", "cont"}),
+        ("fmi2SetContinuousStates", lambda c: (c, x, 4), {"cont"}),
+        ("fmi2GetDerivatives", lambda c: (c, x, 4), {"event", "cont", "term"}),
+        ("fmi2GetEventIndicators", lambda c: (c, None, 0), {"init", "event", "cont", "term"}),
+        ("fmi2GetContinuousStates", lambda c: (c, x, 4), {"init", "event", "cont", "term"}),
+        ("fmi2GetNominalsOfContinuousStates", lambda c: (c, x, 4), {"inst", "event", "cont", "term"}),
+        ("fmi2DoStep", lambda c: (c, 0.0, 0.001, 1), {"step"}),
+        ("fmi2CancelStep", lambda c: (c,), set()),
+        ("fmi2GetRealStatus", lambda c: (c, 2, ct.byref(r)), {"step", "failed", "term"}),
+        ("fmi2GetBooleanStatus", lambda c: (c, 3, ct.byref(b)), {"step", "failed", "term"}),
+        ("fmi2GetStatus", lambda c: (c, 0, ct.byref(i)), {"step", "failed", "term"}),
+    ]
+
+
+def calls3():
+    bb = [ct.c_bool() for _ in range(4)]
+    x = doubles(0, 0, 0, 0)
+    t = ct.c_double()
+    n = ct.c_size_t()
+    i = (ct.c_int32 * 1)()
+    every = {"inst", "init", "event", "cont", "step", "term"}
+    get = {"init", "event", "cont", "step", "term"}
+    return [
+        ("fmi3SetDebugLogging", lambda c: (c, True, 0, None), every),
+        ("fmi3EnterInitializationMode", lambda c: (c, False, 0.0, 0.0, False, 0.0), {"inst"}),
+        ("fmi3ExitInitializationMode", lambda c: (c,), {"init"}),
+        ("fmi3EnterEventMode", lambda c: (c,), {"event", "cont"}),
+        ("fmi3Terminate", lambda c: (c,), {"event", "cont", "step"}),
+        ("fmi3GetFloat64", lambda c: (c, vrs(VR_THETA), 1, x, 1), get),
+        ("fmi3GetInt32", lambda c: (c, vrs(VR_SUBSTEPS), 1, i, 1), get),
+        ("fmi3SetFloat64", lambda c: (c, vrs(VR_V_M), 1, doubles(0.5), 1), {"inst", "init", "event", "cont", "step"}),
+        ("fmi3SetInt32", lambda c: (c, vrs(VR_SUBSTEPS), 1, (ct.c_int32 * 1)(2), 1), {"inst", "init"}),
+        (
+            "fmi3UpdateDiscreteStates",
+            lambda c: (c, *[ct.byref(v) for v in bb], ct.byref(bb[0]), ct.byref(t)),
+            {"event"},
+        ),
+        ("fmi3EnterContinuousTimeMode", lambda c: (c,), {"event"}),
+        ("fmi3CompletedIntegratorStep", lambda c: (c, True, ct.byref(bb[0]), ct.byref(bb[1])), {"cont"}),
+        ("fmi3SetTime", lambda c: (c, 0.0), {"event", "cont"}),
+        ("fmi3SetContinuousStates", lambda c: (c, x, 4), {"cont"}),
+        ("fmi3GetContinuousStateDerivatives", lambda c: (c, x, 4), {"init", "event", "cont", "term"}),
+        ("fmi3GetContinuousStates", lambda c: (c, x, 4), {"init", "event", "cont", "term"}),
+        ("fmi3GetNominalsOfContinuousStates", lambda c: (c, x, 4), {"inst", "init", "event", "cont", "term"}),
+        ("fmi3GetNumberOfContinuousStates", lambda c: (c, ct.byref(n)), every),
+        ("fmi3EnterStepMode", lambda c: (c,), set()),
+        ("fmi3DoStep", lambda c: (c, 0.0, 0.001, True, None, None, None, ct.byref(t)), {"step"}),
+        ("fmi3EnterConfigurationMode", lambda c: (c,), set()),
+        ("fmi3ExitConfigurationMode", lambda c: (c,), set()),
+        ("fmi3ActivateModelPartition", lambda c: (c, 0, 0.0), set()),
+        ("fmi3GetOutputDerivatives", lambda c: (c, vrs(VR_THETA), 1, (ct.c_int32 * 1)(1), x, 1), set()),
+    ]
+
+
+ME_ONLY = {
+    "EnterEventMode",
+    "NewDiscreteStates",
+    "EnterContinuousTimeMode",
+    "CompletedIntegratorStep",
+    "SetTime",
+    "SetContinuousStates",
+    "GetDerivatives",
+    "GetEventIndicators",
+    "GetContinuousStates",
+    "GetNominalsOfContinuousStates",
+    "GetContinuousStateDerivatives",
+    "GetNumberOfContinuousStates",
+    "UpdateDiscreteStates",
+}
+CS_ONLY = {
+    "DoStep",
+    "CancelStep",
+    "GetRealStatus",
+    "GetBooleanStatus",
+    "GetStatus",
+    "EnterStepMode",
+    "GetOutputDerivatives",
+}
+
+
+def case_wrong_states(h: Child) -> None:
+    v2 = h.prefix == "fmi2"
+    drive = drive2 if v2 else drive3
+    table = calls2() if v2 else calls3()
+    for kind, states in (
+        ("me", ["inst", "init", "event", "cont", "term"]),
+        ("cs", ["inst", "init", "step", "term"] + (["failed"] if v2 else [])),
+    ):
+        for name, args, allowed in table:
+            base = name[4:]
+            wrong_interface = (kind == "cs" and base in ME_ONLY) or (kind == "me" and base in CS_ONLY)
+            for state in states:
+                c = drive(h, kind, state)
+                before = len(h.messages)
+                status = h.f(name)(*args(c))
+                ok = state in allowed and not wrong_interface
+                h.expect(status, OK if ok else ERROR, f"{name} in {kind}/{state}")
+                if not ok:
+                    h.check(any(name in m for _, _, m in h.messages[before:]), f"{name} in {kind}/{state}: no log")
+                h.free(c)
+
+
+def case_null_arguments(h: Child) -> None:
+    """Every function with a NULL instance and NULL/zero arguments: an error, never a crash."""
+    for name, (args, _ret) in h.sigs.items():
+        if "Instantiate" in name or "GetVersion" in name or "GetTypesPlatform" in name:
+            continue
+        zeros = [None if a not in (ct.c_double, ct.c_int, ct.c_uint, ct.c_size_t, ct.c_bool) else a(0) for a in args]
+        status = h.f(name)(*zeros)
+        if "FreeInstance" not in name:
+            h.expect(status, ERROR, f"{name}(NULL, ...)")
+    # A foreign pointer (zeroed memory) as instance.
+    junk = ct.create_string_buffer(256)
+    h.expect(h.f(f"{h.prefix}Terminate")(ct.cast(junk, ct.c_void_p)), ERROR, "foreign instance pointer")
+    h.f(f"{h.prefix}FreeInstance")(ct.cast(junk, ct.c_void_p))
+    # NULL arrays with non-zero lengths on a live instance, in every interface type.
+    for kind in ("me", "cs"):
+        c = (drive2 if h.prefix == "fmi2" else drive3)(h, kind, "init")
+        get = h.f("fmi2GetReal" if h.prefix == "fmi2" else "fmi3GetFloat64")
+        extra = () if h.prefix == "fmi2" else (1,)
+        h.expect(get(c, None, 1, doubles(0), *extra), ERROR, "GetReal with NULL vr")
+        h.expect(get(c, vrs(VR_THETA), 1, None, *extra), ERROR, "GetReal with NULL values")
+        h.expect(get(c, None, 0, None, *(0 for _ in extra)), OK, "GetReal of nothing")
+        h.expect(h.f(f"{h.prefix}SetDebugLogging")(c, 1, 2, None), ERROR, "SetDebugLogging with NULL categories")
+        h.expect(
+            h.f(f"{h.prefix}GetFMUstate" if h.prefix == "fmi2" else "fmi3GetFMUState")(c, None),
+            ERROR,
+            "GetFMUstate(NULL)",
+        )
+        h.free(c)
+
+
+def case_instantiate(h: Child) -> None:
+    for kind in ("me", "cs"):
+        h.check(not h.new(kind, guid=b"{not-the-guid}"), "wrong GUID accepted")
+        h.check(h.logged("unknown"), "wrong GUID not logged")
+        h.check(not h.new(kind, guid=None, name=None), "NULL instance name accepted")
+        h.check(not h.new(kind, guid=b"{not-the-guid}", logger=False), "wrong GUID accepted (no logger)")
+        c = h.new(kind, logger=False)  # logger may be NULL
+        h.check(bool(c), "instantiate without logger failed")
+        h.expect(h.f(f"{h.prefix}Terminate")(c), ERROR, "error without a logger")
+        h.free(c)
+    if h.prefix == "fmi2":
+        h.check(not h.f("fmi2Instantiate")(b"x", 1, h.guid, b"", None, 0, 0), "NULL callbacks accepted")
+        h.check(not h.f("fmi2Instantiate")(b"x", 7, h.guid, b"", ct.byref(h.callbacks), 0, 0), "fmuType 7 accepted")
+        h.check(not h.f("fmi2Instantiate")(b"x", 1, None, b"", ct.byref(h.callbacks), 0, 0), "NULL GUID accepted")
+        h.check(h.f("fmi2GetVersion")() == b"2.0" and h.f("fmi2GetTypesPlatform")() == b"default", "version")
+    else:
+        f = h.f("fmi3InstantiateCoSimulation")
+        null_cb = ct.cast(None, h.sigs["fmi3InstantiateCoSimulation"][0][11])
+        h.check(
+            not f(b"x", h.guid, b"", False, False, True, False, None, 0, None, h._logger, null_cb),
+            "eventModeUsed accepted",
+        )
+        se = h.f("fmi3InstantiateScheduledExecution")
+        nulls = [ct.cast(None, t) for t in h.sigs["fmi3InstantiateScheduledExecution"][0][7:]]
+        h.check(not se(b"x", h.guid, b"", False, False, None, h._logger, *nulls), "scheduled execution accepted")
+        h.check(h.f("fmi3GetVersion")() == b"3.0", "version")
+
+
+def _set(h, c, vr, value):
+    if h.prefix == "fmi2":
+        return h.f("fmi2SetReal")(c, vrs(vr), 1, doubles(value))
+    return h.f("fmi3SetFloat64")(c, vrs(vr), 1, doubles(value), 1)
+
+
+def _get(h, c, vr):
+    out = doubles(0)
+    if h.prefix == "fmi2":
+        st = h.f("fmi2GetReal")(c, vrs(vr), 1, out)
+    else:
+        st = h.f("fmi3GetFloat64")(c, vrs(vr), 1, out, 1)
+    return st, out[0]
+
+
+def _step(h, c, t, dt):
+    if h.prefix == "fmi2":
+        return h.f("fmi2DoStep")(c, t, dt, 1)
+    last = ct.c_double()
+    return h.f("fmi3DoStep")(c, t, dt, True, None, None, None, ct.byref(last))
+
+
+def case_bad_values(h: Child) -> None:
+    drive = drive2 if h.prefix == "fmi2" else drive3
+    c = drive(h, "cs", "inst")
+    nan, inf = float("nan"), float("inf")
+    h.expect(_set(h, c, VR_V_M, nan), ERROR, "NaN input")
+    h.expect(_set(h, c, 12, inf), ERROR, "infinite parameter")
+    h.expect(_set(h, c, 12, -1.0), ERROR, "negative mass")
+    h.expect(_set(h, c, 999, 1.0), ERROR, "invalid value reference")
+    h.expect(_set(h, c, 0, 1.0), ERROR, "setting time")
+    h.expect(_set(h, c, VR_THETA, 1.0), ERROR, "setting an output")
+    h.expect(_set(h, c, VR_SUBSTEPS, 1.0), ERROR, "SetReal on an Integer")
+    h.check(h.logged("not finite") and h.logged("invalid value reference"), "reasons not logged")
+    if h.prefix == "fmi2":
+        h.expect(h.f("fmi2SetInteger")(c, vrs(VR_SUBSTEPS), 1, (ct.c_int * 1)(0)), ERROR, "substeps 0")
+        h.expect(h.f("fmi2GetString")(c, vrs(VR_THETA), 1, (ct.c_char_p * 1)()), ERROR, "no strings")
+    else:
+        h.expect(h.f("fmi3SetInt32")(c, vrs(VR_SUBSTEPS), 1, (ct.c_int32 * 1)(0), 1), ERROR, "substeps 0")
+        h.expect(h.f("fmi3SetFloat64")(c, vrs(VR_V_M, 12), 2, doubles(1.0, 2.0), 1), ERROR, "nValues mismatch")
+        h.expect(h.f("fmi3GetFloat32")(c, vrs(VR_THETA), 1, (ct.c_float * 1)(), 1), ERROR, "no Float32")
+        h.expect(h.f("fmi3SetFloat32")(c, None, 0, None, 0), OK, "empty Float32 request")
+        h.expect(h.f("fmi3GetUInt64")(c, vrs(VR_THETA), 1, (ct.c_uint64 * 1)(), 1), ERROR, "no UInt64")
+    # A parameter that violates its constraint only at initialization (K_g must be > 0).
+    h.expect(_set(h, c, 12 + 8, 0.0), OK, "K_g = 0 is within min")
+    if h.prefix == "fmi2":
+        h.expect(h.f("fmi2SetupExperiment")(c, 0, 0.0, 0.0, 0, 0.0), OK, "setup")
+        h.expect(h.f("fmi2EnterInitializationMode")(c), OK, "enter init")
+        h.expect(h.f("fmi2ExitInitializationMode")(c), ERROR, "invalid K_g at exit")
+        h.check(h.logged("K_g"), "K_g not named")
+        h.expect(_set(h, c, 12 + 8, 70.0), OK, "fix K_g")
+        h.expect(h.f("fmi2ExitInitializationMode")(c), OK, "exit after fix")
+    else:
+        h.expect(h.f("fmi3EnterInitializationMode")(c, False, 0.0, 0.0, False, 0.0), OK, "enter init")
+        h.expect(h.f("fmi3ExitInitializationMode")(c), ERROR, "invalid K_g at exit")
+        h.check(h.logged("K_g"), "K_g not named")
+        h.expect(_set(h, c, 12 + 8, 70.0), OK, "fix K_g")
+        h.expect(h.f("fmi3ExitInitializationMode")(c), OK, "exit after fix")
+    # Bad steps leave the instance usable.
+    for dt in (0.0, -1e-3, nan, inf):
+        h.expect(_step(h, c, 0.0, dt), ERROR, f"step size {dt}")
+    h.expect(_step(h, c, 0.5, 0.001), ERROR, "wrong communication point")
+    h.expect(_set(h, c, VR_V_M, nan), ERROR, "NaN input in step mode")
+    h.expect(_step(h, c, 0.0, 0.001), OK, "good step after bad calls")
+    st, t = _get(h, c, 0)
+    h.check(st == OK and t == 0.001, f"time after one step: {t}")
+    h.free(c)
+
+
+def case_divergence(h: Child) -> None:
+    drive = drive2 if h.prefix == "fmi2" else drive3
+    c = drive(h, "cs", "step")
+    h.expect(_step(h, c, 0.0, 0.001), OK, "step")
+    state = ct.c_void_p()
+    get_state = h.f("fmi2GetFMUstate" if h.prefix == "fmi2" else "fmi3GetFMUState")
+    set_state = h.f("fmi2SetFMUstate" if h.prefix == "fmi2" else "fmi3SetFMUState")
+    h.expect(get_state(c, ct.byref(state)), OK, "get state")
+    _, theta = _get(h, c, VR_STATE + 2)
+    h.expect(_set(h, c, VR_V_M, 1e300), OK, "huge but finite input")
+    h.expect(_step(h, c, 0.001, 0.01), DISCARD, "diverging step")
+    h.check(h.logged("diverged"), "divergence not logged")
+    st, t = _get(h, c, 0)
+    h.check(st == OK and t == 0.001, "time moved by a discarded step")
+    st, x = _get(h, c, VR_STATE + 2)
+    h.check(st == OK and x == theta, "state changed by a discarded step")
+    if h.prefix == "fmi2":
+        h.expect(_step(h, c, 0.001, 0.001), ERROR, "step after discard (stepFailed)")
+        last = ct.c_double()
+        h.expect(h.f("fmi2GetRealStatus")(c, 2, ct.byref(last)), OK, "last successful time")
+        h.check(last.value == 0.001, "last successful time value")
+        h.expect(set_state(c, state), OK, "restore after failure")
+    else:
+        last = ct.c_double()
+        h.expect(h.f("fmi3DoStep")(c, 0.001, 0.01, True, None, None, None, ct.byref(last)), DISCARD, "again")
+        h.check(last.value == 0.001, "lastSuccessfulTime")
+    h.expect(_set(h, c, VR_V_M, 1.0), OK, "sane input")
+    h.expect(_step(h, c, 0.001, 0.001), OK, "continue after the discard")
+    h.expect(
+        h.f(f"{h.prefix}FreeFMUstate" if h.prefix == "fmi2" else "fmi3FreeFMUState")(c, ct.byref(state)),
+        OK,
+        "free state",
+    )
+    h.check(not state.value, "freed state pointer not cleared")
+    h.expect(h.f(f"{h.prefix}Terminate")(c), OK, "terminate cleanly")
+    h.free(c)
+    # Model Exchange: non-finite states are refused.
+    c = drive(h, "me", "cont")
+    setx = h.f(f"{h.prefix}SetContinuousStates")
+    h.expect(setx(c, doubles(0, float("nan"), 0, 0), 4), ERROR, "NaN state")
+    h.expect(setx(c, doubles(0, 0, 0), 3), ERROR, "wrong number of states")
+    h.expect(setx(c, doubles(0, 0.1, 0, 0), 4), OK, "good states")
+    h.free(c)
+
+
+def case_fmu_states(h: Child) -> None:
+    v2 = h.prefix == "fmi2"
+    drive = drive2 if v2 else drive3
+    n = {
+        "get": "fmi2GetFMUstate",
+        "set": "fmi2SetFMUstate",
+        "free": "fmi2FreeFMUstate",
+        "size": "fmi2SerializedFMUstateSize",
+        "ser": "fmi2SerializeFMUstate",
+        "de": "fmi2DeSerializeFMUstate",
+    }
+    if not v2:
+        n = {
+            "get": "fmi3GetFMUState",
+            "set": "fmi3SetFMUState",
+            "free": "fmi3FreeFMUState",
+            "size": "fmi3SerializedFMUStateSize",
+            "ser": "fmi3SerializeFMUState",
+            "de": "fmi3DeserializeFMUState",
+        }
+    c = drive(h, "cs", "step")
+    s = ct.c_void_p()
+    h.expect(h.f(n["get"])(c, ct.byref(s)), OK, "get")
+    size = ct.c_size_t()
+    h.expect(h.f(n["size"])(c, s, ct.byref(size)), OK, "size")
+    byte = ct.c_char if v2 else ct.c_uint8
+    buf = (byte * size.value)()
+    h.expect(h.f(n["ser"])(c, s, buf, size.value - 1), ERROR, "serialize into a short buffer")
+    h.expect(h.f(n["ser"])(c, s, buf, size.value), OK, "serialize")
+    h.expect(h.f(n["set"])(c, None), ERROR, "set NULL state")
+    junk = (byte * 64)()
+    h.expect(h.f(n["set"])(c, ct.cast(junk, ct.c_void_p)), ERROR, "set a foreign state")
+    d = ct.c_void_p()
+    h.expect(h.f(n["de"])(c, junk, 64, ct.byref(d)), ERROR, "deserialize garbage")
+    raw = bytearray(bytes(buf))
+    raw[-1] ^= 0x01  # changes the last internal value only: still a valid state
+    h.expect(h.f(n["de"])(c, (byte * len(raw)).from_buffer(raw), len(raw), ct.byref(d)), OK, "flipped value")
+    h.expect(h.f(n["de"])(c, buf, size.value - 3, ct.byref(d)), ERROR, "truncated state")
+    h.expect(h.f(n["free"])(c, ct.byref(d)), OK, "free deserialized")
+    other = drive(h, "me", "event")  # a state of a CS instance does not fit an ME instance
+    h.expect(h.f(n["set"])(other, s), ERROR, "state of another interface type")
+    h.free(other)
+    h.expect(h.f(n["free"])(c, ct.byref(s)), OK, "free")
+    h.expect(h.f(n["free"])(c, ct.byref(s)), OK, "free NULL is a no-op")
+    h.free(c)
+
+
+def case_logging(h: Child) -> None:
+    c = (drive2 if h.prefix == "fmi2" else drive3)(h, "cs", "inst")
+    cats = (ct.c_char_p * 2)(b"logEvents", b"nonsense")
+    h.expect(h.f(f"{h.prefix}SetDebugLogging")(c, 1, 2, cats), ERROR, "unknown category")
+    h.check(h.logged("unknown log category"), "unknown category not logged")
+    h.expect(h.f(f"{h.prefix}SetDebugLogging")(c, 1, 1, cats), OK, "logEvents on")
+    before = len(h.messages)
+    if h.prefix == "fmi2":
+        h.f("fmi2EnterInitializationMode")(c)
+    else:
+        h.f("fmi3EnterInitializationMode")(c, False, 0.0, 0.0, False, 0.0)
+    h.check(any(cat == "logEvents" for _, cat, _ in h.messages[before:]), "no logEvents message")
+    h.expect(h.f(f"{h.prefix}SetDebugLogging")(c, 0, 0, None), OK, "all off")
+    before = len(h.messages)
+    h.expect(
+        h.f(f"{h.prefix}EnterInitializationMode")(c, *(() if h.prefix == "fmi2" else (False, 0.0, 0.0, False, 0.0))),
+        ERROR,
+        "wrong state",
+    )
+    h.check(len(h.messages) == before, "logged although all categories are off")
+    h.expect(h.f(f"{h.prefix}SetDebugLogging")(c, 1, 1, (ct.c_char_p * 1)(b"logStatusError")), OK, "errors on")
+    h.expect(h.f(f"{h.prefix}Terminate")(c), ERROR, "wrong state")
+    h.check(h.messages[-1][1] == "logStatusError" and h.messages[-1][0] == ERROR, "error category")
+    h.free(c)
+
+
+def case_versions_do_not_mix(h: Child) -> None:
+    other = Child(sys.argv[1], sys.argv[2], "fmi3" if h.prefix == "fmi2" else "fmi2")
+    c = other.new("cs")
+    h.check(bool(c), "instantiate")
+    h.expect(h.f(f"{h.prefix}Terminate")(c), ERROR, "instance of the other FMI version")
+    other.free(c)
+
+
+CASES = {name[5:]: fn for name, fn in globals().items() if name.startswith("case_")}
+
+
+def child_main() -> int:
+    lib, guid, case = sys.argv[1:4]
+    prefix, name = case.split(":")
+    h = Child(lib, guid, prefix)
+    CASES[name](h)
+    for f in h.failures:
+        print("FAIL", f)
+    print("OK" if not h.failures else f"{len(h.failures)} failures")
+    return 1 if h.failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(child_main())
+
+
+# ---------------------------------------------------------------- pytest side
+
+import pytest  # noqa: E402
+
+pytestmark = pytest.mark.skipif(shutil.which("cargo") is None, reason="building FMUs needs cargo")
+
+
+@pytest.fixture(scope="session")
+def target(tmp_path_factory):
+    import rotpen.fmu
+    from fmpy import read_model_description
+
+    fmus = rotpen.fmu.build(tmp_path_factory.mktemp("fmus_misuse"), quiet=True)
+    md = read_model_description(str(fmus[("RotpenPlant", "2")]))
+    return str(rotpen.fmu.build_library().library), md.guid
+
+
+@pytest.mark.parametrize("prefix", ["fmi2", "fmi3"])
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_misuse_in_subprocess(target, prefix, case):
+    lib, guid = target
+    proc = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), lib, guid, f"{prefix}:{case}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    assert proc.stdout.strip().endswith("OK")
