@@ -72,7 +72,7 @@ def _voltage(run: Run, plt, title: str):
     d = run.data
     fig, ax = plt.subplots(figsize=(7, 3.2))
     ax.plot(d["t"], d["u"], lw=0.8)
-    vmax = run.scenario["controller"]["v_max"]
+    vmax = run.scenario["controller"]["v_max"] or run.params.V_max
     ax.axhline(vmax, color="r", ls=":", lw=1)
     ax.axhline(-vmax, color="r", ls=":", lw=1)
     ax.set_ylabel(r"$V_m$ [V]")

@@ -47,7 +47,7 @@ DEFAULTS: dict[str, Any] = {
         "settling_time": 2.0,
         "extra_poles": [-30.0, -40.0],
         "K": None,  # an explicit gain overrides the design
-        "v_max": 6.0,
+        "v_max": None,  # None: the motor limit params.V_max
         "feedback": "true",  # "true" state, "measured" angles + true rates, or "estimate"
     },
     "reference": {
@@ -171,6 +171,7 @@ def build(sc: dict, params: Params | None = None) -> tuple[Params, Design, dict]
     params = params or params_of(sc)
     g = design_gains(sc, params)
     ctl, est, ref, sen, sw = (sc[k] for k in ("controller", "estimator", "reference", "sensor", "swing_up"))
+    v_max = float(params.V_max if ctl["v_max"] is None else ctl["v_max"])
     dt = float(sc["dt"])
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be > 0, got {dt}")
@@ -185,7 +186,7 @@ def build(sc: dict, params: Params | None = None) -> tuple[Params, Design, dict]
         "noise_std": sen["noise_std"],
         "quantization": sen["quantization"],
         "seed": int(sen["seed"]),
-        "v_max": ctl["v_max"],
+        "v_max": v_max,
         "feedback": ctl["feedback"],
         "estimator": est["type"],
         "estimator_x0": est["x0"],
@@ -213,7 +214,7 @@ def build(sc: dict, params: Params | None = None) -> tuple[Params, Design, dict]
         cfg["swing_up"] = {
             "mu": sw["mu"],
             "u_max": sw["u_max"],
-            "v_max": ctl["v_max"],
+            "v_max": v_max,
             "catch_angle": catch,
             "catch_energy_tol": float("inf") if sw["paper_switch"] else sw["catch_energy_tol"],
             "catch_max_arm_speed": float("inf") if sw["paper_switch"] else sw["catch_max_arm_speed"],

@@ -1,0 +1,18 @@
+"""The README's generated parts agree with their source of truth."""
+
+from pathlib import Path
+
+from rotpen.params import markdown_table
+
+README = (Path(__file__).parents[1] / "README.md").read_text()
+
+
+def test_readme_parameter_table_is_the_generated_one():
+    assert markdown_table() in README
+
+
+def test_readme_names_existing_scenarios():
+    import rotpen
+
+    for name in rotpen.scenario.available():
+        assert f"`{name}`" in README, name
