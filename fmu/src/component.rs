@@ -21,7 +21,8 @@ pub enum Status {
 }
 
 /// fmi2CallbackLogger (variadic: the message is a printf format).
-pub type Fmi2Logger = unsafe extern "C" fn(*mut c_void, *const c_char, c_int, *const c_char, *const c_char, ...);
+pub type Fmi2Logger =
+    unsafe extern "C" fn(*mut c_void, *const c_char, c_int, *const c_char, *const c_char, ...);
 /// fmi3LogMessageCallback.
 pub type Fmi3Logger = unsafe extern "C" fn(*mut c_void, c_int, *const c_char, *const c_char);
 
@@ -42,7 +43,15 @@ impl Logger {
             Logger::Fmi2(f, env) => {
                 let m = clean(&msg.replace('%', "%%"));
                 // SAFETY: the importer passed this callback for exactly this use.
-                unsafe { f(env, name.as_ptr(), status as c_int, cat.as_ptr(), m.as_ptr()) }
+                unsafe {
+                    f(
+                        env,
+                        name.as_ptr(),
+                        status as c_int,
+                        cat.as_ptr(),
+                        m.as_ptr(),
+                    )
+                }
             }
             Logger::Fmi3(f, env) => {
                 let m = clean(msg);
@@ -71,11 +80,25 @@ const CAT_EVENTS: usize = 0;
 const CAT_CALLS: usize = 1;
 
 impl Component {
-    pub fn new(version: FmiVersion, inst: Instance, name: CString, logger: Logger, logging_on: bool) -> Box<Self> {
+    pub fn new(
+        version: FmiVersion,
+        inst: Instance,
+        name: CString,
+        logger: Logger,
+        logging_on: bool,
+    ) -> Box<Self> {
         let mut log_on = [true; LOG_CATEGORIES.len()];
         log_on[CAT_EVENTS] = logging_on;
         log_on[CAT_CALLS] = logging_on;
-        Box::new(Self { magic: MAGIC, version, inst, name, logger, log_on, last_step_discarded: false })
+        Box::new(Self {
+            magic: MAGIC,
+            version,
+            inst,
+            name,
+            logger,
+            log_on,
+            last_step_discarded: false,
+        })
     }
 
     /// The component behind an importer's pointer, if it is a live one of this version.
@@ -116,7 +139,8 @@ impl Component {
             Status::Fatal => 5,
         };
         if self.log_on[cat] {
-            self.logger.send(&self.name, status, LOG_CATEGORIES[cat].0, msg);
+            self.logger
+                .send(&self.name, status, LOG_CATEGORIES[cat].0, msg);
         }
     }
 
@@ -126,7 +150,12 @@ impl Component {
 
     fn log_call(&self, fname: &str) {
         if self.log_on[CAT_CALLS] {
-            self.logger.send(&self.name, Status::Ok, LOG_CATEGORIES[CAT_CALLS].0, &format!("{fname} (mode {:?})", self.inst.mode));
+            self.logger.send(
+                &self.name,
+                Status::Ok,
+                LOG_CATEGORIES[CAT_CALLS].0,
+                &format!("{fname} (mode {:?})", self.inst.mode),
+            );
         }
     }
 
@@ -196,12 +225,21 @@ pub unsafe fn call(
         c.log_call(fname);
         if let Some(iface) = interface {
             if c.inst.interface != iface {
-                c.log(Status::Error, &format!("{fname}: not available for a {:?} instance", c.inst.interface));
+                c.log(
+                    Status::Error,
+                    &format!(
+                        "{fname}: not available for a {:?} instance",
+                        c.inst.interface
+                    ),
+                );
                 return Status::Error;
             }
         }
         if allowed & c.inst.mode.bit() == 0 {
-            c.log(Status::Error, &format!("{fname}: not allowed in mode {:?}", c.inst.mode));
+            c.log(
+                Status::Error,
+                &format!("{fname}: not allowed in mode {:?}", c.inst.mode),
+            );
             return Status::Error;
         }
         match catch_unwind(AssertUnwindSafe(|| f(&mut *c))) {
@@ -216,7 +254,12 @@ pub unsafe fn call(
             }
             Err(_) => {
                 c.inst.mode = Mode::Error;
-                c.log(Status::Fatal, &format!("{fname}: internal error (panic caught); only reset or free are possible"));
+                c.log(
+                    Status::Fatal,
+                    &format!(
+                        "{fname}: internal error (panic caught); only reset or free are possible"
+                    ),
+                );
                 Status::Error
             }
         }
@@ -266,7 +309,10 @@ pub unsafe fn string(p: *const c_char, what: &str) -> Result<String, String> {
     if p.is_null() {
         return Err(format!("{what} is NULL"));
     }
-    CStr::from_ptr(p).to_str().map(str::to_string).map_err(|_| format!("{what} is not valid UTF-8"))
+    CStr::from_ptr(p)
+        .to_str()
+        .map(str::to_string)
+        .map_err(|_| format!("{what} is not valid UTF-8"))
 }
 
 /// Writes through an out-pointer if it is not NULL.
@@ -289,7 +335,10 @@ const STATE_MAGIC: u64 = 0x524f_5450_5354_4154;
 
 impl FmuState {
     pub fn into_raw(bytes: Vec<u8>) -> *mut c_void {
-        Box::into_raw(Box::new(FmuState { magic: STATE_MAGIC, bytes })) as *mut c_void
+        Box::into_raw(Box::new(FmuState {
+            magic: STATE_MAGIC,
+            bytes,
+        })) as *mut c_void
     }
 
     /// # Safety
@@ -372,7 +421,11 @@ pub mod state {
     pub unsafe fn serialize(s: *mut c_void, buf: *mut u8, n: usize) -> CallResult {
         let st = FmuState::from_ptr(s)?;
         if n != st.bytes.len() {
-            return Err(format!("buffer size {n} differs from the serialized size {}", st.bytes.len()).into());
+            return Err(format!(
+                "buffer size {n} differs from the serialized size {}",
+                st.bytes.len()
+            )
+            .into());
         }
         slice_mut(buf, n, "serializedState")?.copy_from_slice(&st.bytes);
         Ok(())
@@ -382,7 +435,12 @@ pub mod state {
     ///
     /// # Safety
     /// `buf` must be NULL or `n` readable bytes; `out` NULL or writable.
-    pub unsafe fn deserialize(c: &mut Component, buf: *const u8, n: usize, out: *mut *mut c_void) -> CallResult {
+    pub unsafe fn deserialize(
+        c: &mut Component,
+        buf: *const u8,
+        n: usize,
+        out: *mut *mut c_void,
+    ) -> CallResult {
         let bytes = slice(buf, n, "serializedState")?.to_vec();
         if out.is_null() || !out.is_aligned() {
             return Err("the FMU state pointer is NULL".into());

@@ -7,7 +7,9 @@
 //! and foreign instance pointers are detected and answered with fmi2Error.
 #![allow(non_snake_case, clippy::missing_safety_doc, clippy::too_many_arguments)]
 
-use crate::component::{call, put, slice, slice_mut, state, string, CallResult, Component, Fmi2Logger, Logger, Status};
+use crate::component::{
+    call, put, slice, slice_mut, state, string, CallResult, Component, Fmi2Logger, Logger, Status,
+};
 use crate::instance::{Instance, Interface, Mode, ANY_MODE};
 use crate::model::{StepError, VarType};
 use crate::spec;
@@ -53,7 +55,13 @@ const GET: u32 = N | E | C | S | F | T | X;
 const ME: Option<Interface> = Some(Interface::ModelExchange);
 const CS: Option<Interface> = Some(Interface::CoSimulation);
 
-fn run(c: Fmi2Component, fname: &str, mask: u32, iface: Option<Interface>, f: impl FnOnce(&mut Component) -> CallResult) -> Fmi2Status {
+fn run(
+    c: Fmi2Component,
+    fname: &str,
+    mask: u32,
+    iface: Option<Interface>,
+    f: impl FnOnce(&mut Component) -> CallResult,
+) -> Fmi2Status {
     // SAFETY: `call` validates `c` (NULL, alignment, magic, FMI version) before use.
     unsafe { call(c, FmiVersion::V2, fname, mask, iface, f) as Fmi2Status }
 }
@@ -72,10 +80,18 @@ pub extern "C" fn fmi2GetVersion() -> *const c_char {
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SetDebugLogging(c: Fmi2Component, on: Fmi2Boolean, n: usize, categories: *const *const c_char) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2SetDebugLogging(
+    c: Fmi2Component,
+    on: Fmi2Boolean,
+    n: usize,
+    categories: *const *const c_char,
+) -> Fmi2Status {
     run(c, "fmi2SetDebugLogging", ANY_MODE, None, |c| {
         let cats = slice(categories, n, "categories")?;
-        let names = cats.iter().map(|&p| string(p, "category")).collect::<Result<Vec<_>, _>>()?;
+        let names = cats
+            .iter()
+            .map(|&p| string(p, "category"))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(c.set_debug_logging(on != 0, &names)?)
     })
 }
@@ -145,7 +161,10 @@ pub unsafe extern "C" fn fmi2SetupExperiment(
 ) -> Fmi2Status {
     run(c, "fmi2SetupExperiment", I, None, |c| {
         if stop_time_defined != 0 && !(stop_time.is_finite() && stop_time >= start_time) {
-            return Err(format!("stopTime {stop_time} must be finite and >= startTime {start_time}").into());
+            return Err(format!(
+                "stopTime {stop_time} must be finite and >= startTime {start_time}"
+            )
+            .into());
         }
         Ok(c.inst.set_start_time(start_time)?)
     })
@@ -189,7 +208,14 @@ pub unsafe extern "C" fn fmi2Reset(c: Fmi2Component) -> Fmi2Status {
     })
 }
 
-unsafe fn get<Tc: Copy>(c: &mut Component, ty: VarType, vr: *const Vr, n: usize, out: *mut Tc, conv: impl Fn(f64) -> Tc) -> CallResult {
+unsafe fn get<Tc: Copy>(
+    c: &mut Component,
+    ty: VarType,
+    vr: *const Vr,
+    n: usize,
+    out: *mut Tc,
+    conv: impl Fn(f64) -> Tc,
+) -> CallResult {
     let vrs = slice(vr, n, "vr")?;
     let out = slice_mut(out, n, "value")?;
     let mut buf = vec![0.0; n];
@@ -200,9 +226,19 @@ unsafe fn get<Tc: Copy>(c: &mut Component, ty: VarType, vr: *const Vr, n: usize,
     Ok(())
 }
 
-unsafe fn set<Tc: Copy>(c: &mut Component, ty: VarType, vr: *const Vr, n: usize, values: *const Tc, conv: impl Fn(Tc) -> f64) -> CallResult {
+unsafe fn set<Tc: Copy>(
+    c: &mut Component,
+    ty: VarType,
+    vr: *const Vr,
+    n: usize,
+    values: *const Tc,
+    conv: impl Fn(Tc) -> f64,
+) -> CallResult {
     let vrs = slice(vr, n, "vr")?;
-    let vals: Vec<f64> = slice(values, n, "value")?.iter().map(|&v| conv(v)).collect();
+    let vals: Vec<f64> = slice(values, n, "value")?
+        .iter()
+        .map(|&v| conv(v))
+        .collect();
     Ok(c.inst.set(ty, vrs, &vals)?)
 }
 
@@ -212,47 +248,110 @@ fn no_strings(c: &Component, vr: *const Vr, n: usize) -> CallResult {
     }
     // SAFETY: length checked by slice.
     let vrs = unsafe { slice(vr, n, "vr")? };
-    Err(format!("the unit {} has no String variables (value reference {})", c.inst.spec.name(), vrs[0]).into())
+    Err(format!(
+        "the unit {} has no String variables (value reference {})",
+        c.inst.spec.name(),
+        vrs[0]
+    )
+    .into())
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetReal(c: Fmi2Component, vr: *const Vr, n: usize, value: *mut f64) -> Fmi2Status {
-    run(c, "fmi2GetReal", GET, None, |c| get(c, VarType::Real, vr, n, value, |x| x))
+pub unsafe extern "C" fn fmi2GetReal(
+    c: Fmi2Component,
+    vr: *const Vr,
+    n: usize,
+    value: *mut f64,
+) -> Fmi2Status {
+    run(c, "fmi2GetReal", GET, None, |c| {
+        get(c, VarType::Real, vr, n, value, |x| x)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetInteger(c: Fmi2Component, vr: *const Vr, n: usize, value: *mut c_int) -> Fmi2Status {
-    run(c, "fmi2GetInteger", GET, None, |c| get(c, VarType::Integer, vr, n, value, |x| x as c_int))
+pub unsafe extern "C" fn fmi2GetInteger(
+    c: Fmi2Component,
+    vr: *const Vr,
+    n: usize,
+    value: *mut c_int,
+) -> Fmi2Status {
+    run(c, "fmi2GetInteger", GET, None, |c| {
+        get(c, VarType::Integer, vr, n, value, |x| x as c_int)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetBoolean(c: Fmi2Component, vr: *const Vr, n: usize, value: *mut Fmi2Boolean) -> Fmi2Status {
-    run(c, "fmi2GetBoolean", GET, None, |c| get(c, VarType::Boolean, vr, n, value, |x| Fmi2Boolean::from(x != 0.0)))
+pub unsafe extern "C" fn fmi2GetBoolean(
+    c: Fmi2Component,
+    vr: *const Vr,
+    n: usize,
+    value: *mut Fmi2Boolean,
+) -> Fmi2Status {
+    run(c, "fmi2GetBoolean", GET, None, |c| {
+        get(c, VarType::Boolean, vr, n, value, |x| {
+            Fmi2Boolean::from(x != 0.0)
+        })
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetString(c: Fmi2Component, vr: *const Vr, n: usize, _value: *mut *const c_char) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2GetString(
+    c: Fmi2Component,
+    vr: *const Vr,
+    n: usize,
+    _value: *mut *const c_char,
+) -> Fmi2Status {
     run(c, "fmi2GetString", GET, None, |c| no_strings(c, vr, n))
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SetReal(c: Fmi2Component, vr: *const Vr, n: usize, value: *const f64) -> Fmi2Status {
-    run(c, "fmi2SetReal", I | N | E | C | S, None, |c| set(c, VarType::Real, vr, n, value, |x| x))
+pub unsafe extern "C" fn fmi2SetReal(
+    c: Fmi2Component,
+    vr: *const Vr,
+    n: usize,
+    value: *const f64,
+) -> Fmi2Status {
+    run(c, "fmi2SetReal", I | N | E | C | S, None, |c| {
+        set(c, VarType::Real, vr, n, value, |x| x)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SetInteger(c: Fmi2Component, vr: *const Vr, n: usize, value: *const c_int) -> Fmi2Status {
-    run(c, "fmi2SetInteger", I | N | E | S, None, |c| set(c, VarType::Integer, vr, n, value, f64::from))
+pub unsafe extern "C" fn fmi2SetInteger(
+    c: Fmi2Component,
+    vr: *const Vr,
+    n: usize,
+    value: *const c_int,
+) -> Fmi2Status {
+    run(c, "fmi2SetInteger", I | N | E | S, None, |c| {
+        set(c, VarType::Integer, vr, n, value, f64::from)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SetBoolean(c: Fmi2Component, vr: *const Vr, n: usize, value: *const Fmi2Boolean) -> Fmi2Status {
-    run(c, "fmi2SetBoolean", I | N | E | S, None, |c| set(c, VarType::Boolean, vr, n, value, |b| f64::from(u8::from(b != 0))))
+pub unsafe extern "C" fn fmi2SetBoolean(
+    c: Fmi2Component,
+    vr: *const Vr,
+    n: usize,
+    value: *const Fmi2Boolean,
+) -> Fmi2Status {
+    run(c, "fmi2SetBoolean", I | N | E | S, None, |c| {
+        set(c, VarType::Boolean, vr, n, value, |b| {
+            f64::from(u8::from(b != 0))
+        })
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SetString(c: Fmi2Component, vr: *const Vr, n: usize, _value: *const *const c_char) -> Fmi2Status {
-    run(c, "fmi2SetString", I | N | E | S, None, |c| no_strings(c, vr, n))
+pub unsafe extern "C" fn fmi2SetString(
+    c: Fmi2Component,
+    vr: *const Vr,
+    n: usize,
+    _value: *const *const c_char,
+) -> Fmi2Status {
+    run(c, "fmi2SetString", I | N | E | S, None, |c| {
+        no_strings(c, vr, n)
+    })
 }
 
 #[no_mangle]
@@ -275,18 +374,38 @@ pub unsafe extern "C" fn fmi2FreeFMUstate(c: Fmi2Component, s: *mut *mut c_void)
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SerializedFMUstateSize(c: Fmi2Component, s: *mut c_void, size: *mut usize) -> Fmi2Status {
-    run(c, "fmi2SerializedFMUstateSize", ANY_MODE, None, |_| state::size(s, size))
+pub unsafe extern "C" fn fmi2SerializedFMUstateSize(
+    c: Fmi2Component,
+    s: *mut c_void,
+    size: *mut usize,
+) -> Fmi2Status {
+    run(c, "fmi2SerializedFMUstateSize", ANY_MODE, None, |_| {
+        state::size(s, size)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SerializeFMUstate(c: Fmi2Component, s: *mut c_void, buf: *mut u8, size: usize) -> Fmi2Status {
-    run(c, "fmi2SerializeFMUstate", ANY_MODE, None, |_| state::serialize(s, buf, size))
+pub unsafe extern "C" fn fmi2SerializeFMUstate(
+    c: Fmi2Component,
+    s: *mut c_void,
+    buf: *mut u8,
+    size: usize,
+) -> Fmi2Status {
+    run(c, "fmi2SerializeFMUstate", ANY_MODE, None, |_| {
+        state::serialize(s, buf, size)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2DeSerializeFMUstate(c: Fmi2Component, buf: *const u8, size: usize, s: *mut *mut c_void) -> Fmi2Status {
-    run(c, "fmi2DeSerializeFMUstate", ANY_MODE, None, |c| state::deserialize(c, buf, size, s))
+pub unsafe extern "C" fn fmi2DeSerializeFMUstate(
+    c: Fmi2Component,
+    buf: *const u8,
+    size: usize,
+    s: *mut *mut c_void,
+) -> Fmi2Status {
+    run(c, "fmi2DeSerializeFMUstate", ANY_MODE, None, |c| {
+        state::deserialize(c, buf, size, s)
+    })
 }
 
 #[no_mangle]
@@ -315,7 +434,10 @@ pub unsafe extern "C" fn fmi2EnterEventMode(c: Fmi2Component) -> Fmi2Status {
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2NewDiscreteStates(c: Fmi2Component, info: *mut Fmi2EventInfo) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2NewDiscreteStates(
+    c: Fmi2Component,
+    info: *mut Fmi2EventInfo,
+) -> Fmi2Status {
     run(c, "fmi2NewDiscreteStates", E, ME, |c| {
         if info.is_null() || !info.is_aligned() {
             return Err("eventInfo is NULL".into());
@@ -360,11 +482,17 @@ pub unsafe extern "C" fn fmi2CompletedIntegratorStep(
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi2SetTime(c: Fmi2Component, time: f64) -> Fmi2Status {
-    run(c, "fmi2SetTime", E | C, ME, |c| Ok(c.inst.set_time(time)?))
+    run(c, "fmi2SetTime", E | C, ME, |c| {
+        Ok(c.inst.set_time(time)?)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SetContinuousStates(c: Fmi2Component, x: *const f64, nx: usize) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2SetContinuousStates(
+    c: Fmi2Component,
+    x: *const f64,
+    nx: usize,
+) -> Fmi2Status {
     run(c, "fmi2SetContinuousStates", C, ME, |c| {
         let x = slice(x, nx, "x")?;
         Ok(c.inst.set_continuous_states(x)?)
@@ -372,7 +500,11 @@ pub unsafe extern "C" fn fmi2SetContinuousStates(c: Fmi2Component, x: *const f64
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetDerivatives(c: Fmi2Component, dx: *mut f64, nx: usize) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2GetDerivatives(
+    c: Fmi2Component,
+    dx: *mut f64,
+    nx: usize,
+) -> Fmi2Status {
     run(c, "fmi2GetDerivatives", E | C | T | X, ME, |c| {
         let out = slice_mut(dx, nx, "derivatives")?;
         c.inst.derivatives(out)
@@ -380,7 +512,11 @@ pub unsafe extern "C" fn fmi2GetDerivatives(c: Fmi2Component, dx: *mut f64, nx: 
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetEventIndicators(c: Fmi2Component, z: *mut f64, ni: usize) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2GetEventIndicators(
+    c: Fmi2Component,
+    z: *mut f64,
+    ni: usize,
+) -> Fmi2Status {
     run(c, "fmi2GetEventIndicators", N | E | C | T | X, ME, |_| {
         slice_mut(z, ni, "eventIndicators")?;
         if ni != 0 {
@@ -391,7 +527,11 @@ pub unsafe extern "C" fn fmi2GetEventIndicators(c: Fmi2Component, z: *mut f64, n
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetContinuousStates(c: Fmi2Component, x: *mut f64, nx: usize) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2GetContinuousStates(
+    c: Fmi2Component,
+    x: *mut f64,
+    nx: usize,
+) -> Fmi2Status {
     run(c, "fmi2GetContinuousStates", N | E | C | T | X, ME, |c| {
         let out = slice_mut(x, nx, "x")?;
         Ok(c.inst.continuous_states(out)?)
@@ -399,11 +539,21 @@ pub unsafe extern "C" fn fmi2GetContinuousStates(c: Fmi2Component, x: *mut f64, 
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetNominalsOfContinuousStates(c: Fmi2Component, x: *mut f64, nx: usize) -> Fmi2Status {
-    run(c, "fmi2GetNominalsOfContinuousStates", I | E | C | T | X, ME, |c| {
-        let out = slice_mut(x, nx, "x_nominal")?;
-        Ok(c.inst.nominals(out)?)
-    })
+pub unsafe extern "C" fn fmi2GetNominalsOfContinuousStates(
+    c: Fmi2Component,
+    x: *mut f64,
+    nx: usize,
+) -> Fmi2Status {
+    run(
+        c,
+        "fmi2GetNominalsOfContinuousStates",
+        I | E | C | T | X,
+        ME,
+        |c| {
+            let out = slice_mut(x, nx, "x_nominal")?;
+            Ok(c.inst.nominals(out)?)
+        },
+    )
 }
 
 // ---- Co-Simulation ----
@@ -435,7 +585,12 @@ pub unsafe extern "C" fn fmi2GetRealOutputDerivatives(
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2DoStep(c: Fmi2Component, t: f64, h: f64, _no_set_prior: Fmi2Boolean) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2DoStep(
+    c: Fmi2Component,
+    t: f64,
+    h: f64,
+    _no_set_prior: Fmi2Boolean,
+) -> Fmi2Status {
     run(c, "fmi2DoStep", S, CS, |c| match c.inst.do_step(t, h) {
         Ok(()) => {
             c.last_step_discarded = false;
@@ -459,14 +614,25 @@ pub unsafe extern "C" fn fmi2CancelStep(c: Fmi2Component) -> Fmi2Status {
 const STATUS: u32 = S | F | T;
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetStatus(c: Fmi2Component, kind: c_int, value: *mut Fmi2Status) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2GetStatus(
+    c: Fmi2Component,
+    kind: c_int,
+    value: *mut Fmi2Status,
+) -> Fmi2Status {
     run(c, "fmi2GetStatus", STATUS, CS, |c| {
         if value.is_null() {
             return Err("value is NULL".into());
         }
         match kind {
             0 => {
-                put(value, if c.last_step_discarded { Status::Discard } else { Status::Ok } as Fmi2Status);
+                put(
+                    value,
+                    if c.last_step_discarded {
+                        Status::Discard
+                    } else {
+                        Status::Ok
+                    } as Fmi2Status,
+                );
                 Ok(())
             }
             _ => Err(format!("status kind {kind} is not available (no asynchronous steps)").into()),
@@ -475,7 +641,11 @@ pub unsafe extern "C" fn fmi2GetStatus(c: Fmi2Component, kind: c_int, value: *mu
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetRealStatus(c: Fmi2Component, kind: c_int, value: *mut f64) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2GetRealStatus(
+    c: Fmi2Component,
+    kind: c_int,
+    value: *mut f64,
+) -> Fmi2Status {
     run(c, "fmi2GetRealStatus", STATUS, CS, |c| {
         if value.is_null() {
             return Err("value is NULL".into());
@@ -485,18 +655,31 @@ pub unsafe extern "C" fn fmi2GetRealStatus(c: Fmi2Component, kind: c_int, value:
                 put(value, c.inst.time);
                 Ok(())
             }
-            _ => Err(format!("real status kind {kind} is not available (only fmi2LastSuccessfulTime)").into()),
+            _ => Err(format!(
+                "real status kind {kind} is not available (only fmi2LastSuccessfulTime)"
+            )
+            .into()),
         }
     })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetIntegerStatus(c: Fmi2Component, kind: c_int, _value: *mut c_int) -> Fmi2Status {
-    run(c, "fmi2GetIntegerStatus", STATUS, CS, |_| Err(format!("integer status kind {kind} is not available").into()))
+pub unsafe extern "C" fn fmi2GetIntegerStatus(
+    c: Fmi2Component,
+    kind: c_int,
+    _value: *mut c_int,
+) -> Fmi2Status {
+    run(c, "fmi2GetIntegerStatus", STATUS, CS, |_| {
+        Err(format!("integer status kind {kind} is not available").into())
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetBooleanStatus(c: Fmi2Component, kind: c_int, value: *mut Fmi2Boolean) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2GetBooleanStatus(
+    c: Fmi2Component,
+    kind: c_int,
+    value: *mut Fmi2Boolean,
+) -> Fmi2Status {
     run(c, "fmi2GetBooleanStatus", STATUS, CS, |_| {
         if value.is_null() {
             return Err("value is NULL".into());
@@ -506,13 +689,19 @@ pub unsafe extern "C" fn fmi2GetBooleanStatus(c: Fmi2Component, kind: c_int, val
                 put(value, 0);
                 Ok(())
             }
-            _ => Err(format!("boolean status kind {kind} is not available (only fmi2Terminated)").into()),
+            _ => Err(
+                format!("boolean status kind {kind} is not available (only fmi2Terminated)").into(),
+            ),
         }
     })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetStringStatus(c: Fmi2Component, kind: c_int, _value: *mut *const c_char) -> Fmi2Status {
+pub unsafe extern "C" fn fmi2GetStringStatus(
+    c: Fmi2Component,
+    kind: c_int,
+    _value: *mut *const c_char,
+) -> Fmi2Status {
     run(c, "fmi2GetStringStatus", STATUS, CS, |_| {
         Err(format!("string status kind {kind} is not available (no asynchronous steps)").into())
     })

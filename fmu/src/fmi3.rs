@@ -6,7 +6,9 @@
 //! Safety: as for the FMI 2 shell.
 #![allow(non_snake_case, clippy::missing_safety_doc, clippy::too_many_arguments)]
 
-use crate::component::{call, put, slice, slice_mut, state, string, CallResult, Component, Fmi3Logger, Logger, Status};
+use crate::component::{
+    call, put, slice, slice_mut, state, string, CallResult, Component, Fmi3Logger, Logger, Status,
+};
 use crate::instance::{Instance, Interface, Mode, ANY_MODE};
 use crate::model::VarType;
 use crate::spec;
@@ -34,7 +36,13 @@ const SET: u32 = I | N | E | C | S;
 const ME: Option<Interface> = Some(Interface::ModelExchange);
 const CS: Option<Interface> = Some(Interface::CoSimulation);
 
-fn run(c: Fmi3Instance, fname: &str, mask: u32, iface: Option<Interface>, f: impl FnOnce(&mut Component) -> CallResult) -> Fmi3Status {
+fn run(
+    c: Fmi3Instance,
+    fname: &str,
+    mask: u32,
+    iface: Option<Interface>,
+    f: impl FnOnce(&mut Component) -> CallResult,
+) -> Fmi3Status {
     // SAFETY: as in the FMI 2 shell.
     unsafe { call(c, FmiVersion::V3, fname, mask, iface, f) as Fmi3Status }
 }
@@ -47,10 +55,18 @@ pub extern "C" fn fmi3GetVersion() -> *const c_char {
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3SetDebugLogging(c: Fmi3Instance, on: Fmi3Boolean, n: usize, categories: *const *const c_char) -> Fmi3Status {
+pub unsafe extern "C" fn fmi3SetDebugLogging(
+    c: Fmi3Instance,
+    on: Fmi3Boolean,
+    n: usize,
+    categories: *const *const c_char,
+) -> Fmi3Status {
     run(c, "fmi3SetDebugLogging", ANY_MODE, None, |c| {
         let cats = slice(categories, n, "categories")?;
-        let names = cats.iter().map(|&p| string(p, "category")).collect::<Result<Vec<_>, _>>()?;
+        let names = cats
+            .iter()
+            .map(|&p| string(p, "category"))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(c.set_debug_logging(on != 0, &names)?)
     })
 }
@@ -110,7 +126,16 @@ pub unsafe extern "C" fn fmi3InstantiateModelExchange(
     env: *mut c_void,
     log: Option<Fmi3Logger>,
 ) -> Fmi3Instance {
-    instantiate("fmi3InstantiateModelExchange", Interface::ModelExchange, instance_name, token, logging_on, env, log, None)
+    instantiate(
+        "fmi3InstantiateModelExchange",
+        Interface::ModelExchange,
+        instance_name,
+        token,
+        logging_on,
+        env,
+        log,
+        None,
+    )
 }
 
 #[no_mangle]
@@ -128,8 +153,18 @@ pub unsafe extern "C" fn fmi3InstantiateCoSimulation(
     log: Option<Fmi3Logger>,
     _intermediate_update: *mut c_void,
 ) -> Fmi3Instance {
-    let extra = (event_mode_used != 0).then(|| "eventModeUsed = true is not supported (hasEventMode=false)".to_string());
-    instantiate("fmi3InstantiateCoSimulation", Interface::CoSimulation, instance_name, token, logging_on, env, log, extra)
+    let extra = (event_mode_used != 0)
+        .then(|| "eventModeUsed = true is not supported (hasEventMode=false)".to_string());
+    instantiate(
+        "fmi3InstantiateCoSimulation",
+        Interface::CoSimulation,
+        instance_name,
+        token,
+        logging_on,
+        env,
+        log,
+        extra,
+    )
 }
 
 #[no_mangle]
@@ -146,7 +181,16 @@ pub unsafe extern "C" fn fmi3InstantiateScheduledExecution(
     _unlock_preemption: *mut c_void,
 ) -> Fmi3Instance {
     let extra = Some("Scheduled Execution is not supported".to_string());
-    instantiate("fmi3InstantiateScheduledExecution", Interface::CoSimulation, instance_name, token, logging_on, env, log, extra)
+    instantiate(
+        "fmi3InstantiateScheduledExecution",
+        Interface::CoSimulation,
+        instance_name,
+        token,
+        logging_on,
+        env,
+        log,
+        extra,
+    )
 }
 
 #[no_mangle]
@@ -165,7 +209,10 @@ pub unsafe extern "C" fn fmi3EnterInitializationMode(
 ) -> Fmi3Status {
     run(c, "fmi3EnterInitializationMode", I, None, |c| {
         if stop_time_defined != 0 && !(stop_time.is_finite() && stop_time >= start_time) {
-            return Err(format!("stopTime {stop_time} must be finite and >= startTime {start_time}").into());
+            return Err(format!(
+                "stopTime {stop_time} must be finite and >= startTime {start_time}"
+            )
+            .into());
         }
         c.inst.set_start_time(start_time)?;
         c.set_mode(Mode::Initialization);
@@ -210,9 +257,20 @@ pub unsafe extern "C" fn fmi3Reset(c: Fmi3Instance) -> Fmi3Status {
     })
 }
 
-unsafe fn get<Tc: Copy>(c: &mut Component, ty: VarType, vr: *const Vr, nvr: usize, out: *mut Tc, n: usize, conv: impl Fn(f64) -> Tc) -> CallResult {
+unsafe fn get<Tc: Copy>(
+    c: &mut Component,
+    ty: VarType,
+    vr: *const Vr,
+    nvr: usize,
+    out: *mut Tc,
+    n: usize,
+    conv: impl Fn(f64) -> Tc,
+) -> CallResult {
     if n != nvr {
-        return Err(format!("nValues = {n} but nValueReferences = {nvr} (all variables are scalars)").into());
+        return Err(format!(
+            "nValues = {n} but nValueReferences = {nvr} (all variables are scalars)"
+        )
+        .into());
     }
     let vrs = slice(vr, nvr, "valueReferences")?;
     let out = slice_mut(out, n, "values")?;
@@ -224,12 +282,26 @@ unsafe fn get<Tc: Copy>(c: &mut Component, ty: VarType, vr: *const Vr, nvr: usiz
     Ok(())
 }
 
-unsafe fn set<Tc: Copy>(c: &mut Component, ty: VarType, vr: *const Vr, nvr: usize, values: *const Tc, n: usize, conv: impl Fn(Tc) -> f64) -> CallResult {
+unsafe fn set<Tc: Copy>(
+    c: &mut Component,
+    ty: VarType,
+    vr: *const Vr,
+    nvr: usize,
+    values: *const Tc,
+    n: usize,
+    conv: impl Fn(Tc) -> f64,
+) -> CallResult {
     if n != nvr {
-        return Err(format!("nValues = {n} but nValueReferences = {nvr} (all variables are scalars)").into());
+        return Err(format!(
+            "nValues = {n} but nValueReferences = {nvr} (all variables are scalars)"
+        )
+        .into());
     }
     let vrs = slice(vr, nvr, "valueReferences")?;
-    let vals: Vec<f64> = slice(values, n, "values")?.iter().map(|&v| conv(v)).collect();
+    let vals: Vec<f64> = slice(values, n, "values")?
+        .iter()
+        .map(|&v| conv(v))
+        .collect();
     Ok(c.inst.set(ty, vrs, &vals)?)
 }
 
@@ -240,7 +312,12 @@ unsafe fn none_of(c: &Component, type_name: &str, vr: *const Vr, nvr: usize) -> 
     match vrs.first() {
         None => Ok(()),
         Some(&v) => {
-            let actual = c.inst.spec.vars.get(v as usize).map(|r| format!("{} is {:?}", r.name, r.ty));
+            let actual = c
+                .inst
+                .spec
+                .vars
+                .get(v as usize)
+                .map(|r| format!("{} is {:?}", r.name, r.ty));
             Err(format!(
                 "the unit {} has no {type_name} variables (value reference {v}: {})",
                 c.inst.spec.name(),
@@ -252,33 +329,83 @@ unsafe fn none_of(c: &Component, type_name: &str, vr: *const Vr, nvr: usize) -> 
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetFloat64(c: Fmi3Instance, vr: *const Vr, nvr: usize, v: *mut f64, n: usize) -> Fmi3Status {
-    run(c, "fmi3GetFloat64", GET, None, |c| get(c, VarType::Real, vr, nvr, v, n, |x| x))
+pub unsafe extern "C" fn fmi3GetFloat64(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    v: *mut f64,
+    n: usize,
+) -> Fmi3Status {
+    run(c, "fmi3GetFloat64", GET, None, |c| {
+        get(c, VarType::Real, vr, nvr, v, n, |x| x)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetInt32(c: Fmi3Instance, vr: *const Vr, nvr: usize, v: *mut i32, n: usize) -> Fmi3Status {
-    run(c, "fmi3GetInt32", GET, None, |c| get(c, VarType::Integer, vr, nvr, v, n, |x| x as i32))
+pub unsafe extern "C" fn fmi3GetInt32(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    v: *mut i32,
+    n: usize,
+) -> Fmi3Status {
+    run(c, "fmi3GetInt32", GET, None, |c| {
+        get(c, VarType::Integer, vr, nvr, v, n, |x| x as i32)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetBoolean(c: Fmi3Instance, vr: *const Vr, nvr: usize, v: *mut Fmi3Boolean, n: usize) -> Fmi3Status {
-    run(c, "fmi3GetBoolean", GET, None, |c| get(c, VarType::Boolean, vr, nvr, v, n, |x| u8::from(x != 0.0)))
+pub unsafe extern "C" fn fmi3GetBoolean(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    v: *mut Fmi3Boolean,
+    n: usize,
+) -> Fmi3Status {
+    run(c, "fmi3GetBoolean", GET, None, |c| {
+        get(c, VarType::Boolean, vr, nvr, v, n, |x| u8::from(x != 0.0))
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3SetFloat64(c: Fmi3Instance, vr: *const Vr, nvr: usize, v: *const f64, n: usize) -> Fmi3Status {
-    run(c, "fmi3SetFloat64", SET, None, |c| set(c, VarType::Real, vr, nvr, v, n, |x| x))
+pub unsafe extern "C" fn fmi3SetFloat64(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    v: *const f64,
+    n: usize,
+) -> Fmi3Status {
+    run(c, "fmi3SetFloat64", SET, None, |c| {
+        set(c, VarType::Real, vr, nvr, v, n, |x| x)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3SetInt32(c: Fmi3Instance, vr: *const Vr, nvr: usize, v: *const i32, n: usize) -> Fmi3Status {
-    run(c, "fmi3SetInt32", SET, None, |c| set(c, VarType::Integer, vr, nvr, v, n, f64::from))
+pub unsafe extern "C" fn fmi3SetInt32(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    v: *const i32,
+    n: usize,
+) -> Fmi3Status {
+    run(c, "fmi3SetInt32", SET, None, |c| {
+        set(c, VarType::Integer, vr, nvr, v, n, f64::from)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3SetBoolean(c: Fmi3Instance, vr: *const Vr, nvr: usize, v: *const Fmi3Boolean, n: usize) -> Fmi3Status {
-    run(c, "fmi3SetBoolean", SET, None, |c| set(c, VarType::Boolean, vr, nvr, v, n, |b| f64::from(u8::from(b != 0))))
+pub unsafe extern "C" fn fmi3SetBoolean(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    v: *const Fmi3Boolean,
+    n: usize,
+) -> Fmi3Status {
+    run(c, "fmi3SetBoolean", SET, None, |c| {
+        set(c, VarType::Boolean, vr, nvr, v, n, |b| {
+            f64::from(u8::from(b != 0))
+        })
+    })
 }
 
 /// Getters and setters of the scalar types no unit uses (Float32, the small and 64-bit
@@ -286,12 +413,24 @@ pub unsafe extern "C" fn fmi3SetBoolean(c: Fmi3Instance, vr: *const Vr, nvr: usi
 macro_rules! unused_type {
     ($get:ident, $set:ident, $t:ty, $tn:literal) => {
         #[no_mangle]
-        pub unsafe extern "C" fn $get(c: Fmi3Instance, vr: *const Vr, nvr: usize, _v: *mut $t, _n: usize) -> Fmi3Status {
+        pub unsafe extern "C" fn $get(
+            c: Fmi3Instance,
+            vr: *const Vr,
+            nvr: usize,
+            _v: *mut $t,
+            _n: usize,
+        ) -> Fmi3Status {
             run(c, stringify!($get), GET, None, |c| none_of(c, $tn, vr, nvr))
         }
 
         #[no_mangle]
-        pub unsafe extern "C" fn $set(c: Fmi3Instance, vr: *const Vr, nvr: usize, _v: *const $t, _n: usize) -> Fmi3Status {
+        pub unsafe extern "C" fn $set(
+            c: Fmi3Instance,
+            vr: *const Vr,
+            nvr: usize,
+            _v: *const $t,
+            _n: usize,
+        ) -> Fmi3Status {
             run(c, stringify!($set), SET, None, |c| none_of(c, $tn, vr, nvr))
         }
     };
@@ -308,30 +447,70 @@ unused_type!(fmi3GetUInt64, fmi3SetUInt64, u64, "UInt64");
 unused_type!(fmi3GetString, fmi3SetString, *const c_char, "String");
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetBinary(c: Fmi3Instance, vr: *const Vr, nvr: usize, _sizes: *mut usize, _v: *mut *const u8, _n: usize) -> Fmi3Status {
-    run(c, "fmi3GetBinary", GET, None, |c| none_of(c, "Binary", vr, nvr))
-}
-
-#[no_mangle]
-pub unsafe extern "C" fn fmi3SetBinary(c: Fmi3Instance, vr: *const Vr, nvr: usize, _sizes: *const usize, _v: *const *const u8, _n: usize) -> Fmi3Status {
-    run(c, "fmi3SetBinary", SET, None, |c| none_of(c, "Binary", vr, nvr))
-}
-
-#[no_mangle]
-pub unsafe extern "C" fn fmi3GetClock(c: Fmi3Instance, vr: *const Vr, nvr: usize, _v: *mut Fmi3Boolean) -> Fmi3Status {
-    run(c, "fmi3GetClock", GET, None, |c| none_of(c, "Clock", vr, nvr))
-}
-
-#[no_mangle]
-pub unsafe extern "C" fn fmi3SetClock(c: Fmi3Instance, vr: *const Vr, nvr: usize, _v: *const Fmi3Boolean) -> Fmi3Status {
-    run(c, "fmi3SetClock", SET, None, |c| none_of(c, "Clock", vr, nvr))
-}
-
-#[no_mangle]
-pub unsafe extern "C" fn fmi3GetNumberOfVariableDependencies(c: Fmi3Instance, _vr: Vr, _n: *mut usize) -> Fmi3Status {
-    run(c, "fmi3GetNumberOfVariableDependencies", ANY_MODE, None, |_| {
-        Err("variable dependencies are not provided at run time (see ModelStructure)".into())
+pub unsafe extern "C" fn fmi3GetBinary(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    _sizes: *mut usize,
+    _v: *mut *const u8,
+    _n: usize,
+) -> Fmi3Status {
+    run(c, "fmi3GetBinary", GET, None, |c| {
+        none_of(c, "Binary", vr, nvr)
     })
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi3SetBinary(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    _sizes: *const usize,
+    _v: *const *const u8,
+    _n: usize,
+) -> Fmi3Status {
+    run(c, "fmi3SetBinary", SET, None, |c| {
+        none_of(c, "Binary", vr, nvr)
+    })
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi3GetClock(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    _v: *mut Fmi3Boolean,
+) -> Fmi3Status {
+    run(c, "fmi3GetClock", GET, None, |c| {
+        none_of(c, "Clock", vr, nvr)
+    })
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi3SetClock(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    _v: *const Fmi3Boolean,
+) -> Fmi3Status {
+    run(c, "fmi3SetClock", SET, None, |c| {
+        none_of(c, "Clock", vr, nvr)
+    })
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi3GetNumberOfVariableDependencies(
+    c: Fmi3Instance,
+    _vr: Vr,
+    _n: *mut usize,
+) -> Fmi3Status {
+    run(
+        c,
+        "fmi3GetNumberOfVariableDependencies",
+        ANY_MODE,
+        None,
+        |_| Err("variable dependencies are not provided at run time (see ModelStructure)".into()),
+    )
 }
 
 #[no_mangle]
@@ -365,18 +544,38 @@ pub unsafe extern "C" fn fmi3FreeFMUState(c: Fmi3Instance, s: *mut *mut c_void) 
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3SerializedFMUStateSize(c: Fmi3Instance, s: *mut c_void, size: *mut usize) -> Fmi3Status {
-    run(c, "fmi3SerializedFMUStateSize", ANY_MODE, None, |_| state::size(s, size))
+pub unsafe extern "C" fn fmi3SerializedFMUStateSize(
+    c: Fmi3Instance,
+    s: *mut c_void,
+    size: *mut usize,
+) -> Fmi3Status {
+    run(c, "fmi3SerializedFMUStateSize", ANY_MODE, None, |_| {
+        state::size(s, size)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3SerializeFMUState(c: Fmi3Instance, s: *mut c_void, buf: *mut u8, size: usize) -> Fmi3Status {
-    run(c, "fmi3SerializeFMUState", ANY_MODE, None, |_| state::serialize(s, buf, size))
+pub unsafe extern "C" fn fmi3SerializeFMUState(
+    c: Fmi3Instance,
+    s: *mut c_void,
+    buf: *mut u8,
+    size: usize,
+) -> Fmi3Status {
+    run(c, "fmi3SerializeFMUState", ANY_MODE, None, |_| {
+        state::serialize(s, buf, size)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3DeserializeFMUState(c: Fmi3Instance, buf: *const u8, size: usize, s: *mut *mut c_void) -> Fmi3Status {
-    run(c, "fmi3DeserializeFMUState", ANY_MODE, None, |c| state::deserialize(c, buf, size, s))
+pub unsafe extern "C" fn fmi3DeserializeFMUState(
+    c: Fmi3Instance,
+    buf: *const u8,
+    size: usize,
+    s: *mut *mut c_void,
+) -> Fmi3Status {
+    run(c, "fmi3DeserializeFMUState", ANY_MODE, None, |c| {
+        state::deserialize(c, buf, size, s)
+    })
 }
 
 #[no_mangle]
@@ -392,7 +591,10 @@ pub unsafe extern "C" fn fmi3GetDirectionalDerivative(
     _n_sensitivity: usize,
 ) -> Fmi3Status {
     run(c, "fmi3GetDirectionalDerivative", GET, None, |_| {
-        Err("directional derivatives are not provided (providesDirectionalDerivatives=false)".into())
+        Err(
+            "directional derivatives are not provided (providesDirectionalDerivatives=false)"
+                .into(),
+        )
     })
 }
 
@@ -415,7 +617,9 @@ pub unsafe extern "C" fn fmi3GetAdjointDerivative(
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi3EnterConfigurationMode(c: Fmi3Instance) -> Fmi3Status {
-    run(c, "fmi3EnterConfigurationMode", ANY_MODE, None, |_| Err("the unit has no structural parameters".into()))
+    run(c, "fmi3EnterConfigurationMode", ANY_MODE, None, |_| {
+        Err("the unit has no structural parameters".into())
+    })
 }
 
 #[no_mangle]
@@ -425,8 +629,16 @@ pub unsafe extern "C" fn fmi3ExitConfigurationMode(c: Fmi3Instance) -> Fmi3Statu
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetIntervalDecimal(c: Fmi3Instance, vr: *const Vr, nvr: usize, _i: *mut f64, _q: *mut c_int) -> Fmi3Status {
-    run(c, "fmi3GetIntervalDecimal", GET, None, |c| none_of(c, "Clock", vr, nvr))
+pub unsafe extern "C" fn fmi3GetIntervalDecimal(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    _i: *mut f64,
+    _q: *mut c_int,
+) -> Fmi3Status {
+    run(c, "fmi3GetIntervalDecimal", GET, None, |c| {
+        none_of(c, "Clock", vr, nvr)
+    })
 }
 
 #[no_mangle]
@@ -438,22 +650,46 @@ pub unsafe extern "C" fn fmi3GetIntervalFraction(
     _resolutions: *mut u64,
     _q: *mut c_int,
 ) -> Fmi3Status {
-    run(c, "fmi3GetIntervalFraction", GET, None, |c| none_of(c, "Clock", vr, nvr))
+    run(c, "fmi3GetIntervalFraction", GET, None, |c| {
+        none_of(c, "Clock", vr, nvr)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetShiftDecimal(c: Fmi3Instance, vr: *const Vr, nvr: usize, _s: *mut f64) -> Fmi3Status {
-    run(c, "fmi3GetShiftDecimal", GET, None, |c| none_of(c, "Clock", vr, nvr))
+pub unsafe extern "C" fn fmi3GetShiftDecimal(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    _s: *mut f64,
+) -> Fmi3Status {
+    run(c, "fmi3GetShiftDecimal", GET, None, |c| {
+        none_of(c, "Clock", vr, nvr)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetShiftFraction(c: Fmi3Instance, vr: *const Vr, nvr: usize, _counters: *mut u64, _resolutions: *mut u64) -> Fmi3Status {
-    run(c, "fmi3GetShiftFraction", GET, None, |c| none_of(c, "Clock", vr, nvr))
+pub unsafe extern "C" fn fmi3GetShiftFraction(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    _counters: *mut u64,
+    _resolutions: *mut u64,
+) -> Fmi3Status {
+    run(c, "fmi3GetShiftFraction", GET, None, |c| {
+        none_of(c, "Clock", vr, nvr)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3SetIntervalDecimal(c: Fmi3Instance, vr: *const Vr, nvr: usize, _i: *const f64) -> Fmi3Status {
-    run(c, "fmi3SetIntervalDecimal", SET, None, |c| none_of(c, "Clock", vr, nvr))
+pub unsafe extern "C" fn fmi3SetIntervalDecimal(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    _i: *const f64,
+) -> Fmi3Status {
+    run(c, "fmi3SetIntervalDecimal", SET, None, |c| {
+        none_of(c, "Clock", vr, nvr)
+    })
 }
 
 #[no_mangle]
@@ -464,17 +700,34 @@ pub unsafe extern "C" fn fmi3SetIntervalFraction(
     _counters: *const u64,
     _resolutions: *const u64,
 ) -> Fmi3Status {
-    run(c, "fmi3SetIntervalFraction", SET, None, |c| none_of(c, "Clock", vr, nvr))
+    run(c, "fmi3SetIntervalFraction", SET, None, |c| {
+        none_of(c, "Clock", vr, nvr)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3SetShiftDecimal(c: Fmi3Instance, vr: *const Vr, nvr: usize, _s: *const f64) -> Fmi3Status {
-    run(c, "fmi3SetShiftDecimal", SET, None, |c| none_of(c, "Clock", vr, nvr))
+pub unsafe extern "C" fn fmi3SetShiftDecimal(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    _s: *const f64,
+) -> Fmi3Status {
+    run(c, "fmi3SetShiftDecimal", SET, None, |c| {
+        none_of(c, "Clock", vr, nvr)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3SetShiftFraction(c: Fmi3Instance, vr: *const Vr, nvr: usize, _counters: *const u64, _resolutions: *const u64) -> Fmi3Status {
-    run(c, "fmi3SetShiftFraction", SET, None, |c| none_of(c, "Clock", vr, nvr))
+pub unsafe extern "C" fn fmi3SetShiftFraction(
+    c: Fmi3Instance,
+    vr: *const Vr,
+    nvr: usize,
+    _counters: *const u64,
+    _resolutions: *const u64,
+) -> Fmi3Status {
+    run(c, "fmi3SetShiftFraction", SET, None, |c| {
+        none_of(c, "Clock", vr, nvr)
+    })
 }
 
 #[no_mangle]
@@ -532,11 +785,17 @@ pub unsafe extern "C" fn fmi3CompletedIntegratorStep(
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi3SetTime(c: Fmi3Instance, time: f64) -> Fmi3Status {
-    run(c, "fmi3SetTime", E | C, ME, |c| Ok(c.inst.set_time(time)?))
+    run(c, "fmi3SetTime", E | C, ME, |c| {
+        Ok(c.inst.set_time(time)?)
+    })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3SetContinuousStates(c: Fmi3Instance, x: *const f64, nx: usize) -> Fmi3Status {
+pub unsafe extern "C" fn fmi3SetContinuousStates(
+    c: Fmi3Instance,
+    x: *const f64,
+    nx: usize,
+) -> Fmi3Status {
     run(c, "fmi3SetContinuousStates", C, ME, |c| {
         let x = slice(x, nx, "continuousStates")?;
         Ok(c.inst.set_continuous_states(x)?)
@@ -544,26 +803,46 @@ pub unsafe extern "C" fn fmi3SetContinuousStates(c: Fmi3Instance, x: *const f64,
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetContinuousStateDerivatives(c: Fmi3Instance, dx: *mut f64, nx: usize) -> Fmi3Status {
-    run(c, "fmi3GetContinuousStateDerivatives", N | E | C | T | X, ME, |c| {
-        let out = slice_mut(dx, nx, "derivatives")?;
-        c.inst.derivatives(out)
-    })
+pub unsafe extern "C" fn fmi3GetContinuousStateDerivatives(
+    c: Fmi3Instance,
+    dx: *mut f64,
+    nx: usize,
+) -> Fmi3Status {
+    run(
+        c,
+        "fmi3GetContinuousStateDerivatives",
+        N | E | C | T | X,
+        ME,
+        |c| {
+            let out = slice_mut(dx, nx, "derivatives")?;
+            c.inst.derivatives(out)
+        },
+    )
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetEventIndicators(c: Fmi3Instance, z: *mut f64, ni: usize) -> Fmi3Status {
+pub unsafe extern "C" fn fmi3GetEventIndicators(
+    c: Fmi3Instance,
+    z: *mut f64,
+    ni: usize,
+) -> Fmi3Status {
     run(c, "fmi3GetEventIndicators", N | E | C | T | X, ME, |_| {
         slice_mut(z, ni, "eventIndicators")?;
         if ni != 0 {
-            return Err(format!("the unit has 0 event indicators, got nEventIndicators = {ni}").into());
+            return Err(
+                format!("the unit has 0 event indicators, got nEventIndicators = {ni}").into(),
+            );
         }
         Ok(())
     })
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetContinuousStates(c: Fmi3Instance, x: *mut f64, nx: usize) -> Fmi3Status {
+pub unsafe extern "C" fn fmi3GetContinuousStates(
+    c: Fmi3Instance,
+    x: *mut f64,
+    nx: usize,
+) -> Fmi3Status {
     run(c, "fmi3GetContinuousStates", N | E | C | T | X, ME, |c| {
         let out = slice_mut(x, nx, "continuousStates")?;
         Ok(c.inst.continuous_states(out)?)
@@ -571,15 +850,28 @@ pub unsafe extern "C" fn fmi3GetContinuousStates(c: Fmi3Instance, x: *mut f64, n
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetNominalsOfContinuousStates(c: Fmi3Instance, x: *mut f64, nx: usize) -> Fmi3Status {
-    run(c, "fmi3GetNominalsOfContinuousStates", I | N | E | C | T | X, ME, |c| {
-        let out = slice_mut(x, nx, "nominals")?;
-        Ok(c.inst.nominals(out)?)
-    })
+pub unsafe extern "C" fn fmi3GetNominalsOfContinuousStates(
+    c: Fmi3Instance,
+    x: *mut f64,
+    nx: usize,
+) -> Fmi3Status {
+    run(
+        c,
+        "fmi3GetNominalsOfContinuousStates",
+        I | N | E | C | T | X,
+        ME,
+        |c| {
+            let out = slice_mut(x, nx, "nominals")?;
+            Ok(c.inst.nominals(out)?)
+        },
+    )
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetNumberOfEventIndicators(c: Fmi3Instance, n: *mut usize) -> Fmi3Status {
+pub unsafe extern "C" fn fmi3GetNumberOfEventIndicators(
+    c: Fmi3Instance,
+    n: *mut usize,
+) -> Fmi3Status {
     run(c, "fmi3GetNumberOfEventIndicators", ANY_MODE, ME, |_| {
         if n.is_null() {
             return Err("nEventIndicators is NULL".into());
@@ -590,7 +882,10 @@ pub unsafe extern "C" fn fmi3GetNumberOfEventIndicators(c: Fmi3Instance, n: *mut
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3GetNumberOfContinuousStates(c: Fmi3Instance, n: *mut usize) -> Fmi3Status {
+pub unsafe extern "C" fn fmi3GetNumberOfContinuousStates(
+    c: Fmi3Instance,
+    n: *mut usize,
+) -> Fmi3Status {
     run(c, "fmi3GetNumberOfContinuousStates", ANY_MODE, ME, |c| {
         if n.is_null() {
             return Err("nContinuousStates is NULL".into());
@@ -647,7 +942,11 @@ pub unsafe extern "C" fn fmi3DoStep(
 }
 
 #[no_mangle]
-pub unsafe extern "C" fn fmi3ActivateModelPartition(c: Fmi3Instance, _clock: Vr, _t: f64) -> Fmi3Status {
+pub unsafe extern "C" fn fmi3ActivateModelPartition(
+    c: Fmi3Instance,
+    _clock: Vr,
+    _t: f64,
+) -> Fmi3Status {
     // Only Scheduled Execution instances (never created) have model partitions.
     run(c, "fmi3ActivateModelPartition", 0, None, |_| Ok(()))
 }

@@ -34,7 +34,18 @@ impl Mode {
 
     fn from_u8(b: u8) -> Option<Self> {
         use Mode::*;
-        [Instantiated, Initialization, Event, ContinuousTime, Step, StepFailed, Terminated, Error].get(usize::from(b)).copied()
+        [
+            Instantiated,
+            Initialization,
+            Event,
+            ContinuousTime,
+            Step,
+            StepFailed,
+            Terminated,
+            Error,
+        ]
+        .get(usize::from(b))
+        .copied()
     }
 }
 
@@ -136,8 +147,14 @@ impl Instance {
     fn row(&self, vr: u32, ty: VarType) -> Result<usize, String> {
         let i = vr as usize;
         match self.spec.vars.get(i) {
-            None => Err(format!("invalid value reference {vr} (the unit has {} variables)", self.spec.vars.len())),
-            Some(v) if v.ty != ty => Err(format!("value reference {vr} ({}) is {:?}, not {ty:?}", v.name, v.ty)),
+            None => Err(format!(
+                "invalid value reference {vr} (the unit has {} variables)",
+                self.spec.vars.len()
+            )),
+            Some(v) if v.ty != ty => Err(format!(
+                "value reference {vr} ({}) is {:?}, not {ty:?}",
+                v.name, v.ty
+            )),
             Some(_) => Ok(i),
         }
     }
@@ -145,9 +162,16 @@ impl Instance {
     /// Reads values of type `ty`; `out` receives them in order.
     pub fn get(&mut self, ty: VarType, vrs: &[u32], out: &mut [f64]) -> Result<(), String> {
         if vrs.len() != out.len() {
-            return Err(format!("{} value references but {} values", vrs.len(), out.len()));
+            return Err(format!(
+                "{} value references but {} values",
+                vrs.len(),
+                out.len()
+            ));
         }
-        let rows = vrs.iter().map(|&vr| self.row(vr, ty)).collect::<Result<Vec<_>, _>>()?;
+        let rows = vrs
+            .iter()
+            .map(|&vr| self.row(vr, ty))
+            .collect::<Result<Vec<_>, _>>()?;
         self.update()?;
         for (o, i) in out.iter_mut().zip(rows) {
             *o = if i == 0 { self.time } else { self.vals.var[i] };
@@ -162,7 +186,9 @@ impl Instance {
         let before_init = matches!(m, Mode::Instantiated | Mode::Initialization);
         let ok = match (v.causality, v.variability) {
             (Causality::Parameter, Variability::Fixed) => before_init,
-            (Causality::Parameter, Variability::Tunable) => before_init || matches!(m, Mode::Event | Mode::Step),
+            (Causality::Parameter, Variability::Tunable) => {
+                before_init || matches!(m, Mode::Event | Mode::Step)
+            }
             (Causality::Input, Variability::Continuous) => {
                 before_init || matches!(m, Mode::Event | Mode::ContinuousTime | Mode::Step)
             }
@@ -177,14 +203,21 @@ impl Instance {
         if ok {
             Ok(())
         } else {
-            Err(format!("{} ({:?} {:?}) cannot be set in mode {m:?}", v.name, v.variability, v.causality))
+            Err(format!(
+                "{} ({:?} {:?}) cannot be set in mode {m:?}",
+                v.name, v.variability, v.causality
+            ))
         }
     }
 
     /// Writes values of type `ty`, all or none.
     pub fn set(&mut self, ty: VarType, vrs: &[u32], values: &[f64]) -> Result<(), String> {
         if vrs.len() != values.len() {
-            return Err(format!("{} value references but {} values", vrs.len(), values.len()));
+            return Err(format!(
+                "{} value references but {} values",
+                vrs.len(),
+                values.len()
+            ));
         }
         let mut rows = Vec::with_capacity(vrs.len());
         for (&vr, &x) in vrs.iter().zip(values) {
@@ -218,7 +251,9 @@ impl Instance {
     /// Co-Simulation step from `t` by `h`.
     pub fn do_step(&mut self, t: f64, h: f64) -> Result<(), StepError> {
         if !(h.is_finite() && h > 0.0) {
-            return Err(StepError::Error(format!("communicationStepSize must be finite and > 0, got {h}")));
+            return Err(StepError::Error(format!(
+                "communicationStepSize must be finite and > 0, got {h}"
+            )));
         }
         let tol = 1e-9 * self.time.abs().max(1.0);
         if !t.is_finite() || (t - self.time).abs() > tol {
@@ -228,7 +263,10 @@ impl Instance {
             )));
         }
         self.refresh();
-        let model = self.model.as_ref().ok_or_else(|| StepError::Error("the model is not initialized".into()))?;
+        let model = self
+            .model
+            .as_ref()
+            .ok_or_else(|| StepError::Error("the model is not initialized".into()))?;
         let mut v = self.vals.clone();
         model.do_step(&mut v, self.time, h)?;
         let t1 = self.time + h;
@@ -257,7 +295,10 @@ impl Instance {
         if n == self.n_states() {
             Ok(())
         } else {
-            Err(format!("{what}: the unit has {} continuous states, got n = {n}", self.n_states()))
+            Err(format!(
+                "{what}: the unit has {} continuous states, got n = {n}",
+                self.n_states()
+            ))
         }
     }
 
@@ -273,7 +314,10 @@ impl Instance {
     pub fn set_continuous_states(&mut self, x: &[f64]) -> Result<(), String> {
         self.check_n(x.len(), "continuous states")?;
         if let Some(k) = x.iter().position(|v| !v.is_finite()) {
-            return Err(format!("continuous state {k} ({}) = {} is not finite", self.spec.vars[self.spec.states[k]].name, x[k]));
+            return Err(format!(
+                "continuous state {k} ({}) = {} is not finite",
+                self.spec.vars[self.spec.states[k]].name, x[k]
+            ));
         }
         for (&xi, &i) in x.iter().zip(&self.spec.states) {
             self.vals.var[i] = xi;
@@ -284,7 +328,8 @@ impl Instance {
 
     /// Derivatives of the continuous states; Discard if they are not finite.
     pub fn derivatives(&mut self, out: &mut [f64]) -> Result<(), StepError> {
-        self.check_n(out.len(), "derivatives").map_err(StepError::Error)?;
+        self.check_n(out.len(), "derivatives")
+            .map_err(StepError::Error)?;
         self.update().map_err(StepError::Error)?;
         for (o, &i) in out.iter_mut().zip(&self.spec.derivatives) {
             *o = self.vals.var[i];
@@ -292,7 +337,10 @@ impl Instance {
         if out.iter().all(|v| v.is_finite()) {
             Ok(())
         } else {
-            Err(StepError::Discard(format!("derivatives are not finite at t = {}", self.time)))
+            Err(StepError::Discard(format!(
+                "derivatives are not finite at t = {}",
+                self.time
+            )))
         }
     }
 
@@ -346,7 +394,10 @@ impl Instance {
             return Err("not a rotpen FMU state".into());
         }
         if r.u64()? != token_hash(&self.spec.token) {
-            return Err(format!("the FMU state belongs to another unit than {}", self.spec.name()));
+            return Err(format!(
+                "the FMU state belongs to another unit than {}",
+                self.spec.name()
+            ));
         }
         let flags = r.take(8)?;
         let mode = Mode::from_u8(flags[0]).ok_or("corrupt FMU state (mode)")?;
@@ -358,20 +409,33 @@ impl Instance {
         let mut parts = [Vec::new(), Vec::new()];
         for (k, part) in parts.iter_mut().enumerate() {
             let n = r.u64()? as usize;
-            let expected = if k == 0 { self.vals.var.len() } else { self.vals.internal.len() };
+            let expected = if k == 0 {
+                self.vals.var.len()
+            } else {
+                self.vals.internal.len()
+            };
             if n != expected {
-                return Err(format!("corrupt FMU state (length {n}, expected {expected})"));
+                return Err(format!(
+                    "corrupt FMU state (length {n}, expected {expected})"
+                ));
             }
             for _ in 0..n {
                 part.push(r.f64()?);
             }
         }
         if r.pos != b.len() {
-            return Err(format!("corrupt FMU state ({} trailing bytes)", b.len() - r.pos));
+            return Err(format!(
+                "corrupt FMU state ({} trailing bytes)",
+                b.len() - r.pos
+            ));
         }
         let [var, internal] = parts;
         let vals = Values { var, internal };
-        let model = if flags[2] != 0 { Some((self.spec.def.create)(&vals)?) } else { None };
+        let model = if flags[2] != 0 {
+            Some((self.spec.def.create)(&vals)?)
+        } else {
+            None
+        };
         self.mode = mode;
         self.vals = vals;
         self.time = time;
@@ -384,7 +448,9 @@ impl Instance {
 }
 
 fn token_hash(token: &str) -> u64 {
-    token.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
+    token.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 struct Reader<'a> {
@@ -394,7 +460,11 @@ struct Reader<'a> {
 
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
-        let end = self.pos.checked_add(n).filter(|&e| e <= self.b.len()).ok_or("truncated FMU state")?;
+        let end = self
+            .pos
+            .checked_add(n)
+            .filter(|&e| e <= self.b.len())
+            .ok_or("truncated FMU state")?;
         let s = &self.b[self.pos..end];
         self.pos = end;
         Ok(s)
@@ -408,5 +478,112 @@ impl<'a> Reader<'a> {
 
     fn f64(&mut self) -> Result<f64, String> {
         Ok(f64::from_bits(self.u64()?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::by_name;
+
+    fn plant(interface: Interface) -> Instance {
+        Instance::new(by_name("RotpenPlant").unwrap(), interface)
+    }
+
+    fn vr(i: &Instance, name: &str) -> u32 {
+        i.spec.index(name).unwrap() as u32
+    }
+
+    #[test]
+    fn set_is_atomic_and_follows_the_mode_rules() {
+        let mut i = plant(Interface::CoSimulation);
+        let (vm, mp) = (vr(&i, "V_m"), vr(&i, "m_p"));
+        let before = i.vals.clone();
+        // The second value is invalid: nothing is written.
+        assert!(i.set(VarType::Real, &[vm, mp], &[1.0, f64::NAN]).is_err());
+        assert_eq!(i.vals, before);
+        assert!(
+            i.set(VarType::Integer, &[vm], &[1.0]).is_err(),
+            "type mismatch"
+        );
+        assert!(i.set(VarType::Real, &[999], &[1.0]).is_err(), "invalid vr");
+        i.set(VarType::Real, &[mp], &[0.14]).unwrap();
+        i.mode = Mode::Initialization;
+        i.exit_initialization().unwrap();
+        i.mode = Mode::Step;
+        assert!(i
+            .set(VarType::Real, &[mp], &[0.15])
+            .unwrap_err()
+            .contains("cannot be set in mode Step"));
+        i.set(VarType::Real, &[vm], &[2.0]).unwrap();
+        let mut out = [0.0];
+        i.get(VarType::Real, &[mp], &mut out).unwrap();
+        assert_eq!(out[0], 0.14);
+    }
+
+    #[test]
+    fn serialization_round_trips_and_rejects_bad_bytes() {
+        let mut a = plant(Interface::CoSimulation);
+        a.set(VarType::Real, &[vr(&a, "noise_theta")], &[0.01])
+            .unwrap();
+        a.mode = Mode::Initialization;
+        a.exit_initialization().unwrap();
+        a.mode = Mode::Step;
+        a.set(VarType::Real, &[vr(&a, "V_m")], &[1.0]).unwrap();
+        for k in 0..10 {
+            a.do_step(f64::from(k) * 1e-3, 1e-3).unwrap();
+        }
+        let bytes = a.serialize();
+        let mut b = plant(Interface::CoSimulation);
+        b.deserialize(&bytes).unwrap();
+        assert_eq!(b.serialize(), bytes);
+        let t = a.time;
+        a.do_step(t, 1e-3).unwrap();
+        b.do_step(t, 1e-3).unwrap();
+        assert_eq!(
+            a.vals, b.vals,
+            "same noise sample and state after restoring"
+        );
+        assert!(b.deserialize(&bytes[..bytes.len() - 1]).is_err());
+        assert!(b.deserialize(&[0u8; 16]).is_err());
+        let mut extra = bytes.clone();
+        extra.push(0);
+        assert!(b.deserialize(&extra).is_err());
+        assert!(
+            plant(Interface::ModelExchange).deserialize(&bytes).is_err(),
+            "interface type is checked"
+        );
+        assert_eq!(b.vals, a.vals, "failed restores change nothing");
+    }
+
+    #[test]
+    fn bad_steps_and_divergence_leave_the_instance_usable() {
+        let mut i = plant(Interface::CoSimulation);
+        i.mode = Mode::Initialization;
+        i.exit_initialization().unwrap();
+        i.mode = Mode::Step;
+        for h in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(matches!(i.do_step(0.0, h), Err(StepError::Error(_))));
+        }
+        assert!(
+            matches!(i.do_step(1.0, 1e-3), Err(StepError::Error(_))),
+            "wrong communication point"
+        );
+        let before = i.vals.clone();
+        i.set(VarType::Real, &[vr(&i, "V_m")], &[1e300]).unwrap();
+        let states = |i: &Instance| {
+            i.spec
+                .states
+                .iter()
+                .map(|&k| i.vals.var[k])
+                .collect::<Vec<_>>()
+        };
+        let x = states(&i);
+        assert!(matches!(i.do_step(0.0, 1e-2), Err(StepError::Discard(_))));
+        assert_eq!((i.time, states(&i)), (0.0, x));
+        i.set(VarType::Real, &[vr(&i, "V_m")], &[0.0]).unwrap();
+        i.do_step(0.0, 1e-3).unwrap();
+        assert_eq!(i.time, 1e-3);
+        assert_ne!(i.vals, before);
     }
 }

@@ -93,7 +93,13 @@ impl Var {
 
     /// The independent variable (added at index 0 by the generic layer).
     pub fn time() -> Self {
-        Self::base("time", "Simulation time", Causality::Independent, Variability::Continuous).unit("s")
+        Self::base(
+            "time",
+            "Simulation time",
+            Causality::Independent,
+            Variability::Continuous,
+        )
+        .unit("s")
     }
 
     /// A fixed parameter (settable before initialization ends), initial="exact".
@@ -113,7 +119,12 @@ impl Var {
 
     /// A continuous output computed by the model (initial="calculated").
     pub fn output(name: &str, description: &str) -> Self {
-        let mut v = Self::base(name, description, Causality::Output, Variability::Continuous);
+        let mut v = Self::base(
+            name,
+            description,
+            Causality::Output,
+            Variability::Continuous,
+        );
         v.initial = Some(Initial::Calculated);
         v
     }
@@ -175,7 +186,8 @@ impl Var {
 
     /// Whether the table row carries a start value in the XML and is initialised from it.
     pub fn has_start(&self) -> bool {
-        self.causality == Causality::Input || matches!(self.initial, Some(Initial::Exact | Initial::Approx))
+        self.causality == Causality::Input
+            || matches!(self.initial, Some(Initial::Exact | Initial::Approx))
     }
 
     /// Checks a value against the type and the min/max of this row.
@@ -183,17 +195,25 @@ impl Var {
         if !value.is_finite() {
             return Err(format!("{} = {value} is not finite", self.name));
         }
-        if self.ty == VarType::Integer && (value.fract() != 0.0 || value.abs() > f64::from(i32::MAX)) {
+        if self.ty == VarType::Integer
+            && (value.fract() != 0.0 || value.abs() > f64::from(i32::MAX))
+        {
             return Err(format!("{} = {value} is not a 32-bit integer", self.name));
         }
         if let Some(min) = self.min {
             if value < min {
-                return Err(format!("{} = {value} is below its minimum {min}", self.name));
+                return Err(format!(
+                    "{} = {value} is below its minimum {min}",
+                    self.name
+                ));
             }
         }
         if let Some(max) = self.max {
             if value > max {
-                return Err(format!("{} = {value} is above its maximum {max}", self.name));
+                return Err(format!(
+                    "{} = {value} is above its maximum {max}",
+                    self.name
+                ));
             }
         }
         Ok(())

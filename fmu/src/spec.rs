@@ -37,8 +37,14 @@ impl Spec {
         let mut states = Vec::new();
         for (i, v) in vars.iter().enumerate() {
             if let Some(s) = v.derivative_of {
-                if s >= vars.len() || vars[s].ty != VarType::Real || vars[s].variability != Variability::Continuous {
-                    return Err(format!("{}: {} is the derivative of an invalid row {s}", def.name, v.name));
+                if s >= vars.len()
+                    || vars[s].ty != VarType::Real
+                    || vars[s].variability != Variability::Continuous
+                {
+                    return Err(format!(
+                        "{}: {} is the derivative of an invalid row {s}",
+                        def.name, v.name
+                    ));
                 }
                 derivatives.push(i);
                 states.push(s);
@@ -49,14 +55,28 @@ impl Spec {
                 return Err(format!("{}: duplicate variable name {}", def.name, v.name));
             }
             if v.has_start() {
-                v.check(v.start).map_err(|e| format!("{}: start value invalid: {e}", def.name))?;
+                v.check(v.start)
+                    .map_err(|e| format!("{}: start value invalid: {e}", def.name))?;
             }
         }
-        if vars.iter().skip(1).any(|v| v.causality == Causality::Independent) {
-            return Err(format!("{}: only row 0 may be the independent variable", def.name));
+        if vars
+            .iter()
+            .skip(1)
+            .any(|v| v.causality == Causality::Independent)
+        {
+            return Err(format!(
+                "{}: only row 0 may be the independent variable",
+                def.name
+            ));
         }
         let token = token(def, &vars);
-        Ok(Self { def, vars, token, states, derivatives })
+        Ok(Self {
+            def,
+            vars,
+            token,
+            states,
+            derivatives,
+        })
     }
 
     pub fn name(&self) -> &'static str {
@@ -65,7 +85,14 @@ impl Spec {
 
     /// Start values of every row (calculated rows start at 0) and zeroed internal slots.
     pub fn start_values(&self) -> Values {
-        Values { var: self.vars.iter().map(|v| if v.has_start() { v.start } else { 0.0 }).collect(), internal: vec![0.0; self.def.n_internal] }
+        Values {
+            var: self
+                .vars
+                .iter()
+                .map(|v| if v.has_start() { v.start } else { 0.0 })
+                .collect(),
+            internal: vec![0.0; self.def.n_internal],
+        }
     }
 
     pub fn index(&self, name: &str) -> Option<usize> {
@@ -75,7 +102,12 @@ impl Spec {
 
 /// 128-bit FNV-1a of the unit name and a canonical dump of its table, as a GUID string.
 fn token(def: &UnitDef, vars: &[Var]) -> String {
-    let mut text = format!("rotpen_fmu/{}/{}/{}", env!("CARGO_PKG_VERSION"), def.name, def.n_internal);
+    let mut text = format!(
+        "rotpen_fmu/{}/{}/{}",
+        env!("CARGO_PKG_VERSION"),
+        def.name,
+        def.n_internal
+    );
     for v in vars {
         text.push_str(&format!("|{v:?}"));
     }
@@ -105,9 +137,15 @@ pub fn specs() -> &'static [Result<Spec, String>] {
 }
 
 pub fn by_name(name: &str) -> Option<&'static Spec> {
-    specs().iter().filter_map(|s| s.as_ref().ok()).find(|s| s.name() == name)
+    specs()
+        .iter()
+        .filter_map(|s| s.as_ref().ok())
+        .find(|s| s.name() == name)
 }
 
 pub fn by_token(token: &str) -> Option<&'static Spec> {
-    specs().iter().filter_map(|s| s.as_ref().ok()).find(|s| s.token == token)
+    specs()
+        .iter()
+        .filter_map(|s| s.as_ref().ok())
+        .find(|s| s.token == token)
 }

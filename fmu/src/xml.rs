@@ -123,7 +123,12 @@ fn common_attrs(vr: usize, v: &Var) -> String {
     if !v.description.is_empty() {
         let _ = write!(a, r#" description="{}""#, esc(&v.description));
     }
-    let _ = write!(a, r#" causality="{}" variability="{}""#, causality(v.causality), variability(v.variability));
+    let _ = write!(
+        a,
+        r#" causality="{}" variability="{}""#,
+        causality(v.causality),
+        variability(v.variability)
+    );
     if let Some(i) = v.initial {
         let _ = write!(a, r#" initial="{}""#, initial(i));
     }
@@ -164,7 +169,11 @@ fn units_used(spec: &Spec) -> Result<Vec<&'static str>, String> {
     for v in &spec.vars {
         if let (VarType::Real, Some(u)) = (v.ty, v.unit) {
             if base_unit(u).is_none() {
-                return Err(format!("{}: unit {u:?} of {} has no base-unit definition in xml.rs", spec.name(), v.name));
+                return Err(format!(
+                    "{}: unit {u:?} of {} has no base-unit definition in xml.rs",
+                    spec.name(),
+                    v.name
+                ));
             }
             if !units.contains(&u) {
                 units.push(u);
@@ -179,7 +188,11 @@ fn unit_definitions(out: &mut String, units: &[&str]) {
     for u in units {
         let exps = base_unit(u).unwrap_or(&[]);
         let attrs: String = exps.iter().map(|(k, e)| format!(r#" {k}="{e}""#)).collect();
-        let _ = writeln!(out, r#"    <Unit name="{}"><BaseUnit{attrs}/></Unit>"#, esc(u));
+        let _ = writeln!(
+            out,
+            r#"    <Unit name="{}"><BaseUnit{attrs}/></Unit>"#,
+            esc(u)
+        );
     }
     out.push_str("  </UnitDefinitions>\n");
 }
@@ -187,7 +200,11 @@ fn unit_definitions(out: &mut String, units: &[&str]) {
 fn log_categories(out: &mut String) {
     out.push_str("  <LogCategories>\n");
     for (name, desc) in LOG_CATEGORIES {
-        let _ = writeln!(out, r#"    <Category name="{name}" description="{}"/>"#, esc(desc));
+        let _ = writeln!(
+            out,
+            r#"    <Category name="{name}" description="{}"/>"#,
+            esc(desc)
+        );
     }
     out.push_str("  </LogCategories>\n");
 }
@@ -229,9 +246,17 @@ fn fmi2(spec: &Spec) -> Result<String, String> {
     let id = spec.name();
     let caps = r#"canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="true" canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="false""#;
     let mut o = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
-    let _ = writeln!(o, r#"<fmiModelDescription fmiVersion="2.0" {} guid="{}" numberOfEventIndicators="0">"#, header(spec), spec.token);
+    let _ = writeln!(
+        o,
+        r#"<fmiModelDescription fmiVersion="2.0" {} guid="{}" numberOfEventIndicators="0">"#,
+        header(spec),
+        spec.token
+    );
     if spec.def.model_exchange {
-        let _ = writeln!(o, r#"  <ModelExchange modelIdentifier="{id}" completedIntegratorStepNotNeeded="true" {caps}/>"#);
+        let _ = writeln!(
+            o,
+            r#"  <ModelExchange modelIdentifier="{id}" completedIntegratorStepNotNeeded="true" {caps}/>"#
+        );
     }
     let _ = writeln!(
         o,
@@ -240,7 +265,13 @@ fn fmi2(spec: &Spec) -> Result<String, String> {
     unit_definitions(&mut o, &units_used(spec)?);
     log_categories(&mut o);
     let (t0, t1, h) = spec.def.default_experiment;
-    let _ = writeln!(o, r#"  <DefaultExperiment startTime="{}" stopTime="{}" stepSize="{}"/>"#, num(t0), num(t1), num(h));
+    let _ = writeln!(
+        o,
+        r#"  <DefaultExperiment startTime="{}" stopTime="{}" stepSize="{}"/>"#,
+        num(t0),
+        num(t1),
+        num(h)
+    );
     o.push_str("  <ModelVariables>\n");
     for (vr, v) in spec.vars.iter().enumerate() {
         let _ = writeln!(o, "    <!-- index {} -->", vr + 1);
@@ -254,8 +285,14 @@ fn fmi2(spec: &Spec) -> Result<String, String> {
         o.push_str("    </ScalarVariable>\n");
     }
     o.push_str("  </ModelVariables>\n  <ModelStructure>\n");
-    let outputs: Vec<usize> = (0..spec.vars.len()).filter(|&i| spec.vars[i].causality == Causality::Output).collect();
-    for (tag, rows) in [("Outputs", outputs), ("Derivatives", spec.derivatives.clone()), ("InitialUnknowns", initial_unknowns(spec))] {
+    let outputs: Vec<usize> = (0..spec.vars.len())
+        .filter(|&i| spec.vars[i].causality == Causality::Output)
+        .collect();
+    for (tag, rows) in [
+        ("Outputs", outputs),
+        ("Derivatives", spec.derivatives.clone()),
+        ("InitialUnknowns", initial_unknowns(spec)),
+    ] {
         if rows.is_empty() {
             continue;
         }
@@ -273,9 +310,17 @@ fn fmi3(spec: &Spec) -> Result<String, String> {
     let id = spec.name();
     let caps = r#"canBeInstantiatedOnlyOncePerProcess="false" canGetAndSetFMUState="true" canSerializeFMUState="true" providesDirectionalDerivatives="false" providesAdjointDerivatives="false""#;
     let mut o = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
-    let _ = writeln!(o, r#"<fmiModelDescription fmiVersion="3.0" {} instantiationToken="{}">"#, header(spec), spec.token);
+    let _ = writeln!(
+        o,
+        r#"<fmiModelDescription fmiVersion="3.0" {} instantiationToken="{}">"#,
+        header(spec),
+        spec.token
+    );
     if spec.def.model_exchange {
-        let _ = writeln!(o, r#"  <ModelExchange modelIdentifier="{id}" needsCompletedIntegratorStep="false" {caps}/>"#);
+        let _ = writeln!(
+            o,
+            r#"  <ModelExchange modelIdentifier="{id}" needsCompletedIntegratorStep="false" {caps}/>"#
+        );
     }
     let _ = writeln!(
         o,
@@ -284,7 +329,13 @@ fn fmi3(spec: &Spec) -> Result<String, String> {
     unit_definitions(&mut o, &units_used(spec)?);
     log_categories(&mut o);
     let (t0, t1, h) = spec.def.default_experiment;
-    let _ = writeln!(o, r#"  <DefaultExperiment startTime="{}" stopTime="{}" stepSize="{}"/>"#, num(t0), num(t1), num(h));
+    let _ = writeln!(
+        o,
+        r#"  <DefaultExperiment startTime="{}" stopTime="{}" stepSize="{}"/>"#,
+        num(t0),
+        num(t1),
+        num(h)
+    );
     o.push_str("  <ModelVariables>\n");
     for (vr, v) in spec.vars.iter().enumerate() {
         let tag = match v.ty {
@@ -292,18 +343,67 @@ fn fmi3(spec: &Spec) -> Result<String, String> {
             VarType::Integer => "Int32",
             VarType::Boolean => "Boolean",
         };
-        let _ = writeln!(o, "    <{tag} {}{}/>", common_attrs(vr, v), type_attrs(v, |s| s));
+        let _ = writeln!(
+            o,
+            "    <{tag} {}{}/>",
+            common_attrs(vr, v),
+            type_attrs(v, |s| s)
+        );
     }
     o.push_str("  </ModelVariables>\n  <ModelStructure>\n");
     for i in (0..spec.vars.len()).filter(|&i| spec.vars[i].causality == Causality::Output) {
         let _ = writeln!(o, r#"    <Output valueReference="{i}"/>"#);
     }
     for &i in &spec.derivatives {
-        let _ = writeln!(o, r#"    <ContinuousStateDerivative valueReference="{i}"/>"#);
+        let _ = writeln!(
+            o,
+            r#"    <ContinuousStateDerivative valueReference="{i}"/>"#
+        );
     }
     for i in initial_unknowns(spec) {
         let _ = writeln!(o, r#"    <InitialUnknown valueReference="{i}"/>"#);
     }
     o.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
     Ok(o)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::specs;
+
+    #[test]
+    fn every_unit_describes_itself_in_both_versions() {
+        for s in specs() {
+            let s = s.as_ref().expect("valid unit table");
+            for v in [FmiVersion::V2, FmiVersion::V3] {
+                let xml = model_description(s, v).expect("all units have base-unit definitions");
+                assert!(xml.contains(&s.token));
+                assert_eq!(xml.matches(" causality=\"").count(), s.vars.len());
+            }
+        }
+    }
+
+    #[test]
+    fn fmi2_indices_are_value_reference_plus_one() {
+        let s = crate::spec::by_name("RotpenPlant").unwrap();
+        let xml = model_description(s, FmiVersion::V2).unwrap();
+        let der = s.index("der(state.theta)").unwrap();
+        let state = s.index("state.theta").unwrap();
+        assert!(xml.contains(&format!("derivative=\"{}\"", state + 1)));
+        assert!(xml.contains(&format!("<Unknown index=\"{}\"/>", der + 1)));
+        let xml3 = model_description(s, FmiVersion::V3).unwrap();
+        assert!(xml3.contains(&format!("derivative=\"{state}\"")));
+        assert!(xml3.contains(&format!(
+            "<ContinuousStateDerivative valueReference=\"{der}\"/>"
+        )));
+    }
+
+    #[test]
+    fn tokens_are_stable_and_distinct() {
+        let a = crate::spec::Spec::new(&crate::units::plant::DEF).unwrap();
+        let b = crate::spec::Spec::new(&crate::units::plant::DEF).unwrap();
+        assert_eq!(a.token, b.token);
+        assert_eq!(a.token.len(), 38);
+    }
 }

@@ -11,8 +11,14 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: rotpen-fmu-xml --list | --platform VERSION | UNIT VERSION   (VERSION: 2 or 3)";
-    match args.iter().map(String::as_str).collect::<Vec<_>>().as_slice() {
+    let usage =
+        "usage: rotpen-fmu-xml --list | --platform VERSION | UNIT VERSION   (VERSION: 2 or 3)";
+    match args
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>()
+        .as_slice()
+    {
         ["--list"] => {
             for s in specs() {
                 match s {

@@ -7,7 +7,9 @@
 //! draws one every `noise_period` s (time events, only while a noise level is > 0).
 
 use crate::model::{Model, StepError, UnitDef, Values, Var};
-use rotpen_core::{Params, Pendulum, Plant, State, StepError as CoreStepError, NUM_PARAMS, PARAM_TABLE};
+use rotpen_core::{
+    Params, Pendulum, Plant, State, StepError as CoreStepError, NUM_PARAMS, PARAM_TABLE,
+};
 
 // Value references (table positions; 0 is time). Append new rows at the end only.
 const V_M: usize = 1;
@@ -32,7 +34,8 @@ const NEXT_SAMPLE: usize = 4;
 
 pub static DEF: UnitDef = UnitDef {
     name: "RotpenPlant",
-    description: "Quanser rotary inverted (Furuta) pendulum: nonlinear plant, input motor voltage, \
+    description:
+        "Quanser rotary inverted (Furuta) pendulum: nonlinear plant, input motor voltage, \
                   outputs measured angles and the full state",
     model_exchange: true,
     variables,
@@ -51,29 +54,89 @@ const STATE_ROWS: [(&str, &str, &str, &str); 4] = [
 fn variables() -> Vec<Var> {
     let mut v = vec![
         Var::input("V_m", "Motor input voltage", 0.0).unit("V"),
-        Var::output("theta", "Measured arm angle (state.theta plus optional noise)").unit("rad"),
-        Var::output("alpha", "Measured pendulum angle, 0 upright (state.alpha plus optional noise)").unit("rad"),
+        Var::output(
+            "theta",
+            "Measured arm angle (state.theta plus optional noise)",
+        )
+        .unit("rad"),
+        Var::output(
+            "alpha",
+            "Measured pendulum angle, 0 upright (state.alpha plus optional noise)",
+        )
+        .unit("rad"),
     ];
     for (name, unit, desc, _) in STATE_ROWS {
-        v.push(Var::output(&format!("state.{name}"), &format!("{desc} (continuous state)")).unit(unit).nominal(1.0));
+        v.push(
+            Var::output(
+                &format!("state.{name}"),
+                &format!("{desc} (continuous state)"),
+            )
+            .unit(unit)
+            .nominal(1.0),
+        );
     }
     for (k, (name, _, desc, dunit)) in STATE_ROWS.iter().enumerate() {
-        v.push(Var::derivative(&format!("der(state.{name})"), &format!("Derivative of: {desc}"), STATE + k).unit(dunit));
+        v.push(
+            Var::derivative(
+                &format!("der(state.{name})"),
+                &format!("Derivative of: {desc}"),
+                STATE + k,
+            )
+            .unit(dunit),
+        );
     }
     let paper = Params::paper().to_array();
     for (info, start) in PARAM_TABLE.iter().zip(paper) {
-        v.push(Var::parameter(info.name, info.description, start).unit(info.unit).min(0.0));
+        v.push(
+            Var::parameter(info.name, info.description, start)
+                .unit(info.unit)
+                .min(0.0),
+        );
     }
     for (name, unit, desc, _) in STATE_ROWS {
-        v.push(Var::parameter(&format!("{name}_0"), &format!("Initial value: {desc}"), 0.0).unit(unit));
+        v.push(
+            Var::parameter(&format!("{name}_0"), &format!("Initial value: {desc}"), 0.0).unit(unit),
+        );
     }
     v.extend([
-        Var::parameter("substeps", "RK4 substeps per co-simulation communication step", 1.0).integer().min(1.0).max(10000.0),
-        Var::parameter("saturate", "Clamp V_m to [-V_max, V_max] before it reaches the motor", 0.0).boolean(),
-        Var::parameter("noise_theta", "Standard deviation of the Gaussian noise on theta (0: none)", 0.0).unit("rad").min(0.0),
-        Var::parameter("noise_alpha", "Standard deviation of the Gaussian noise on alpha (0: none)", 0.0).unit("rad").min(0.0),
-        Var::parameter("noise_seed", "Seed of the measurement-noise generator", 1.0).integer().min(0.0),
-        Var::parameter("noise_period", "Model Exchange: noise sample period (time events)", 0.001).unit("s").min(1e-9),
+        Var::parameter(
+            "substeps",
+            "RK4 substeps per co-simulation communication step",
+            1.0,
+        )
+        .integer()
+        .min(1.0)
+        .max(10000.0),
+        Var::parameter(
+            "saturate",
+            "Clamp V_m to [-V_max, V_max] before it reaches the motor",
+            0.0,
+        )
+        .boolean(),
+        Var::parameter(
+            "noise_theta",
+            "Standard deviation of the Gaussian noise on theta (0: none)",
+            0.0,
+        )
+        .unit("rad")
+        .min(0.0),
+        Var::parameter(
+            "noise_alpha",
+            "Standard deviation of the Gaussian noise on alpha (0: none)",
+            0.0,
+        )
+        .unit("rad")
+        .min(0.0),
+        Var::parameter("noise_seed", "Seed of the measurement-noise generator", 1.0)
+            .integer()
+            .min(0.0),
+        Var::parameter(
+            "noise_period",
+            "Model Exchange: noise sample period (time events)",
+            0.001,
+        )
+        .unit("s")
+        .min(1e-9),
     ]);
     v
 }
@@ -180,9 +243,9 @@ impl Model for PlantModel {
         plant.t = t;
         let u = self.input(v);
         let x = *plant.step(u, h).map_err(|e| match e {
-            CoreStepError::Diverged => {
-                StepError::Discard(format!("the plant diverged in the step from t = {t} by {h} s (V_m = {u})"))
-            }
+            CoreStepError::Diverged => StepError::Discard(format!(
+                "the plant diverged in the step from t = {t} by {h} s (V_m = {u})"
+            )),
             e => StepError::Error(e.to_string()),
         })?;
         for i in 0..4 {
