@@ -131,6 +131,7 @@ fn energy(params: &Bound<'_, PyAny>, x: &Bound<'_, PyAny>) -> PyResult<f64> {
     Ok(pendulum(params)?.energy(&state(x, "x")?))
 }
 
+mod batch;
 mod closed_loop;
 mod plant;
 
@@ -142,6 +143,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(jacobians, m)?)?;
     m.add_function(wrap_pyfunction!(energy, m)?)?;
     plant::register(m)?;
+    batch::register(m)?;
     closed_loop::register(m)?;
     m.add("STATE_NAMES", rotpen_core::STATE_NAMES.to_vec())?;
     Ok(())

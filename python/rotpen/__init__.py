@@ -7,7 +7,7 @@ control blocks) under a python-control flavoured API.
 from __future__ import annotations
 
 from . import design, scenario
-from ._core import Plant, integrate_adaptive
+from ._core import BatchPlant, Plant, integrate_adaptive
 from .model import (
     C_MEASURED,
     HANGING,
@@ -25,6 +25,7 @@ from .scenario import Run, run
 __version__ = "0.1.0"
 
 __all__ = [
+    "BatchPlant",
     "C_MEASURED",
     "HANGING",
     "PARAM_NAMES",

@@ -630,6 +630,19 @@ impl BatchPlant {
         threads: Option<usize>,
         kernel: Kernel,
     ) -> Result<Self, BatchError> {
+        Self::from_models(models.len(), |i| models[i], x0, substeps, threads, kernel)
+    }
+
+    /// As [`Self::new`], the `n_models` models (1: broadcast, or one per pendulum) produced
+    /// by `model(i)` in order, so no intermediate list of models is held.
+    pub fn from_models(
+        n_models: usize,
+        mut model: impl FnMut(usize) -> Pendulum,
+        x0: Vec<f64>,
+        substeps: u32,
+        threads: Option<usize>,
+        kernel: Kernel,
+    ) -> Result<Self, BatchError> {
         if !x0.len().is_multiple_of(4) {
             return Err(BatchError::BadLength {
                 what: "x0",
@@ -645,11 +658,11 @@ impl BatchPlant {
                 got: 1,
             });
         }
-        if models.len() != 1 && models.len() != n {
+        if n_models != 1 && n_models != n {
             return Err(BatchError::BadLength {
                 what: "models",
                 expected: n,
-                got: models.len(),
+                got: n_models,
             });
         }
         if let Some(i) = x0.iter().position(|v| !v.is_finite()) {
@@ -665,19 +678,13 @@ impl BatchPlant {
                 consts[j * npad + i] = *v;
             }
         };
-        if models.len() == 1 {
-            let c = constants(&models[0]);
-            (0..npad).for_each(|i| fill(i, &c));
-        } else {
-            for (i, m) in models.iter().enumerate() {
-                fill(i, &constants(m));
-            }
-            // Padding lanes copy the last pendulum so they stay finite.
-            if let Some(last) = models.last() {
-                let c = constants(last);
-                (n..npad).for_each(|i| fill(i, &c));
-            }
+        let mut last = [0.0; NC];
+        for i in 0..n_models {
+            last = constants(&model(i));
+            fill(i, &last);
         }
+        // Broadcast, and padding lanes copy the last pendulum so they stay finite.
+        (n_models..npad).for_each(|i| fill(i, &last));
         let threads = threads
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |v| v.get()))
             .max(1);

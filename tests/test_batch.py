@@ -1,0 +1,160 @@
+"""BatchPlant: agreement with N single Plants, per-pendulum parameters, threads, bad input."""
+
+import numpy as np
+import pytest
+import rotpen
+
+P = rotpen.Params.paper()
+DT = 1e-3
+# The vectorized sin/cos is within 2 eps relative (+1e-28 absolute) of libm's (see
+# rust_core/src/batch.rs, TRIG_REL_BOUND); over these short, mostly non-chaotic runs those
+# last-bit differences stay far below this. exact=True batches are compared bit for bit.
+TOL = 1e-12
+
+
+def _setup(n, steps, seed=0):
+    rng = np.random.default_rng(seed)
+    params = [P.replace(m_p=P.m_p * rng.uniform(0.6, 1.4), L_r=P.L_r * rng.uniform(0.6, 1.4),
+                        B_p=P.B_p * rng.uniform(0, 2)) for _ in range(n)]
+    x0 = rng.uniform(-1, 1, (n, 4))
+    x0[:, 1] += np.pi * rng.integers(0, 2, n)  # some hanging, some upright
+    u = rng.uniform(-3, 3, (steps, n))
+    return params, x0, u
+
+
+def _singles(params, x0, u, substeps):
+    out = np.empty((u.shape[0], len(params), 4))
+    for i, p in enumerate(params):
+        out[:, i] = rotpen.Plant(p, x0[i], substeps=substeps).run(u[:, i], DT)
+    return out
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+@pytest.mark.parametrize("exact", [False, True])
+def test_batch_matches_single_plants(substeps, exact):
+    params, x0, u = _setup(n=37, steps=150)  # 37: not a multiple of any lane width
+    want = _singles(params, x0, u, substeps)
+    b = rotpen.BatchPlant(params, x0, substeps=substeps, exact=exact)
+    got = b.run(u, DT)
+    assert got.shape == (150, 37, 4)
+    if exact:
+        np.testing.assert_array_equal(got, want)
+    else:
+        np.testing.assert_allclose(got, want, rtol=0, atol=TOL)
+    np.testing.assert_array_equal(b.state, got[-1])
+    assert b.t == pytest.approx(150 * DT)
+
+
+def test_step_and_run_record_false_agree_with_run():
+    params, x0, u = _setup(n=10, steps=20, seed=1)
+    a = rotpen.BatchPlant(params, x0)
+    b = rotpen.BatchPlant(params, x0)
+    c = rotpen.BatchPlant(params, x0)
+    traj = a.run(u, DT)
+    for k in range(20):
+        np.testing.assert_array_equal(b.step(u[k], DT), traj[k])
+    final = c.run(u, DT, record=False)
+    assert final.shape == (10, 4)
+    np.testing.assert_array_equal(final, traj[-1])
+    np.testing.assert_array_equal(c.state, traj[-1])
+
+
+def test_per_pendulum_params_are_honoured():
+    x0 = np.tile([0.0, 0.3, 0.0, 0.0], (3, 1))
+    plist = [P, P.replace(m_p=0.2), rotpen.Params.table1()]
+    u = np.full((200, 3), 1.0)
+    got = rotpen.BatchPlant(plist, x0).run(u, DT)
+    for i, p in enumerate(plist):
+        np.testing.assert_allclose(got[:, i], rotpen.Plant(p, x0[i]).run(u[:, i], DT), rtol=0, atol=TOL)
+    assert np.abs(got[-1, 0] - got[-1, 1]).max() > 1e-3
+    # One Params for all, and a (N, 16) array of values, give the same as the list.
+    same = rotpen.BatchPlant(P, x0).run(u, DT)
+    np.testing.assert_array_equal(same[:, 0], got[:, 0])
+    np.testing.assert_array_equal(same[:, 0], same[:, 2])
+    rows = np.array([p.values for p in plist])
+    np.testing.assert_array_equal(rotpen.BatchPlant(rows, x0).run(u, DT), got)
+
+
+def test_threads_do_not_change_results():
+    params, x0, u = _setup(n=3000, steps=10, seed=2)
+    one = rotpen.BatchPlant(params, x0, threads=1)
+    two = rotpen.BatchPlant(params, x0, threads=2)
+    assert (one.threads, two.threads) == (1, 2)
+    np.testing.assert_array_equal(one.run(u, DT), two.run(u, DT))
+    np.testing.assert_array_equal(one.step(u[0], DT), two.step(u[0], DT))
+
+
+def test_reset_len_and_views():
+    x0 = np.zeros((4, 4))
+    x0[:, 1] = 0.1
+    b = rotpen.BatchPlant(P, x0)
+    assert b.n == len(b) == 4 and b.substeps == 1 and b.kernel in {"avx2", "x8", "x4"}
+    first = b.run(np.ones((5, 4)), DT)
+    b.reset()
+    assert b.t == 0
+    np.testing.assert_array_equal(b.state, x0)
+    np.testing.assert_array_equal(b.run(np.ones((5, 4)), DT), first)
+    b.reset(np.ones((4, 4)))
+    np.testing.assert_array_equal(b.state, np.ones((4, 4)))
+    # Non-contiguous, float32 and list inputs are converted.
+    bb = rotpen.BatchPlant(P, x0)
+    uu = np.ones((5, 8))[:, ::2]
+    np.testing.assert_array_equal(bb.run(uu, DT), first)
+    bb.reset()
+    np.testing.assert_array_equal(bb.run(np.ones((5, 4), np.float32), DT), first)
+    bb.reset()
+    np.testing.assert_array_equal(bb.step([1, 1, 1, 1], DT), first[0])
+    empty = bb.run(np.zeros((0, 4)), DT)
+    assert empty.shape == (0, 4, 4)
+
+
+@pytest.mark.parametrize(
+    "args,kwargs,match",
+    [
+        ((P, np.zeros((3, 3))), {}, "x0"),
+        ((P, np.zeros(4)), {}, "x0"),
+        ((P, [[0, np.nan, 0, 0]]), {}, "x0"),
+        ((P, "abc"), {}, "x0"),
+        (([P, P], np.zeros((3, 4))), {}, "params"),
+        ((np.zeros((3, 16)), np.zeros((3, 4))), {}, "params"),
+        (([P, P, [1.0] * 15], np.zeros((3, 4))), {}, "params"),
+        ((P, np.zeros((3, 4))), {"substeps": 0}, "substeps"),
+        ((P, np.zeros((3, 4))), {"threads": 0}, "threads"),
+    ],
+)
+def test_bad_construction(args, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        rotpen.BatchPlant(*args, **kwargs)
+
+
+def test_bad_params_name_the_pendulum():
+    bad = np.array([P.values] * 3)
+    bad[1, 1] = -1.0  # m_p
+    with pytest.raises(ValueError, match=r"params\[1\].*m_p"):
+        rotpen.BatchPlant(bad, np.zeros((3, 4)))
+
+
+def test_bad_steps_and_runs_advance_nothing():
+    x0 = np.tile([0.0, 0.1, 0.0, 0.0], (3, 1))
+    b = rotpen.BatchPlant(P, x0)
+    cases = [
+        (b.step, (np.zeros(3), 0.0), "dt"),
+        (b.step, (np.zeros(3), -1e-3), "dt"),
+        (b.step, (np.zeros(3), float("nan")), "dt"),
+        (b.step, (np.zeros(2), 1e-3), "u"),
+        (b.step, (np.zeros((3, 1)), 1e-3), "u"),
+        (b.step, (np.array([0.0, np.inf, 0.0]), 1e-3), r"u\[1\]"),
+        (b.run, (np.zeros((5, 2)), 1e-3), "u"),
+        (b.run, (np.zeros(3), 1e-3), "u"),
+        (b.run, (np.zeros((5, 3)), 0.0), "dt"),
+        (b.run, (np.where(np.arange(15).reshape(5, 3) == 13, np.nan, 0.0), 1e-3), r"u\[4, 1\]"),
+        # Divergence: pendulum 2 blows up at step 1; everyone stays put.
+        (b.run, (np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1e308]]), 1.0), "step 1: pendulum 2"),
+        (b.reset, (np.zeros((2, 4)),), "x0"),
+        (b.reset, (np.full((3, 4), np.nan),), "x0"),
+    ]
+    for fn, args, match in cases:
+        with pytest.raises(ValueError, match=match):
+            fn(*args)
+    np.testing.assert_array_equal(b.state, x0)
+    assert b.t == 0
