@@ -101,7 +101,7 @@ class Slave:
 
 
 def test_units_are_listed(fmus):
-    assert "RotpenPlant" in rotpen.fmu.list_units()
+    assert "RotpenPlant" in {unit for (unit, _) in fmus}
     assert {v for (_, v) in fmus} == set(VERSIONS)
 
 
@@ -260,9 +260,7 @@ def test_model_exchange_noise_uses_time_events(fmus, version):
     )
     d = r["alpha"] - r["state.alpha"]
     assert np.abs(d).max() > 0
-    held = [
-        np.unique(d[(r["time"] > k * 0.01 + 1e-9) & (r["time"] < (k + 1) * 0.01 - 1e-9)]) for k in range(9)
-    ]
+    held = [np.unique(d[(r["time"] > k * 0.01 + 1e-9) & (r["time"] < (k + 1) * 0.01 - 1e-9)]) for k in range(9)]
     assert all(len(h) == 1 for h in held)  # constant between events
     assert len({float(h[0]) for h in held}) == 9  # a new sample at every event
 
@@ -306,9 +304,7 @@ def test_many_instances_in_threads_match_one_instance(fmus, unzipped, version):
 
     def run(k):
         u = (1.0 + 0.1 * k) * np.sin(np.arange(n) * 0.01 * (k + 1))
-        s = Slave(
-            fmus, unzipped, version, name=f"p{k}", noise_theta=0.001 * k, noise_seed=k, alpha_0=0.05 * k
-        )
+        s = Slave(fmus, unzipped, version, name=f"p{k}", noise_theta=0.001 * k, noise_seed=k, alpha_0=0.05 * k)
         out = s.run(u, 0.002, STATE + ["theta"])
         s.free()
         return out

@@ -592,12 +592,18 @@ pytestmark = pytest.mark.skipif(shutil.which("cargo") is None, reason="building 
 
 @pytest.fixture(scope="session")
 def target(tmp_path_factory):
+    import zipfile
+
     import rotpen.fmu
     from fmpy import read_model_description
 
-    fmus = rotpen.fmu.build(tmp_path_factory.mktemp("fmus_misuse"), quiet=True)
+    out = tmp_path_factory.mktemp("fmus_misuse")
+    fmus = rotpen.fmu.build(out, quiet=True)
     md = read_model_description(str(fmus[("RotpenPlant", "2")]))
-    return str(rotpen.fmu.build_library().library), md.guid
+    # The library exactly as shipped inside the FMU.
+    with zipfile.ZipFile(fmus[("RotpenPlant", "2")]) as zf:
+        zf.extract("binaries/linux64/RotpenPlant.so", out)
+    return str(out / "binaries/linux64/RotpenPlant.so"), md.guid
 
 
 @pytest.mark.parametrize("prefix", ["fmi2", "fmi3"])
