@@ -121,7 +121,7 @@ fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
     let c = Cfg { d: d.clone(), prefix: "" };
     let dt = c.f64_or("dt", 1e-3)?;
     let steps = c.f64_or("steps", 1000.0)?;
-    if !(steps >= 1.0 && steps <= 1e9 && steps.fract() == 0.0) {
+    if !((1.0..=1e9).contains(&steps) && steps.fract() == 0.0) {
         return Err(value_error(format!("steps must be a positive integer, got {steps}")));
     }
     let mut cfg = LoopConfig::tracking([0.0; 4], 0.0);

@@ -2,6 +2,9 @@
 //! arguments (a `ValueError` naming the argument), releases the GIL for long work and
 //! holds no physics of its own.
 
+// `!(x > 0.0)` is how validation rejects NaN along with the out-of-range values.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;

@@ -2,6 +2,9 @@
 //! Pendulum" as a nonlinear plant, its Jacobians, integrators, pole placement and the
 //! control blocks of the paper's diagrams. Pure Rust: no Python, no FFI.
 
+// `!(x > 0.0)` is how validation rejects NaN along with the out-of-range values.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod batch;
 pub mod blocks;
 pub mod closed_loop;
@@ -12,6 +15,7 @@ pub mod params;
 pub mod place;
 pub mod plant;
 pub mod rng;
+pub mod sweep;
 
 pub use closed_loop::{ClosedLoop, LoopConfig, LoopResult};
 pub use model::{wrap_angle, Mat4, Pendulum, State, STATE_NAMES};
