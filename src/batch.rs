@@ -94,13 +94,13 @@ fn model_row(row: &[f64], i: usize) -> PyResult<Pendulum> {
 
 /// The models: one `rotpen.Params` (or 16 numbers) for all, a sequence of N of them, or a
 /// (N, 16) array in table order. Returned as (count, rows of 16 values) to be streamed.
-enum Models {
+enum Models<'py> {
     One(Pendulum),
     List(Vec<Pendulum>),
-    Rows(Vec<f64>),
+    Rows(PyReadonlyArrayDyn<'py, f64>),
 }
 
-fn models(obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Models> {
+fn models<'py>(obj: &Bound<'py, PyAny>, n: usize) -> PyResult<Models<'py>> {
     if matches!(obj.getattr("values"), Ok(v) if !v.is_callable()) {
         return Ok(Models::One(pendulum(obj)?));
     }
@@ -113,14 +113,11 @@ fn models(obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Models> {
                 "params",
                 &format!("({n}, {NUM_PARAMS})"),
             )?;
-            let rows = arr
-                .as_slice()
-                .map_err(|e| value_error(e.to_string()))?
-                .to_vec();
+            let rows = arr.as_slice().map_err(|e| value_error(e.to_string()))?;
             for (i, row) in rows.chunks_exact(NUM_PARAMS).enumerate() {
                 model_row(row, i)?;
             }
-            return Ok(Models::Rows(rows));
+            return Ok(Models::Rows(arr));
         }
         return Ok(Models::One(pendulum(obj)?));
     }
@@ -204,23 +201,35 @@ impl BatchPlant {
         let kernel = if exact { Kernel::Exact } else { Kernel::best() };
         let ms = models(params, n)?;
         let x0c = x0v.clone();
-        let built = py.detach(move || match &ms {
-            Models::One(m) => {
-                CoreBatch::from_models(1, |_| *m, x0c, substeps as u32, threads, kernel)
-            }
-            Models::List(l) => CoreBatch::new(l, x0c, substeps as u32, threads, kernel),
-            Models::Rows(r) => CoreBatch::from_models(
-                n,
-                // Validated above.
-                |i| {
-                    model_row(&r[i * NUM_PARAMS..(i + 1) * NUM_PARAMS], i)
-                        .unwrap_or_else(|_| Pendulum::paper())
-                },
-                x0c,
-                substeps as u32,
-                threads,
-                kernel,
+        let (one, list, rows) = match &ms {
+            Models::One(m) => (Some(*m), None, None),
+            Models::List(l) => (None, Some(l.as_slice()), None),
+            Models::Rows(r) => (
+                None,
+                None,
+                Some(r.as_slice().map_err(|e| value_error(e.to_string()))?),
             ),
+        };
+        let built = py.detach(move || match (one, list, rows) {
+            (Some(m), _, _) => {
+                CoreBatch::from_models(1, |_| m, x0c, substeps as u32, threads, kernel)
+            }
+            (_, Some(l), _) => CoreBatch::new(l, x0c, substeps as u32, threads, kernel),
+            (_, _, r) => {
+                let r = r.unwrap_or_default();
+                CoreBatch::from_models(
+                    n,
+                    // Validated in `models`.
+                    |i| {
+                        model_row(&r[i * NUM_PARAMS..(i + 1) * NUM_PARAMS], i)
+                            .unwrap_or_else(|_| Pendulum::paper())
+                    },
+                    x0c,
+                    substeps as u32,
+                    threads,
+                    kernel,
+                )
+            }
         });
         let inner = built.map_err(|e| value_error(e.to_string()))?;
         Ok(Self { inner, x0: x0v })

@@ -603,8 +603,10 @@ impl Kernel {
 #[derive(Debug)]
 pub struct BatchPlant {
     n: usize,
-    /// Constants, `NC` rows of `n` rounded up to `PAD`, row-major: consts[c * npad + i].
+    /// Constants, `NC` rows of `n` rounded up to `PAD`, row-major: consts[c * npad + i]; one
+    /// pack (npad = PAD) when all pendulums share one model (`shared`).
     consts: Vec<f64>,
+    shared: bool,
     /// n x 4 row-major: [theta, alpha, theta_dot, alpha_dot] per pendulum.
     pub state: Vec<f64>,
     pub t: f64,
@@ -671,7 +673,11 @@ impl BatchPlant {
                 value: x0[i],
             });
         }
-        let npad = n.div_ceil(PAD).max(1) * PAD;
+        let npad = if n_models == 1 {
+            PAD
+        } else {
+            n.div_ceil(PAD).max(1) * PAD
+        };
         let mut consts = vec![0.0; NC * npad];
         let mut fill = |i: usize, c: &[f64; NC]| {
             for (j, v) in c.iter().enumerate() {
@@ -705,6 +711,7 @@ impl BatchPlant {
         Ok(Self {
             n,
             consts,
+            shared: n_models == 1,
             state: x0,
             t: 0.0,
             substeps: substeps.max(1),
@@ -923,7 +930,8 @@ impl BatchPlant {
         let consts: Vec<PackConsts<L>> = packs
             .clone()
             .map(|p| {
-                let row = |c: usize| L::load(&self.consts[c * npad + p * w..]);
+                let off = if self.shared { 0 } else { p * w };
+                let row = |c: usize| L::load(&self.consts[c * npad + off..]);
                 PackConsts {
                     a1: row(0),
                     c1: row(1),

@@ -1,0 +1,550 @@
+"""``rotpen bench``: rotpen against the alternatives on the same model and the same work.
+
+Every contender integrates the same nonlinear plant (the constants of ``Pendulum::new``),
+RK4 with the input held over each dt = 1 ms step (SciPy and python-control: RK45 with
+``max_step = dt``), in this one process, one after the other. The work per contender is
+scaled so that each takes about ``--seconds`` (best of 3 timed repeats); rates are in
+pendulum-steps per second. Prints a table of rates and of the target ratios; ``--json PATH``
+writes everything.
+
+    python -m rotpen.bench [--seconds 1.0] [--json PATH] [--no-fmu] [--no-memory]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from . import _core
+from .params import Params
+
+DT = 1e-3
+BATCH_N = 4096
+BATCH_STEPS = 1000
+
+__all__ = ["constants", "main", "run_benchmarks"]
+
+
+def constants(p: Params) -> tuple[float, ...]:
+    """(a1, c1, h12, h22, gt, kv, br_eff, bp): the expressions of ``Pendulum::new``."""
+    kv = p.eta_m * p.eta_g * p.K_g * p.k_t / p.R_m
+    return (
+        p.J_r + p.m_p * p.L_r * p.L_r,
+        0.25 * p.m_p * p.L_p * p.L_p,
+        0.5 * p.m_p * p.L_p * p.L_r,
+        p.J_p + 0.25 * p.m_p * p.L_p * p.L_p,
+        0.5 * p.m_p * p.g * p.L_p,
+        kv,
+        kv * p.K_g * p.k_m + p.B_r,
+        p.B_p,
+    )
+
+
+# ------------------------------------------------------------------------------------------
+# Pure Python and NumPy contenders.
+# ------------------------------------------------------------------------------------------
+
+
+def _py_deriv(c, th, al, td, ad, u):
+    a1, c1, h12c, h22, gt, kv, br, bp = c
+    s, co = math.sin(al), math.cos(al)
+    s2 = 2.0 * s * co
+    r1 = kv * u - br * td - c1 * s2 * ad * td - h12c * s * ad * ad
+    r2 = 0.5 * c1 * s2 * td * td - bp * ad + gt * s
+    h11 = a1 + c1 * s * s
+    h12 = -h12c * co
+    inv = 1.0 / (h11 * h22 - h12 * h12)
+    return td, ad, (h22 * r1 - h12 * r2) * inv, (h11 * r2 - h12 * r1) * inv
+
+
+def _py_rk4_run(c, x, us, dt):
+    th, al, td, ad = x
+    h2, h6 = 0.5 * dt, dt / 6.0
+    f = _py_deriv
+    out = []
+    for u in us:
+        k1 = f(c, th, al, td, ad, u)
+        k2 = f(c, th + h2 * k1[0], al + h2 * k1[1], td + h2 * k1[2], ad + h2 * k1[3], u)
+        k3 = f(c, th + h2 * k2[0], al + h2 * k2[1], td + h2 * k2[2], ad + h2 * k2[3], u)
+        k4 = f(c, th + dt * k3[0], al + dt * k3[1], td + dt * k3[2], ad + dt * k3[3], u)
+        th += (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]) * h6
+        al += (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]) * h6
+        td += (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]) * h6
+        ad += (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]) * h6
+        out.append((th, al, td, ad))
+    return out
+
+
+def _np_deriv(c, x, u):
+    a1, c1, h12c, h22, gt, kv, br, bp = c
+    td, ad = x[2], x[3]
+    s, co = np.sin(x[1]), np.cos(x[1])
+    s2 = 2.0 * s * co
+    r1 = kv * u - br * td - c1 * s2 * ad * td - h12c * s * ad * ad
+    r2 = 0.5 * c1 * s2 * td * td - bp * ad + gt * s
+    h11 = a1 + c1 * s * s
+    h12 = -h12c * co
+    inv = 1.0 / (h11 * h22 - h12 * h12)
+    return np.stack([td, ad, (h22 * r1 - h12 * r2) * inv, (h11 * r2 - h12 * r1) * inv])
+
+
+def _np_rk4_batch(c, x, U, dt):
+    """x: (4, N) (structure of arrays), U: (steps, N); c: 8 arrays of N (per-pendulum)."""
+    for u in U:
+        k1 = _np_deriv(c, x, u)
+        k2 = _np_deriv(c, x + 0.5 * dt * k1, u)
+        k3 = _np_deriv(c, x + 0.5 * dt * k2, u)
+        k4 = _np_deriv(c, x + dt * k3, u)
+        x = x + (k1 + 2.0 * (k2 + k3) + k4) * (dt / 6.0)
+    return x
+
+
+# ------------------------------------------------------------------------------------------
+# numba contenders (optional extra).
+# ------------------------------------------------------------------------------------------
+
+
+def _numba_kernels() -> dict[str, Callable[..., Any]] | None:
+    try:
+        import numba
+    except ImportError:
+        return None
+    njit = numba.njit
+
+    @njit(inline="always")
+    def deriv(c, th, al, td, ad, u):
+        s, co = math.sin(al), math.cos(al)
+        s2 = 2.0 * s * co
+        r1 = c[5] * u - c[6] * td - c[1] * s2 * ad * td - c[2] * s * ad * ad
+        r2 = 0.5 * c[1] * s2 * td * td - c[7] * ad + c[4] * s
+        h11 = c[0] + c[1] * s * s
+        h12 = -c[2] * co
+        inv = 1.0 / (h11 * c[3] - h12 * h12)
+        return td, ad, (c[3] * r1 - h12 * r2) * inv, (h11 * r2 - h12 * r1) * inv
+
+    @njit(inline="always")
+    def rk4(c, th, al, td, ad, u, dt):
+        h2, h6 = 0.5 * dt, dt / 6.0
+        a0, a1, a2, a3 = deriv(c, th, al, td, ad, u)
+        b0, b1, b2, b3 = deriv(c, th + h2 * a0, al + h2 * a1, td + h2 * a2, ad + h2 * a3, u)
+        e0, e1, e2, e3 = deriv(c, th + h2 * b0, al + h2 * b1, td + h2 * b2, ad + h2 * b3, u)
+        f0, f1, f2, f3 = deriv(c, th + dt * e0, al + dt * e1, td + dt * e2, ad + dt * e3, u)
+        return (
+            th + (a0 + 2.0 * (b0 + e0) + f0) * h6,
+            al + (a1 + 2.0 * (b1 + e1) + f1) * h6,
+            td + (a2 + 2.0 * (b2 + e2) + f2) * h6,
+            ad + (a3 + 2.0 * (b3 + e3) + f3) * h6,
+        )
+
+    @njit
+    def scalar_run(c, x0, us, dt, out):
+        th, al, td, ad = x0[0], x0[1], x0[2], x0[3]
+        for k in range(us.shape[0]):
+            th, al, td, ad = rk4(c, th, al, td, ad, us[k], dt)
+            out[k, 0], out[k, 1], out[k, 2], out[k, 3] = th, al, td, ad
+
+    @njit
+    def batch_run(C, X, U, dt):
+        for k in range(U.shape[0]):
+            for i in range(X.shape[0]):
+                X[i, 0], X[i, 1], X[i, 2], X[i, 3] = rk4(C[i], X[i, 0], X[i, 1], X[i, 2], X[i, 3], U[k, i], dt)
+
+    @njit(parallel=True)
+    def batch_run_par(C, X, U, dt):
+        # One fork for the whole run: each pendulum runs all its steps (a per-step prange
+        # forks steps times and is far slower).
+        for i in numba.prange(X.shape[0]):
+            th, al, td, ad = X[i, 0], X[i, 1], X[i, 2], X[i, 3]
+            for k in range(U.shape[0]):
+                th, al, td, ad = rk4(C[i], th, al, td, ad, U[k, i], dt)
+            X[i, 0], X[i, 1], X[i, 2], X[i, 3] = th, al, td, ad
+
+    return {"scalar": scalar_run, "batch": batch_run, "batch_par": batch_run_par, "version": numba.__version__}
+
+
+# ------------------------------------------------------------------------------------------
+# Timing.
+# ------------------------------------------------------------------------------------------
+
+
+def _measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int], seconds: float,
+             start: int = 1, cap: int = 1 << 40) -> dict[str, Any]:
+    """Scales the size until one call takes about seconds / 3 (or the size reaches cap), then
+    times calls for about `seconds` and keeps the best."""
+    size = start
+    fn = make(size)
+    fn()  # warm-up (JIT, caches)
+    while True:
+        t0 = time.perf_counter()
+        fn()
+        el = time.perf_counter() - t0
+        if el >= seconds / 6 or size >= cap:
+            break
+        size = min(cap, max(size * 2, int(size * (seconds / 3) / max(el, 1e-6))))
+        fn = make(size)
+    # Best of at least 3 timed calls, repeated until about `seconds` were spent.
+    best, spent, count = el, el, 1
+    while count < 3 or spent < seconds * 0.8:
+        t0 = time.perf_counter()
+        fn()
+        e = time.perf_counter() - t0
+        best, spent, count = min(best, e), spent + e, count + 1
+    w = work(size)
+    return {"size": size, "work": w, "seconds": best, "rate": w / best}
+
+
+def _ramp(steps: int, n: int | None = None) -> np.ndarray:
+    k = np.arange(steps)
+    u = 0.5 * np.sin(k * 2e-3)
+    return u if n is None else np.ascontiguousarray(np.broadcast_to(u[:, None], (steps, n)))
+
+
+def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
+                   log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Runs every available contender; returns {"results": {name: {...}}, "ratios": [...], ...}."""
+    p = Params.paper()
+    c = constants(p)
+    x0 = np.array([0.0, 0.1, 0.0, 0.0])
+    res: dict[str, dict[str, Any]] = {}
+    notes: dict[str, str] = {}
+
+    def record(name: str, desc: str, r: dict[str, Any]) -> None:
+        r["desc"] = desc
+        res[name] = r
+        log(f"  {name:<28} {r['rate']:>14,.0f} steps/s  ({r['work']:,} steps in {r['seconds']:.3f} s)")
+
+    log("single pendulum (steps/s)")
+
+    def plant_run(steps):
+        u = _ramp(steps)
+        plant = _core.Plant(p, x0)
+        return lambda: (plant.reset(), plant.run(u, DT))
+
+    record("rust_plant_run", "rotpen.Plant.run: Rust RK4 loop, states recorded",
+           _measure(plant_run, lambda s: s, seconds, 1000))
+
+    def plant_step(steps):
+        us = _ramp(steps).tolist()
+        plant = _core.Plant(p, x0)
+
+        def go():
+            plant.reset()
+            step = plant.step
+            for u in us:
+                step(u, DT)
+        return go
+
+    record("plant_step_python_loop", "rotpen.Plant.step called from a Python for-loop",
+           _measure(plant_step, lambda s: s, seconds, 1000))
+
+    def batch1_step(steps):
+        us = _ramp(steps)[:, None].copy()
+        b = _core.BatchPlant(p, x0[None, :], threads=1)
+
+        def go():
+            b.reset()
+            step = b.step
+            for u in us:
+                step(u, DT)
+        return go
+
+    record("batchplant_n1_step_loop", "BatchPlant(n=1).step from a Python loop (returns a (1,4) array)",
+           _measure(batch1_step, lambda s: s, seconds, 1000))
+
+    nb = _numba_kernels()
+    if nb is not None:
+        cc = np.array(c)
+
+        def nb_scalar(steps):
+            u = _ramp(steps)
+            out = np.empty((steps, 4))
+            return lambda: nb["scalar"](cc, x0, u, DT, out)
+
+        record("numba_rk4_scalar", f"numba {nb['version']} njit RK4 loop, states recorded",
+               _measure(nb_scalar, lambda s: s, seconds, 1000))
+    else:
+        notes["numba"] = "numba not installed (pip install 'rotpen[numba]'): numba contenders skipped"
+        log("  " + notes["numba"])
+
+    def pure_python(steps):
+        u = _ramp(steps).tolist()
+        return lambda: _py_rk4_run(c, tuple(x0), u, DT)
+
+    record("pure_python_rk4", "pure-Python RK4 (math module), states recorded",
+           _measure(pure_python, lambda s: s, seconds, 100))
+
+    def scipy_ivp(steps):
+        from scipy.integrate import solve_ivp
+        u = _ramp(steps)
+        t_eval = np.arange(1, steps + 1) * DT
+
+        def fun(t, x):
+            k = min(int(t / DT), steps - 1)
+            return _py_deriv(c, x[0], x[1], x[2], x[3], u[k])
+        return lambda: solve_ivp(fun, (0.0, steps * DT), x0, method="RK45", max_step=DT, t_eval=t_eval)
+
+    record("scipy_solve_ivp_rk45", "scipy.integrate.solve_ivp RK45, max_step = dt, Python RHS",
+           _measure(scipy_ivp, lambda s: s, seconds, 50))
+
+    try:
+        import control
+
+        from .model import nonlinear_system
+
+        sys_ = nonlinear_system(p)
+
+        def pyctl(steps):
+            T = np.arange(steps + 1) * DT
+            u = _ramp(steps + 1)
+            return lambda: control.input_output_response(sys_, T, u, x0, solve_ivp_kwargs={"max_step": DT})
+
+        record("python_control_ioresp", f"python-control {control.__version__} input_output_response on nlsys "
+               "(RK45, max_step = dt)", _measure(pyctl, lambda s: s, seconds, 20))
+    except Exception as e:  # pragma: no cover - depends on the environment
+        notes["python_control"] = f"skipped: {e}"
+
+    if fmu:
+        r = _fmu_contender(p, seconds, log)
+        if isinstance(r, str):
+            notes["fmu"] = r
+            log("  fmu: " + r)
+        else:
+            record("fmu_fmpy_fmi2_cs", "RotpenPlant FMI 2.0 co-simulation FMU stepped through fmpy's FMU2Slave", r)
+
+    log(f"batch of {BATCH_N} pendulums x steps (pendulum-steps/s)")
+    rng = np.random.default_rng(0)
+    X0 = np.zeros((BATCH_N, 4))
+    X0[:, 1] = rng.uniform(-0.5, 0.5, BATCH_N) + np.pi * (rng.random(BATCH_N) < 0.5)
+    prow = np.array([p.values] * BATCH_N)
+    C = np.array([c] * BATCH_N)
+
+    def bp(threads, exact=False):
+        def make(steps):
+            U = _ramp(steps, BATCH_N)
+            b = _core.BatchPlant(prow, X0, threads=threads, exact=exact)
+            return lambda: (b.reset(), b.run(U, DT, record=False))
+        return make
+
+    for threads in (1, 2):
+        record(f"batchplant_t{threads}", f"rotpen.BatchPlant, {threads} thread(s), record=False",
+               _measure(bp(threads), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+    record("batchplant_t2_record", "rotpen.BatchPlant, 2 threads, record=True (steps, N, 4)",
+           _measure(lambda s: (lambda U, b: lambda: (b.reset(), b.run(U, DT)))(
+               _ramp(s, BATCH_N), _core.BatchPlant(prow, X0, threads=2)), lambda s: s * BATCH_N, seconds, 10,
+               cap=BATCH_STEPS))
+    record("batchplant_t1_exact", "rotpen.BatchPlant exact=True (libm sin/cos), 1 thread",
+           _measure(bp(1, True), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+
+    if nb is not None:
+        for name, key in (("numba_rk4_batch", "batch"), ("numba_rk4_batch_parallel", "batch_par")):
+            def make(steps, key=key):
+                U = _ramp(steps, BATCH_N)
+                X = X0.copy()
+                return lambda: nb[key](C, X, U, DT)
+            desc = "numba njit batch RK4, 1 thread" if key == "batch" else "numba parallel=True prange, all cores"
+            record(name, desc, _measure(make, lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+
+    def np_batch(steps):
+        U = _ramp(steps, BATCH_N)
+        cols = [np.full(BATCH_N, v) for v in c]
+        return lambda: _np_rk4_batch(cols, X0.T.copy(), U, DT)
+
+    record("numpy_rk4_batch", "NumPy-vectorized RK4 over the batch",
+           _measure(np_batch, lambda s: s * BATCH_N, seconds, 2, cap=BATCH_STEPS))
+
+    out: dict[str, Any] = {"results": res, "notes": notes, "ratios": _ratios(res), "machine": _machine()}
+    if memory:
+        out["memory"] = _memory_probe(log)
+    return out
+
+
+def _fmu_contender(p: Params, seconds: float, log: Callable[[str], None]) -> dict[str, Any] | str:
+    try:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        from . import fmu as rfmu
+    except Exception as e:
+        return f"skipped (fmpy or rotpen.fmu unavailable: {e})"
+    try:
+        tmp = tempfile.mkdtemp(prefix="rotpen-bench-")
+        t0 = time.perf_counter()
+        path = rfmu.build(tmp, units=["RotpenPlant"], versions=["2"], quiet=True)[("RotpenPlant", "2")]
+        log(f"  (built the plant FMU in {time.perf_counter() - t0:.1f} s)")
+        md = read_model_description(str(path))
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        unz = extract(str(path), os.path.join(tmp, "unz"))
+        s = FMU2Slave(guid=md.guid, unzipDirectory=unz, modelIdentifier="RotpenPlant", instanceName="bench")
+        s.instantiate()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        states = [vr[n] for n in ("state.theta", "state.alpha", "state.theta_dot", "state.alpha_dot")]
+        vin = [vr["V_m"]]
+        clock = {"t": 0.0}
+
+        def make(steps):
+            us = _ramp(steps).tolist()
+
+            def go():
+                t = clock["t"]
+                for u in us:
+                    s.setReal(vin, [u])
+                    s.doStep(t, DT)
+                    t += DT
+                    s.getReal(states)
+                clock["t"] = t
+            return go
+        r = _measure(make, lambda n: n, seconds, 100)
+        s.terminate()
+        s.freeInstance()
+        return r
+    except Exception as e:
+        return f"skipped (could not build or run the FMU: {type(e).__name__}: {e})"
+
+
+def _ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    def rate(k):
+        return res[k]["rate"] if k in res else None
+
+    rows = []
+
+    def add(name, num, den, target, kind=">="):
+        a, b = rate(num), rate(den)
+        if a is None or b is None:
+            rows.append({"name": name, "num": num, "den": den, "ratio": None, "target": target, "met": None})
+            return
+        r = a / b
+        rows.append({"name": name, "num": num, "den": den, "ratio": r, "target": target,
+                     "met": r >= target})
+
+    add("Rust plant step vs numba scalar RK4", "rust_plant_run", "numba_rk4_scalar", 1.0)
+    add("Plant.step loop vs Rust-internal step (>= 1/2.5)", "plant_step_python_loop", "rust_plant_run", 0.4)
+    add("BatchPlant 1 thread vs numba batch 1 thread", "batchplant_t1", "numba_rk4_batch", 3.0)
+    add("BatchPlant 2 threads vs 1 thread", "batchplant_t2", "batchplant_t1", 1.7)
+    add("BatchPlant 2 threads vs numba parallel", "batchplant_t2", "numba_rk4_batch_parallel", 3.0)
+    add("BatchPlant vs SciPy solve_ivp", "batchplant_t2", "scipy_solve_ivp_rk45", 300.0)
+    add("BatchPlant vs python-control", "batchplant_t2", "python_control_ioresp", 1000.0)
+    add("Plant.run vs SciPy solve_ivp", "rust_plant_run", "scipy_solve_ivp_rk45", 300.0)
+    add("Plant.run vs python-control", "rust_plant_run", "python_control_ioresp", 1000.0)
+    add("BatchPlant vs NumPy batch RK4", "batchplant_t2", "numpy_rk4_batch", 1.0)
+    add("Plant.run vs pure-Python RK4", "rust_plant_run", "pure_python_rk4", 1.0)
+    add("Plant.run vs FMU through fmpy", "rust_plant_run", "fmu_fmpy_fmi2_cs", 1.0)
+    if "plant_step_python_loop" in res:
+        r = res["plant_step_python_loop"]["rate"]
+        rows.append({"name": "Plant.step loop rate (M steps/s, target >= 4)", "ratio": r / 1e6, "target": 4.0,
+                     "met": r >= 4e6})
+    if "rust_plant_run" in res:
+        ns = 1e9 / res["rust_plant_run"]["rate"]
+        rows.append({"name": "Rust plant step (ns/step, target ~100)", "ratio": ns, "target": 100.0,
+                     "met": ns <= 100.0})
+    return rows
+
+
+def _machine() -> dict[str, Any]:
+    try:
+        load = os.getloadavg()
+    except OSError:  # pragma: no cover
+        load = None
+    return {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count(),
+            "loadavg_at_end": load, "numpy": np.__version__}
+
+
+_MEMORY_CODE = r"""
+import json, numpy as np
+from rotpen import _core, Params
+def status(key):
+    with open("/proc/self/status") as f:
+        return next(int(l.split()[1]) * 1024 for l in f if l.startswith(key + ":"))
+def reset_peak():
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")  # resets VmHWM to the current RSS
+n, steps = 1_000_000, 10
+p = Params.paper()
+x0 = np.empty((n, 4)); x0[:] = [0.0, 0.1, 0.0, 0.0]
+u = np.empty((steps, n)); u[:] = 0.5
+rows = np.empty((n, 16)); rows[:] = p.values
+out = {"n": n, "steps": steps, "state_bytes": x0.nbytes, "inputs_bytes": u.nbytes, "params_rows_bytes": rows.nbytes}
+for key, params in (("shared_params_delta", p), ("per_pendulum_params_delta", rows)):
+    reset_peak()
+    base = status("VmRSS")
+    b = _core.BatchPlant(params, x0, threads=2)
+    fin = b.run(u, 1e-3, record=False)
+    out[key] = status("VmHWM") - base
+    del b, fin
+print(json.dumps(out))
+"""
+
+
+def _memory_probe(log: Callable[[str], None]) -> dict[str, Any]:
+    """Peak-RSS growth of a fresh process building and running a batch of 1 M pendulums."""
+    try:
+        r = subprocess.run([sys.executable, "-c", _MEMORY_CODE], capture_output=True, text=True, timeout=120,
+                           check=True)
+        m = json.loads(r.stdout.strip().splitlines()[-1])
+    except Exception as e:
+        log(f"memory probe failed: {e}")
+        return {"error": str(e)}
+    mb = 1 / 2**20
+    sb = m["state_bytes"]
+    log(f"memory, {m['n']:,} pendulums x {m['steps']} steps (peak RSS growth over the caller's x0 and inputs):")
+    d = m["shared_params_delta"]
+    log(f"  one Params for all:  {d * mb:8.1f} MiB  (= {d / sb:.2f} x the "
+        f"{sb * mb:.1f} MiB state: state, x0 kept for reset(), the returned final state)")
+    log(f"  (N, 16) params rows: {m['per_pendulum_params_delta'] * mb:8.1f} MiB  (+ 8 constants per pendulum = "
+        f"{m['n'] * 64 * mb:.1f} MiB, vs {m['params_rows_bytes'] * mb:.1f} MiB of parameter rows)")
+    return m
+
+
+def _table(out: dict[str, Any]) -> str:
+    lines = [f"{'contender':<28} {'steps/s':>16} {'ns/step':>10}   description", "-" * 100]
+    for name, r in out["results"].items():
+        lines.append(f"{name:<28} {r['rate']:>16,.0f} {1e9 / r['rate']:>10.1f}   {r['desc']}")
+    lines += ["", f"{'target':<52} {'measured':>12} {'target':>10}  met", "-" * 84]
+    for row in out["ratios"]:
+        v = "n/a" if row["ratio"] is None else f"{row['ratio']:,.2f}"
+        met = "-" if row["met"] is None else ("yes" if row["met"] else "NO")
+        lines.append(f"{row['name']:<52} {v:>12} {row['target']:>10,.1f}  {met}")
+    for k, v in out["notes"].items():
+        lines.append(f"note ({k}): {v}")
+    load = out["machine"].get("loadavg_at_end")
+    if load:
+        lines.append(f"load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
+                     f"on {out['machine']['cpus']} cpus (other work on the machine skews the rates)")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="rotpen bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=1.0, help="target time per contender (default 1.0)")
+    ap.add_argument("--json", metavar="PATH", help="also write the results as JSON")
+    ap.add_argument("--no-fmu", action="store_true", help="skip the FMU (building it runs cargo)")
+    ap.add_argument("--no-memory", action="store_true", help="skip the 1 M-pendulum memory probe")
+    args = ap.parse_args(argv)
+    if not args.seconds > 0:
+        ap.error("--seconds must be > 0")
+    t0 = time.perf_counter()
+    out = run_benchmarks(args.seconds, fmu=not args.no_fmu, memory=not args.no_memory,
+                         log=lambda s: print(s, file=sys.stderr, flush=True))
+    out["wall_seconds"] = time.perf_counter() - t0
+    print(_table(out))
+    print(f"(bench wall time {out['wall_seconds']:.0f} s)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
