@@ -116,7 +116,7 @@ fn sub<'py>(c: &Cfg<'py>, key: &str, prefix: &'static str, allowed: &[&str]) -> 
     }
 }
 
-fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
+pub(crate) fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
     check_keys(d, KEYS, "loop")?;
     let c = Cfg { d: d.clone(), prefix: "" };
     let dt = c.f64_or("dt", 1e-3)?;

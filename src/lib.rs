@@ -137,6 +137,7 @@ fn energy(params: &Bound<'_, PyAny>, x: &Bound<'_, PyAny>) -> PyResult<f64> {
 mod batch;
 mod closed_loop;
 mod plant;
+mod sweep;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -148,6 +149,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     plant::register(m)?;
     batch::register(m)?;
     closed_loop::register(m)?;
+    sweep::register(m)?;
     m.add("STATE_NAMES", rotpen_core::STATE_NAMES.to_vec())?;
     Ok(())
 }
