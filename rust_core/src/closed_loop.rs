@@ -108,6 +108,10 @@ pub struct ClosedLoop {
     estimator: Option<Estimator>,
     reference: ReferenceGenerator,
     swing_up: Option<SwingUp>,
+    /// Ticks done since the last reset.
+    k: usize,
+    reference_running: bool,
+    warnings: u64,
 }
 
 impl ClosedLoop {
@@ -153,12 +157,16 @@ impl ClosedLoop {
             sensor: Sensor::new(config.sensor)?,
             estimator,
             reference: ReferenceGenerator::new(config.reference.clone())?,
+            reference_running: swing_up.is_none(),
             swing_up,
             config,
+            k: 0,
+            warnings: 0,
         })
     }
 
-    fn reset(&mut self) {
+    /// Back to the initial state (the loop's own x0 and estimator x0), at tick 0.
+    pub fn reset(&mut self) {
         self.plant.reset(self.config.x0);
         self.sensor.reset();
         if let Some(e) = &mut self.estimator {
@@ -168,6 +176,29 @@ impl ClosedLoop {
         if let Some(s) = &mut self.swing_up {
             s.reset();
         }
+        self.k = 0;
+        // The reference starts when balancing starts (at once without a swing-up).
+        self.reference_running = self.swing_up.is_none();
+        self.warnings = 0;
+    }
+
+    /// The plant's state now.
+    pub fn state(&self) -> State {
+        self.plant.state
+    }
+
+    /// Ticks done since the reset.
+    pub fn ticks(&self) -> usize {
+        self.k
+    }
+
+    /// Estimator steps that reported a recoverable problem since the reset.
+    pub fn estimator_warnings(&self) -> u64 {
+        self.warnings
+    }
+
+    pub fn reference_finished(&self) -> bool {
+        self.reference.output().finished
     }
 
     fn pulse_input(&self, t: f64) -> f64 {
@@ -190,80 +221,94 @@ impl ClosedLoop {
         out
     }
 
-    /// Runs the scenario, handing each record row to `sink` (no allocation in the loop).
+    /// Runs the scenario from the start, handing each record row to `sink` (no allocation in
+    /// the loop); stops at the first error, keeping the rows so far.
     pub fn run_with<F: FnMut(&[f64; NCOL])>(&mut self, mut sink: F, out: &mut LoopResult) {
         self.reset();
-        let dt = self.config.dt;
-        // The reference starts when balancing starts (at once without a swing-up); its filter
-        // then starts from the arm angle of that moment, so the hand-over sees no step, and the
-        // waypoints are taken in the arm's current turn.
-        let mut reference_running = self.swing_up.is_none();
-        let mut warnings = 0u64;
-        for k in 0..self.config.steps {
-            let t = k as f64 * dt;
-            let x = self.plant.state;
-            let y = self.sensor.measure(&x);
-            if let Some(est) = &mut self.estimator {
-                match est.update(&y, dt) {
-                    Ok(()) => {}
-                    Err(crate::blocks::EstimatorError::Place(_)) => warnings += 1,
-                    Err(e) => {
-                        out.error = Some(format!("estimator at t = {t}: {e}"));
-                        break;
-                    }
+        for _ in 0..self.config.steps {
+            match self.tick() {
+                Ok(row) => {
+                    sink(&row);
+                    out.steps = self.k;
                 }
-            }
-            let x_hat = self.estimator.as_ref().map(|e| e.estimate());
-            let seen = match self.config.feedback {
-                Feedback::TrueState => x,
-                Feedback::Measured => State::new(y[0], y[1], x[2], x[3]),
-                Feedback::Estimate => x_hat.unwrap_or(x),
-            };
-            let mut mode = Mode::Balance;
-            let mut u = 0.0;
-            let mut theta_ref = f64::NAN;
-            let mut waypoint = f64::NAN;
-            if let Some(fb) = self.config.controller {
-                if let Some(s) = &mut self.swing_up {
-                    // Decide the mode first; the reference starts on the first catch.
-                    mode = s.update_mode(&seen);
-                    if mode == Mode::Balance && !reference_running {
-                        reference_running = true;
-                        self.reference.reset_near(seen[0]);
+                Err((row, e)) => {
+                    if let Some(row) = row {
+                        sink(&row);
+                        out.steps = self.k + 1;
                     }
+                    out.error = Some(e);
+                    break;
                 }
-                let r = if reference_running {
-                    let r = self.reference.step(&seen, dt);
-                    waypoint = r.index as f64;
-                    r.theta_ref
-                } else {
-                    seen[0]
-                };
-                theta_ref = r;
-                let v_bal = fb.voltage(r, &seen);
-                u = match &self.swing_up {
-                    Some(s) => s.output(&seen, v_bal),
-                    None => v_bal,
-                };
-            }
-            u += self.pulse_input(t);
-            let xh = x_hat.unwrap_or(State::repeat(f64::NAN));
-            let row = [
-                t, x[0], x[1], x[2], x[3], u, theta_ref, xh[0], xh[1], xh[2], xh[3], y[0], y[1],
-                mode as u8 as f64, waypoint,
-            ];
-            sink(&row);
-            out.steps = k + 1;
-            if let Err(e) = self.plant.step(u, dt) {
-                out.error = Some(format!("plant at t = {t}: {e}"));
-                break;
-            }
-            if let Some(est) = &mut self.estimator {
-                est.set_input(u);
             }
         }
-        out.estimator_warnings = warnings;
-        out.reference_finished = self.reference.output().finished;
+        out.estimator_warnings = self.warnings;
+        out.reference_finished = self.reference_finished();
+    }
+
+    /// One control tick at t = k dt (see the module docs): returns the record row of this tick.
+    /// On an error the loop does not advance; the row is returned when it was complete (the
+    /// plant failed on its step) so that a recording keeps it.
+    #[allow(clippy::type_complexity)]
+    pub fn tick(&mut self) -> Result<[f64; NCOL], (Option<[f64; NCOL]>, String)> {
+        let dt = self.config.dt;
+        let t = self.k as f64 * dt;
+        let x = self.plant.state;
+        let y = self.sensor.measure(&x);
+        if let Some(est) = &mut self.estimator {
+            match est.update(&y, dt) {
+                Ok(()) => {}
+                Err(crate::blocks::EstimatorError::Place(_)) => self.warnings += 1,
+                Err(e) => return Err((None, format!("estimator at t = {t}: {e}"))),
+            }
+        }
+        let x_hat = self.estimator.as_ref().map(|e| e.estimate());
+        let seen = match self.config.feedback {
+            Feedback::TrueState => x,
+            Feedback::Measured => State::new(y[0], y[1], x[2], x[3]),
+            Feedback::Estimate => x_hat.unwrap_or(x),
+        };
+        let mut mode = Mode::Balance;
+        let mut u = 0.0;
+        let mut theta_ref = f64::NAN;
+        let mut waypoint = f64::NAN;
+        if let Some(fb) = self.config.controller {
+            if let Some(s) = &mut self.swing_up {
+                // Decide the mode first; the reference starts on the first catch, from the arm
+                // angle of that moment (no step at the hand-over) in the arm's current turn.
+                mode = s.update_mode(&seen);
+                if mode == Mode::Balance && !self.reference_running {
+                    self.reference_running = true;
+                    self.reference.reset_near(seen[0]);
+                }
+            }
+            let r = if self.reference_running {
+                let r = self.reference.step(&seen, dt);
+                waypoint = r.index as f64;
+                r.theta_ref
+            } else {
+                seen[0]
+            };
+            theta_ref = r;
+            let v_bal = fb.voltage(r, &seen);
+            u = match &self.swing_up {
+                Some(s) => s.output(&seen, v_bal),
+                None => v_bal,
+            };
+        }
+        u += self.pulse_input(t);
+        let xh = x_hat.unwrap_or(State::repeat(f64::NAN));
+        let row = [
+            t, x[0], x[1], x[2], x[3], u, theta_ref, xh[0], xh[1], xh[2], xh[3], y[0], y[1],
+            mode as u8 as f64, waypoint,
+        ];
+        if let Err(e) = self.plant.step(u, dt) {
+            return Err((Some(row), format!("plant at t = {t}: {e}")));
+        }
+        if let Some(est) = &mut self.estimator {
+            est.set_input(u);
+        }
+        self.k += 1;
+        Ok(row)
     }
 }
 
