@@ -48,3 +48,57 @@ def test_design_rejects_bad_arguments():
         design.poles_from_specs(overshoot=1.5)
     with pytest.raises(ValueError, match="settling_time"):
         design.poles_from_specs(settling_time=-1)
+
+
+# --- the Rust pole placement against SciPy / python-control ---------------------------------
+
+def _rel_eig_error(a, b, k, poles):
+    got = np.sort_complex(np.linalg.eigvals(a - b @ k))
+    want = np.sort_complex(np.asarray(poles, dtype=complex))
+    return np.max(np.abs(got - want) / np.abs(want))
+
+
+def test_rust_place_single_input_matches_control_place():
+    poles = design.poles_from_specs()
+    k_rust = design.place(SYS.A, SYS.B, poles)
+    k_ctrl = design.state_feedback(SYS, poles)
+    np.testing.assert_allclose(k_rust, k_ctrl, rtol=1e-8)  # single input: the gain is unique
+    assert _rel_eig_error(SYS.A, SYS.B, k_rust, poles) < 1e-8
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_rust_place_two_inputs_achieves_the_poles_like_scipy(seed):
+    from scipy.signal import place_poles
+
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(4, 4))
+    b = rng.normal(size=(4, 2))
+    if seed % 2:
+        re, im = rng.uniform(-6, -0.5, 2), rng.uniform(0.2, 5, 2)
+        poles = [complex(re[0], im[0]), complex(re[0], -im[0]), complex(re[1], im[1]), complex(re[1], -im[1])]
+    else:
+        poles = list(-np.sort(rng.uniform(0.5, 8, 4)))
+    k_rust = design.place(a, b, poles)
+    k_scipy = place_poles(a, b, poles).gain_matrix
+    assert _rel_eig_error(a, b, k_rust, poles) < 1e-8
+    assert _rel_eig_error(a, b, k_scipy, poles) < 1e-6
+
+
+def test_rust_place_observer_gain_at_random_states():
+    # The nonlinear observer's job: L(x) on the Jacobian at any state.
+    rng = np.random.default_rng(5)
+    poles = [-4, -4.5, -5, -5.5]
+    for x in rng.uniform([-3, -4, -10, -20], [3, 4, 10, 20], size=(50, 4)):
+        a, _ = rotpen.jacobians(rotpen.Params.paper(), x, 0.0)
+        lt = design.place(a.T, SYS.C.T, poles)
+        eig = np.sort(np.linalg.eigvals(a - lt.T @ SYS.C).real)
+        np.testing.assert_allclose(eig, sorted(poles), rtol=1e-8)
+
+
+def test_rust_place_rejects_bad_input():
+    with pytest.raises(ValueError, match="poles"):
+        design.place(SYS.A, SYS.B, [-1 + 1j, -2, -3, -4])  # not closed under conjugation
+    with pytest.raises(ValueError):
+        design.place(SYS.A, np.zeros((4, 1)), [-1, -2, -3, -4])
+    with pytest.raises(ValueError, match="a must be 4x4"):
+        design.place(np.eye(3), SYS.B, [-1, -2, -3, -4])

@@ -87,7 +87,10 @@ def observer_gain(sys: Any, poles: Any) -> np.ndarray:
 
 
 def place(a: Any, b: Any, poles: Any) -> np.ndarray:
-    """The Rust pole placement (KNV method 0; what the nonlinear observer calls every step)."""
+    """K with eig(A - B K) = poles by the Rust pole placement (Kautsky-Nichols-Van Dooren),
+    the one the nonlinear observer calls at every step; A is 4x4, B is 4x1 or 4x2."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    return _core.place(a, b, _poles(poles, a.shape[0]))
+    if a.shape != (4, 4):
+        raise ValueError(f"a must be 4x4, got shape {a.shape}")
+    return _core.place_poles(a, b, _poles(poles, 4))
