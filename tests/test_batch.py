@@ -29,14 +29,15 @@ def _singles(params, x0, u, substeps):
     return out
 
 
+@pytest.mark.parametrize("n", [1, 6, 37])  # not multiples of the lane widths (4, 8)
 @pytest.mark.parametrize("substeps", [1, 3])
 @pytest.mark.parametrize("exact", [False, True])
-def test_batch_matches_single_plants(substeps, exact):
-    params, x0, u = _setup(n=37, steps=150)  # 37: not a multiple of any lane width
+def test_batch_matches_single_plants(n, substeps, exact):
+    params, x0, u = _setup(n=n, steps=150)
     want = _singles(params, x0, u, substeps)
     b = rotpen.BatchPlant(params, x0, substeps=substeps, exact=exact)
     got = b.run(u, DT)
-    assert got.shape == (150, 37, 4)
+    assert got.shape == (150, n, 4)
     if exact:
         np.testing.assert_array_equal(got, want)
     else:
@@ -158,3 +159,17 @@ def test_bad_steps_and_runs_advance_nothing():
             fn(*args)
     np.testing.assert_array_equal(b.state, x0)
     assert b.t == 0
+
+
+def test_bench_smoke(tmp_path, capsys):
+    """rotpen.bench runs end to end (tiny budget, no FMU build, no memory probe) and writes JSON."""
+    import json
+
+    from rotpen import bench
+
+    path = tmp_path / "bench.json"
+    assert bench.main(["--seconds", "0.02", "--no-fmu", "--no-memory", "--json", str(path)]) == 0
+    out = json.loads(path.read_text())
+    assert {"rust_plant_run", "batchplant_t1", "batchplant_t2", "scipy_solve_ivp_rk45"} <= set(out["results"])
+    assert all(r["rate"] > 0 for r in out["results"].values())
+    assert "BatchPlant 2 threads vs 1 thread" in capsys.readouterr().out

@@ -194,14 +194,17 @@ def _measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int
         size = min(cap, max(size * 2, int(size * (seconds / 3) / max(el, 1e-6))))
         fn = make(size)
     # Best of at least 3 timed calls, repeated until about `seconds` were spent.
-    best, spent, count = el, el, 1
+    best, spent, count, cpu = el, el, 1, 0.0
     while count < 3 or spent < seconds * 0.8:
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
         e = time.perf_counter() - t0
+        cpu += time.process_time() - c0
         best, spent, count = min(best, e), spent + e, count + 1
     w = work(size)
-    return {"size": size, "work": w, "seconds": best, "rate": w / best}
+    # cpu_per_wall: cores this process kept busy while timed (< threads when others compete).
+    return {"size": size, "work": w, "seconds": best, "rate": w / best,
+            "cpu_per_wall": cpu / max(spent - el, 1e-9)}
 
 
 def _ramp(steps: int, n: int | None = None) -> np.ndarray:
@@ -508,9 +511,9 @@ def _memory_probe(log: Callable[[str], None]) -> dict[str, Any]:
 
 
 def _table(out: dict[str, Any]) -> str:
-    lines = [f"{'contender':<28} {'steps/s':>16} {'ns/step':>10}   description", "-" * 100]
+    lines = [f"{'contender':<28} {'steps/s':>16} {'ns/step':>10} {'cpu/wall':>8}   description", "-" * 110]
     for name, r in out["results"].items():
-        lines.append(f"{name:<28} {r['rate']:>16,.0f} {1e9 / r['rate']:>10.1f}   {r['desc']}")
+        lines.append(f"{name:<28} {r['rate']:>16,.0f} {1e9 / r['rate']:>10.1f} {r['cpu_per_wall']:>8.2f}   {r['desc']}")
     lines += ["", f"{'target':<52} {'measured':>12} {'target':>10}  met", "-" * 84]
     for row in out["ratios"]:
         v = "n/a" if row["ratio"] is None else f"{row['ratio']:,.2f}"
