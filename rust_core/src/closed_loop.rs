@@ -12,6 +12,7 @@ use crate::blocks::estimator::{Ekf, EkfConfig, Estimator, LinearObserver, Nonlin
 use crate::blocks::{Mode, ReferenceConfig, ReferenceGenerator, Sensor, SensorConfig, StateFeedback, SwingUp, SwingUpConfig};
 use crate::model::{Mat4, Pendulum, State};
 use crate::plant::{check_dt, Plant};
+use crate::rng::Rng;
 use nalgebra::{Complex, SMatrix};
 
 /// What the controller (and the reference generator) see.
@@ -182,6 +183,53 @@ impl ClosedLoop {
         self.warnings = 0;
     }
 
+    /// Slots in [`ClosedLoop::save_state`].
+    pub const STATE_SLOTS: usize = 5 + Rng::SLOTS + Estimator::SLOTS + ReferenceGenerator::SLOTS + 4;
+
+    /// Everything that evolves, as exactly representable numbers (for checkpoints, e.g. FMU
+    /// state slots): plant state and time, sensor generator, estimator, reference, swing-up
+    /// mode, tick count, whether the reference runs, estimator warnings. `load_state` on a
+    /// loop of the same configuration continues bit for bit.
+    pub fn save_state(&self) -> [f64; Self::STATE_SLOTS] {
+        let mut s = [0.0; Self::STATE_SLOTS];
+        s[..4].copy_from_slice(self.plant.state.as_slice());
+        s[4] = self.plant.t;
+        let mut i = 5;
+        s[i..i + Rng::SLOTS].copy_from_slice(&self.sensor.rng().to_slots());
+        i += Rng::SLOTS;
+        if let Some(e) = &self.estimator {
+            s[i..i + Estimator::SLOTS].copy_from_slice(&e.save());
+        }
+        i += Estimator::SLOTS;
+        s[i..i + ReferenceGenerator::SLOTS].copy_from_slice(&self.reference.save());
+        i += ReferenceGenerator::SLOTS;
+        s[i] = self.swing_up.as_ref().map_or(0.0, |w| w.mode() as u8 as f64);
+        s[i + 1] = self.k as f64;
+        s[i + 2] = f64::from(u8::from(self.reference_running));
+        s[i + 3] = self.warnings as f64;
+        s
+    }
+
+    pub fn load_state(&mut self, s: &[f64; Self::STATE_SLOTS]) {
+        self.plant.state = State::from_column_slice(&s[..4]);
+        self.plant.t = s[4];
+        let mut i = 5;
+        self.sensor.set_rng(Rng::from_slots(s[i..i + Rng::SLOTS].try_into().expect("slot count")));
+        i += Rng::SLOTS;
+        if let Some(e) = &mut self.estimator {
+            e.load(s[i..i + Estimator::SLOTS].try_into().expect("slot count"));
+        }
+        i += Estimator::SLOTS;
+        self.reference.load(s[i..i + ReferenceGenerator::SLOTS].try_into().expect("slot count"));
+        i += ReferenceGenerator::SLOTS;
+        if let Some(w) = &mut self.swing_up {
+            w.set_mode(if s[i] != 0.0 { Mode::Balance } else { Mode::SwingUp });
+        }
+        self.k = s[i + 1].max(0.0) as usize;
+        self.reference_running = s[i + 2] != 0.0;
+        self.warnings = s[i + 3].max(0.0) as u64;
+    }
+
     /// The plant's state now.
     pub fn state(&self) -> State {
         self.plant.state
@@ -327,6 +375,22 @@ mod tests {
         let max_alpha = r.rows.chunks(NCOL).map(|row| row[2].abs()).fold(0.0, f64::max);
         let max_u = r.rows.chunks(NCOL).map(|row| row[5].abs()).fold(0.0, f64::max);
         assert!(max_alpha < 15f64.to_radians() && max_u < 6.0, "{max_alpha} {max_u}");
+    }
+
+    #[test]
+    fn saved_state_continues_bit_for_bit() {
+        let mut cfg = LoopConfig::tracking(K, 1.0);
+        cfg.sensor.noise_std = [0.01, 0.01];
+        cfg.feedback = Feedback::Measured;
+        let mut a = ClosedLoop::new(Pendulum::paper(), cfg).unwrap();
+        let mut b = a.clone();
+        for _ in 0..300 {
+            a.tick().unwrap();
+        }
+        b.load_state(&a.save_state());
+        for _ in 0..300 {
+            assert_eq!(a.tick().unwrap().map(f64::to_bits), b.tick().unwrap().map(f64::to_bits));
+        }
     }
 
     #[test]

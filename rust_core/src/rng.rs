@@ -20,6 +20,28 @@ impl Rng {
         Self { s: [next(), next(), next(), next()], spare: None }
     }
 
+    /// Slots in [`Rng::to_slots`]: the four state words as 32-bit halves, the spare flag and
+    /// the spare sample.
+    pub const SLOTS: usize = 10;
+
+    /// The whole generator state as exactly representable f64 values (for checkpoints, e.g.
+    /// FMU state slots); `from_slots` restores it bit for bit.
+    pub fn to_slots(&self) -> [f64; Self::SLOTS] {
+        let mut out = [0.0; Self::SLOTS];
+        for (i, w) in self.s.iter().enumerate() {
+            out[2 * i] = (w >> 32) as f64;
+            out[2 * i + 1] = (w & 0xffff_ffff) as f64;
+        }
+        out[8] = f64::from(u8::from(self.spare.is_some()));
+        out[9] = self.spare.unwrap_or(0.0);
+        out
+    }
+
+    pub fn from_slots(slots: &[f64; Self::SLOTS]) -> Self {
+        let s = std::array::from_fn(|i| ((slots[2 * i] as u64) << 32) | (slots[2 * i + 1] as u64 & 0xffff_ffff));
+        Self { s, spare: (slots[8] != 0.0).then_some(slots[9]) }
+    }
+
     pub fn next_u64(&mut self) -> u64 {
         let s = &mut self.s;
         let result = (s[0].wrapping_add(s[3])).rotate_left(23).wrapping_add(s[0]);
@@ -55,6 +77,16 @@ impl Rng {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn slots_round_trip() {
+        let mut a = Rng::new(5);
+        a.normal();
+        let mut b = Rng::from_slots(&a.to_slots());
+        assert_eq!(a, b);
+        assert_eq!(a.normal().to_bits(), b.normal().to_bits());
+        assert_eq!(a.next_u64(), b.next_u64());
+    }
 
     #[test]
     fn normal_moments_and_reproducibility() {

@@ -71,6 +71,18 @@ struct Held {
 
 impl Held {
     const EMPTY: Self = Self { y_prev: None, u: 0.0 };
+
+    fn save(&self, out: &mut [f64]) {
+        out[0] = f64::from(u8::from(self.y_prev.is_some()));
+        let y = self.y_prev.unwrap_or([0.0; 2]);
+        out[1] = y[0];
+        out[2] = y[1];
+        out[3] = self.u;
+    }
+
+    fn load(s: &[f64]) -> Self {
+        Self { y_prev: (s[0] != 0.0).then_some([s[1], s[2]]), u: s[3] }
+    }
 }
 
 /// x_hat_dot = A x_hat + B u + L (y - C x_hat), discretized exactly for a held u and a
@@ -328,6 +340,61 @@ pub enum Estimator {
 }
 
 impl Estimator {
+    /// Slots in [`Estimator::save`].
+    pub const SLOTS: usize = 24;
+
+    /// The evolving state as numbers, for checkpoints (e.g. FMU state slots): the estimate
+    /// (4), the held samples (y_{k-1} flag and value, u_{k-1}: 4), then the last gain L
+    /// (nonlinear, 8, row-major) or the covariance P (EKF, 16). `load` restores it on an
+    /// estimator of the same configuration (caches such as the linear observer's
+    /// discretization are kept).
+    pub fn save(&self) -> [f64; Self::SLOTS] {
+        let mut s = [0.0; Self::SLOTS];
+        let (x, held) = match self {
+            Self::Linear(o) => (o.x_hat, o.held),
+            Self::Nonlinear(o) => {
+                for r in 0..4 {
+                    for c in 0..2 {
+                        s[8 + 2 * r + c] = o.l[(r, c)];
+                    }
+                }
+                (o.x_hat, o.held)
+            }
+            Self::Ekf(o) => {
+                for r in 0..4 {
+                    for c in 0..4 {
+                        s[8 + 4 * r + c] = o.p[(r, c)];
+                    }
+                }
+                (o.x_hat, o.held)
+            }
+        };
+        s[..4].copy_from_slice(x.as_slice());
+        held.save(&mut s[4..8]);
+        s
+    }
+
+    pub fn load(&mut self, s: &[f64; Self::SLOTS]) {
+        let x = State::from_column_slice(&s[..4]);
+        let held = Held::load(&s[4..8]);
+        match self {
+            Self::Linear(o) => {
+                o.x_hat = x;
+                o.held = held;
+            }
+            Self::Nonlinear(o) => {
+                o.x_hat = x;
+                o.held = held;
+                o.l = Mat42::from_fn(|r, c| s[8 + 2 * r + c]);
+            }
+            Self::Ekf(o) => {
+                o.x_hat = x;
+                o.held = held;
+                o.p = Mat4::from_fn(|r, c| s[8 + 4 * r + c]);
+            }
+        }
+    }
+
     pub fn estimate(&self) -> State {
         match self {
             Self::Linear(o) => o.estimate(),
@@ -445,6 +512,29 @@ mod tests {
         let mut est = Estimator::Ekf(Ekf::new(m, EkfConfig::default(), State::repeat(0.5), 1).unwrap());
         let worst = track(&mut est, &mut plant, 4000, 1000, |_| 0.0);
         assert!(worst < 1e-2, "{worst}");
+    }
+
+    #[test]
+    fn save_and_load_continue_bit_for_bit() {
+        let m = Pendulum::paper();
+        let (a, b) = m.jacobians(&State::zeros(), 0.0);
+        let l = place_observer(&a, &output_matrix(), &poles()).unwrap();
+        let all = [
+            Estimator::Linear(LinearObserver::new(a, b, l, State::repeat(0.1)).unwrap()),
+            Estimator::Nonlinear(NonlinearObserver::new(m, poles(), State::repeat(0.1), 1).unwrap()),
+            Estimator::Ekf(Ekf::new(m, EkfConfig::default(), State::repeat(0.1), 1).unwrap()),
+        ];
+        for mut e in all {
+            let mut fresh = e.clone();
+            for k in 0..5 {
+                e.update(&[0.01 * k as f64, 0.02], 1e-3).unwrap();
+                e.set_input(0.3);
+            }
+            fresh.load(&e.save());
+            e.update(&[0.06, 0.01], 1e-3).unwrap();
+            fresh.update(&[0.06, 0.01], 1e-3).unwrap();
+            assert_eq!(e.save().map(f64::to_bits), fresh.save().map(f64::to_bits));
+        }
     }
 
     #[test]

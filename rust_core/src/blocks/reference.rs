@@ -109,6 +109,24 @@ impl ReferenceGenerator {
         self.offset
     }
 
+    /// Slots in [`ReferenceGenerator::save`].
+    pub const SLOTS: usize = 5;
+
+    /// The evolving state [index, held time, filter output, finished, turn offset] (for
+    /// checkpoints, e.g. FMU state slots); `load` restores it on a generator of the same
+    /// configuration.
+    pub fn save(&self) -> [f64; Self::SLOTS] {
+        [self.index as f64, self.held, self.filtered, f64::from(u8::from(self.finished)), self.offset]
+    }
+
+    pub fn load(&mut self, s: &[f64; Self::SLOTS]) {
+        self.index = (s[0].max(0.0) as usize).min(self.config.waypoints.len() - 1);
+        self.held = s[1];
+        self.filtered = s[2];
+        self.finished = s[3] != 0.0;
+        self.offset = s[4];
+    }
+
     pub fn index(&self) -> usize {
         self.index
     }

@@ -40,6 +40,15 @@ impl Sensor {
         self.rng = Rng::new(self.config.seed);
     }
 
+    /// The noise generator (its state is the sensor's only evolving state).
+    pub fn rng(&self) -> &Rng {
+        &self.rng
+    }
+
+    pub fn set_rng(&mut self, rng: Rng) {
+        self.rng = rng;
+    }
+
     pub fn measure(&mut self, x: &State) -> [f64; 2] {
         let q = self.config.quantization;
         let mut y = [x[0], x[1]];

@@ -128,6 +128,11 @@ impl SwingUp {
         self.mode = Mode::SwingUp;
     }
 
+    /// Sets the switch's mode (its only evolving state), e.g. when restoring a checkpoint.
+    pub fn set_mode(&mut self, mode: Mode) {
+        self.mode = mode;
+    }
+
     /// Pendulum energy in the pivot frame (Eq. 39), J.
     pub fn energy(&self, x: &State) -> f64 {
         0.5 * self.j_pivot * x[3] * x[3] + self.e_ref * x[1].cos()
