@@ -36,10 +36,15 @@ const B_RANK_TOL: f64 = 1e-13;
 const PBH_TOL: f64 = 1e-12;
 /// Krylov controllability test: residual of `A q` relative to `‖A‖_F`.
 const CTRB_TOL: f64 = 1e-10;
-/// Sweep limit: KNV converges only linearly, and a fixed bound keeps the
-/// cost deterministic for real-time use.
-const MAX_SWEEPS: usize = 10;
+/// Sweep limit. KNV converges only linearly; on random N=4, M=2 problems six
+/// sweeps bring cond(X) to within 0.1% (median) / 10% (90th percentile) of
+/// scipy's YT run for 100 iterations, while each further sweep costs
+/// 0.1-0.17 µs, as much as a quarter of a whole call. A fixed bound also
+/// keeps the cost deterministic for real-time use.
+const MAX_SWEEPS: usize = 6;
 /// Stop sweeping when no unit eigenvector moves more than this in a sweep.
+/// Kept tight on purpose: the sweep count is then effectively fixed, so K
+/// varies continuously with A when it is recomputed at every observer step.
 const CONV_TOL: f64 = 1e-12;
 /// Skip an update whose target direction is (nearly) orthogonal to `S_j`.
 const PROJ_TOL: f64 = 1e-8;
@@ -129,11 +134,16 @@ pub fn place<const N: usize, const M: usize>(
     let b_cols: [[f64; N]; M] = std::array::from_fn(|c| std::array::from_fn(|r| b[(r, c)]));
     let bqr = qr_b(&b_cols)?;
 
-    let mut max_mult = 1usize;
+    let mut mult = [1usize; N];
     for j in 0..N {
-        let total = (0..N).filter(|&k| same_pole(lam[j], lam[k])).count();
-        max_mult = max_mult.max(total);
+        for k in j + 1..N {
+            if same_pole(lam[j], lam[k]) {
+                mult[j] += 1;
+                mult[k] += 1;
+            }
+        }
     }
+    let max_mult = mult.iter().copied().max().unwrap_or(1);
     if M >= 2 && max_mult > M {
         return Err(PlaceError::RepeatedPoleTooMany);
     }
@@ -194,10 +204,14 @@ pub fn place<const N: usize, const M: usize>(
         // there is nothing to iterate on.
         let mut x = [[0.0; N]; N];
         for j in 0..N {
-            if kind[j] != Kind::Tail {
-                x[j] = s_re[j][0];
-                if kind[j] == Kind::Head && j + 1 < N {
-                    x[j + 1] = s_im[j][0];
+            if let (Some(re), Some(im)) = (s_re[j].first(), s_im[j].first()) {
+                match kind[j] {
+                    Kind::Real => x[j] = *re,
+                    Kind::Head if j + 1 < N => {
+                        x[j] = *re;
+                        x[j + 1] = *im;
+                    }
+                    _ => {}
                 }
             }
         }
@@ -216,7 +230,9 @@ pub fn place<const N: usize, const M: usize>(
     let mut placed = [false; N];
     for _ in 0..MAX_SWEEPS {
         let change = knv_sweep(&mut x, &mut xinv, &mut placed, &s_re, &s_im, &kind);
-        if !(change >= CONV_TOL) {
+        // Written so that a NaN change also stops.
+        let moving = change >= CONV_TOL;
+        if !moving {
             break;
         }
     }
@@ -718,7 +734,8 @@ fn knv_sweep<const N: usize, const M: usize>(
                     }
                 }
                 let pn2 = dot(&p, &p);
-                if !(pn2 > PROJ_TOL * PROJ_TOL * dot(&y, &y)) {
+                let usable = pn2 > PROJ_TOL * PROJ_TOL * dot(&y, &y);
+                if !usable {
                     continue;
                 }
                 // Computed before normalizing, to shorten the dependency chain.
@@ -772,7 +789,8 @@ fn knv_sweep<const N: usize, const M: usize>(
                 }
                 let disc = ((p + q) * (p + q) - 4.0 * sc.norm_sqr()).max(0.0).sqrt();
                 let mu = if p >= q { 0.5 * (p - q + disc) } else { 0.5 * (p - q - disc) };
-                if !(mu.abs() > PROJ_TOL * (p + q)) {
+                let usable = mu.abs() > PROJ_TOL * (p + q);
+                if !usable {
                     continue;
                 }
                 // Eigenvector of [[p, sc], [-conj(sc), -q]] for mu, from
@@ -855,7 +873,9 @@ fn finish<const N: usize, const M: usize>(
     kind: &[Kind; N],
 ) -> Option<SMatrix<f64, M, N>> {
     let xinv = invert(x)?;
-    if !(cond1(x, &xinv) <= MAX_COND) {
+    // Comparisons are phrased so that NaN counts as failure.
+    let well_conditioned = cond1(x, &xinv) <= MAX_COND;
+    if !well_conditioned {
         return None;
     }
     let mut xl = [[0.0; N]; N]; // X Λ
@@ -934,7 +954,8 @@ fn finish<const N: usize, const M: usize>(
     }
     let lmax = lam.iter().map(|&l| cabs(l)).fold(0.0, f64::max);
     let scale = (frob(a) + frob(b) * frob(&k) + lmax) * frob(x);
-    if !(res.sqrt() <= RES_TOL * scale) {
+    let consistent = res.sqrt() <= RES_TOL * scale;
+    if !consistent {
         return None;
     }
     Some(SMatrix::from_fn(|r, c| k[r][c]))
@@ -1031,7 +1052,8 @@ fn ackermann<const N: usize, const M: usize>(
     let Some(cinv) = invert(&cm) else {
         return Err(diagnose(a, &bqr.q, M));
     };
-    if !(cond1(&cm, &cinv) <= ACK_COND) {
+    let well_conditioned = cond1(&cm, &cinv) <= ACK_COND;
+    if !well_conditioned {
         return Err(diagnose(a, &bqr.q, M));
     }
     // e_N^T C^{-1} = (last row of Ĉ^{-1}) / scale_N.
@@ -1465,8 +1487,8 @@ mod tests {
         let co = SMatrix::<f64, 1, 2>::from_row_slice(&[1.0, 0.0]);
         assert_eq!(place_observer(&ao, &co, &[c(-3.0, 0.0), c(-4.0, 0.0)]), Err(PlaceError::Uncontrollable));
 
-        // Three poles closer than REPEAT_TOL-apart but not equal, with two
-        // inputs: solvable in principle, but X is nearly singular.
+        // Three poles 1e-10 apart (farther than REPEAT_TOL, so distinct) with
+        // two inputs: solvable in principle, but X is nearly singular.
         let cluster = [c(-2.0, 0.0), c(-2.0 * (1.0 + 1e-10), 0.0), c(-2.0 * (1.0 - 1e-10), 0.0), c(-4.0, 0.0)];
         assert_eq!(place(&a, &b, &cluster), Err(PlaceError::IllConditioned));
 
