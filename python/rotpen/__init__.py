@@ -6,7 +6,7 @@ control blocks) under a python-control flavoured API.
 
 from __future__ import annotations
 
-from . import design, scenario
+from . import design, scenario, sweep
 from ._core import BatchPlant, Plant, integrate_adaptive
 from .model import (
     C_MEASURED,
@@ -44,4 +44,5 @@ __all__ = [
     "nonlinear_system",
     "run",
     "scenario",
+    "sweep",
 ]

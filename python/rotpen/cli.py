@@ -65,6 +65,54 @@ def _bench(args) -> int:
     return bench.main(args.bench_args)
 
 
+def _sweep(args) -> int:
+    from . import sweep as sw
+
+    vary = {}
+    for item in args.vary:
+        field, eq, spec = item.partition("=")
+        if not eq:
+            raise ValueError(f"--vary takes FIELD=SPEC, SPEC in JSON (e.g. 'params.m_p={{\"rel_pct\": 10}}'), "
+                             f"got {item!r}")
+        try:
+            vary[field.strip()] = json.loads(spec)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--vary {field.strip()}: SPEC must be JSON ({e}), got {spec!r}") from None
+    if sw.is_study(args.scenario):
+        st = sw.load_study(args.scenario)
+        base, kw = st["scenario"], {"vary": {**st["vary"], **vary}, "n": st["n"], "seed": st["seed"],
+                                    "redesign": st["redesign"]}
+    else:
+        st, base, kw = None, args.scenario, {"vary": vary, "n": None, "seed": 0, "redesign": False}
+    for k in ("n", "seed"):
+        if getattr(args, k) is not None:
+            kw[k] = getattr(args, k)
+    kw["redesign"] = kw["redesign"] or args.redesign
+    df = sw.sweep(base, **kw, backend=args.dask or "local", chunk_size=args.chunk_size, out=args.out,
+                  resume=args.resume, progress=not args.no_progress, threads=args.threads)
+    valid = df["invalid"].isna()
+    print(f"{len(df)} cases, {int(valid.sum())} valid, success {100 * df['success'].astype(bool).mean():.1f} %")
+    if "held_catch_time" in df and df["held_catch_time"].notna().any():
+        ct = df["held_catch_time"].astype(float)
+        print(f"held catches: {int(ct.notna().sum())}, catch time median {ct.median():.2f} s, max {ct.max():.2f} s")
+    if args.out:
+        print(args.out)
+    if args.plot:
+        print(sw.plot_study(st or {"title": str(args.scenario), "plots": _default_plots(df, vary)}, df, args.plot))
+    return 0
+
+
+def _default_plots(df, vary: dict) -> dict:
+    grids = [f for f, v in vary.items() if isinstance(v, list) and len(v) > 1 and f in df]
+    plots: dict = {"hist": {"metric": "held_catch_time"}} if df["held_catch_time"].notna().any() else {
+        "hist": {"metric": "max_abs_alpha_deg", "unit": "deg"}}
+    if len(grids) >= 2:
+        plots["map"] = {"x": grids[0], "y": grids[1], "metric": plots["hist"]["metric"]}
+    elif grids:
+        plots["success_by"] = grids[0]
+    return plots
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="rotpen", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -87,6 +135,21 @@ def main(argv: list[str] | None = None) -> int:
     b = sub.add_parser("bench", help="benchmark rotpen against the alternatives", add_help=False)
     b.add_argument("bench_args", nargs=argparse.REMAINDER)
     b.set_defaults(func=_bench)
+    sw = sub.add_parser("sweep", help="a Monte Carlo / design sweep of a scenario or a study (scenarios/studies)")
+    sw.add_argument("scenario", help="shipped scenario or study name, or a TOML path")
+    sw.add_argument("--vary", action="append", default=[], metavar="FIELD=SPEC",
+                    help="e.g. 'params.m_p={\"rel_pct\": 10}' or 'swing_up.mu=[500, 1000]' (SPEC in JSON; repeat)")
+    sw.add_argument("--n", type=int, help="cases per grid point (required with distributions)")
+    sw.add_argument("--seed", type=int)
+    sw.add_argument("--redesign", action="store_true", help="design the gains per case (default: nominal gains)")
+    sw.add_argument("--dask", metavar="tcp://HOST:PORT", help="run on this Dask scheduler")
+    sw.add_argument("--chunk-size", type=int)
+    sw.add_argument("--threads", type=int, help="Rust threads per batch call (default: all cores; 1 on Dask)")
+    sw.add_argument("--out", type=Path, help="write the rows here (.parquet or .csv), per chunk")
+    sw.add_argument("--resume", action="store_true", help="skip the cases already in --out")
+    sw.add_argument("--plot", type=Path, metavar="PNG", help="draw the sweep's figure")
+    sw.add_argument("--no-progress", action="store_true")
+    sw.set_defaults(func=_sweep)
     args = p.parse_args(argv)
     try:
         return args.func(args)

@@ -42,6 +42,7 @@ import re
 import shutil
 import sys
 import time
+import types
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Callable
@@ -512,7 +513,23 @@ def _concat(pd, frames: list):
         return pd.DataFrame({"case_id": pd.Series([], dtype="int64")})
     df = pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
     df = df.drop_duplicates("case_id", keep="last")
-    return df.sort_values("case_id", kind="stable").reset_index(drop=True)
+    return _normalize(df.sort_values("case_id", kind="stable").reset_index(drop=True))
+
+
+def _normalize(df):
+    """One dtype per column whatever the chunking: numbers with gaps -> float64 (NaN), flags
+    with gaps -> pandas "boolean" (NA); so a frame survives a Parquet round trip unchanged."""
+    for c in df.columns:
+        if df[c].dtype != object:
+            continue
+        vals = [v for v in df[c] if v is not None and not (isinstance(v, float) and math.isnan(v))]
+        if not vals:
+            continue
+        if all(isinstance(v, (bool, np.bool_)) for v in vals):
+            df[c] = df[c].astype("boolean")
+        elif all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in vals):
+            df[c] = df[c].astype("float64")
+    return df
 
 
 # ----------------------------------------------------------------------------- progress
@@ -868,3 +885,13 @@ def plot_study(study: dict, df, path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+class _CallableModule(types.ModuleType):
+    """`rotpen.sweep(...)` runs a sweep, and `rotpen.sweep.plot_map` etc. stay reachable."""
+
+    def __call__(self, *args, **kwargs):
+        return sweep(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
