@@ -29,6 +29,9 @@ def place_poles(a: ArrayLike, b: ArrayLike, poles: Sequence[complex]) -> npt.NDA
 LOOP_COLUMNS: list[str]
 
 def run_loop(params: Any, config: dict[str, Any]) -> tuple[npt.NDArray[np.float64], dict[str, Any]]: ...
+def run_sweep_batch(
+    cases: Sequence[tuple[Any, dict[str, Any]] | str], threads: int = 0
+) -> list[dict[str, Any]]: ...
 
 class Plant:
     def __init__(self, params: Any, x0: ArrayLike | None = None, substeps: int = 1) -> None: ...
