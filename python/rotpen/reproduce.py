@@ -139,6 +139,58 @@ def handover_robustness(n: int = 40, seed: int = 0) -> dict:
     return {"n": n, **lost}
 
 
+def sweep_studies(out_dir: str | Path, runs: dict, figures: bool = True, quiet: bool = False) -> list[Claim]:
+    """The two shipped sweep studies (rotpen.sweep): their rows, figures and claims."""
+    from . import sweep
+
+    try:
+        import pandas  # noqa: F401
+    except ImportError:
+        if not quiet:
+            print("  (sweep studies skipped: they need pandas - pip install 'rotpen[dask]')")
+        return []
+    try:
+        import pyarrow  # noqa: F401
+
+        ext = "parquet"
+    except ImportError:
+        ext = "csv"
+    out = Path(out_dir)
+    dfs = {}
+    for name in ("robustness", "swing-up-map"):
+        st = sweep.load_study(name)
+        path = out / f"sweep-{name}.{ext}"
+        df = sweep.run_study(st, out=path, progress=False)
+        dfs[name] = df
+        if figures:
+            sweep.plot_study(st, df, out / f"sweep-{name}.png")
+        if not quiet:
+            print(f"  {'sweep ' + name:24s} -> {path}" + (", .png" if figures else "") + f" ({len(df)} cases)")
+    claims = []
+    df = dfs["robustness"]
+    noise = df["sensor.noise_std"].astype(float)
+    low, high = df[noise <= 2e-3], df[noise > 2e-3]
+    holds = bool(df["success"].all() and low["all_waypoints"].all())
+    claims.append(Claim("robustness: the paper's K (nominal design, held) with m_p, L_p, J_p, R_m each +-10 %",
+                        "(not in the paper)",
+                        f"upright in {int(df['success'].sum())} of {len(df)} (noise std 0..1e-2); all 4 waypoints "
+                        f"in {int(low['all_waypoints'].sum())}/{len(low)} at std <= 2e-3, "
+                        f"{int(high['all_waypoints'].sum())}/{len(high)} above", holds))
+    m = dfs["swing-up-map"]
+    ok = m[m["held_catch_time"].astype(float) <= 5.0]
+    best = m.loc[m["held_catch_time"].astype(float).idxmin()] if len(ok) else None
+    sw = runs.get("swing-up")
+    dflt = sw.metrics["catch_time"] if sw is not None and sw.metrics.get("caught") else None
+    ours = (f"{len(ok)} of {len(m)} (mu, u_max) pairs catch and hold within 5 s, all with mu >= "
+            f"{ok['swing_up.mu'].min():.0f} and u_max >= {ok['swing_up.u_max'].min():g}"
+            + (f"; fastest {best['held_catch_time']:.2f} s at ({best['swing_up.mu']:.0f}, "
+               f"{best['swing_up.u_max']:g})" if best is not None else "")
+            + (f"; default (1000, 6): {dflt:.2f} s" if dflt is not None else "")) if len(ok) else "none"
+    claims.append(Claim("swing-up map: mu = 20..2000 (m/s^2)/J x u_max = 1..12 m/s^2 under +-6 V",
+                        "mu = 1, u_max = 0.6 (never swing up)", ours, bool(len(ok)) and dflt is not None and dflt <= 5))
+    return claims
+
+
 def table(claims: list[Claim]) -> str:
     rows = [["claim", "paper", "ours", "holds"]] + [c.row() for c in claims]
     widths = [max(len(r[i]) for r in rows) for i in range(4)]
@@ -163,7 +215,7 @@ def reproduce(out_dir: str | Path = "results", figures: bool = True, quiet: bool
         if not quiet:
             print(f"  {name:24s} -> {out / name}.csv, .json" + (", figures" if figures else ""))
     runs["_handover_robustness"] = handover_robustness()
-    claims = model_claims() + run_claims(runs)
+    claims = model_claims() + run_claims(runs) + sweep_studies(out, runs, figures=figures, quiet=quiet)
     with open(out / "claims.json", "w") as f:
         json.dump([c.__dict__ for c in claims], f, indent=2)
     if not quiet:
