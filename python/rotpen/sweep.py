@@ -330,6 +330,9 @@ def _requirements(m: dict, swing: bool) -> dict:
     return req
 
 
+_DESIGNS: dict = {}
+
+
 def _design_key(sc: dict, params: Params) -> str:
     return json.dumps([sc["controller"], sc["estimator"], params.values], default=scenario._json_default)
 
@@ -363,8 +366,9 @@ def run_batch(scenarios: Sequence[dict], nominal: Params | None = None, threads:
     dict of `rotpen.run(sc).metrics` (identical values), plus "invalid" (the reason a case
     could not run, else None) and "final_state". nominal: design the gains on these parameters
     (None: on each case's own)."""
-    cache: dict = {}
-    built = [_build_case(sc, nominal, cache) for sc in scenarios]
+    if len(_DESIGNS) > 4096:  # designs are reused across chunks (and Dask tasks) of a process
+        _DESIGNS.clear()
+    built = [_build_case(sc, nominal, _DESIGNS) for sc in scenarios]
     out = _core.run_sweep_batch(built, int(threads))
     for m, sc in zip(out, scenarios):
         if m["invalid"] is None:
