@@ -65,10 +65,14 @@ fn batch(c: &mut Criterion) {
     g.sample_size(10);
     g.throughput(Throughput::Elements((n * steps) as u64));
     for (name, kernel) in [
-        ("x4", Kernel::X4),
+        ("avx2", Kernel::Avx2),
         ("x8", Kernel::X8),
+        ("x4", Kernel::X4),
         ("exact", Kernel::Exact),
     ] {
+        if !kernel.available() {
+            continue;
+        }
         for threads in [1, 2] {
             let b = BatchPlant::new(&[Pendulum::paper()], x0.clone(), 1, Some(threads), kernel)
                 .unwrap();
