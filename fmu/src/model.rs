@@ -71,6 +71,10 @@ pub struct Var {
     pub derivative_of: Option<usize>,
     /// Nominal value (continuous states).
     pub nominal: Option<f64>,
+    /// Outputs: the table rows (inputs, continuous states) this output depends on, declared
+    /// in ModelStructure; `None` declares nothing (depends on all knowns), `Some(vec![])`:
+    /// no direct feedthrough.
+    pub dependencies: Option<Vec<usize>>,
 }
 
 impl Var {
@@ -88,6 +92,7 @@ impl Var {
             max: None,
             derivative_of: None,
             nominal: None,
+            dependencies: None,
         }
     }
 
@@ -176,6 +181,13 @@ impl Var {
 
     pub fn tunable(mut self) -> Self {
         self.variability = Variability::Tunable;
+        self
+    }
+
+    /// Declares the rows (value references of inputs or continuous states) an output depends
+    /// on; an empty list: no direct feedthrough.
+    pub fn depends_on(mut self, rows: &[usize]) -> Self {
+        self.dependencies = Some(rows.to_vec());
         self
     }
 

@@ -50,6 +50,19 @@ impl Spec {
                 states.push(s);
             }
         }
+        for v in &vars {
+            for &d in v.dependencies.iter().flatten() {
+                let known = d < vars.len()
+                    && (vars[d].causality == Causality::Input || states.contains(&d));
+                if v.causality != Causality::Output || !known {
+                    return Err(format!(
+                        "{}: {} declares a dependency on row {d}, which is not an input or a \
+                         continuous state (or {} is not an output)",
+                        def.name, v.name, v.name
+                    ));
+                }
+            }
+        }
         for (i, v) in vars.iter().enumerate() {
             if vars[..i].iter().any(|w| w.name == v.name) {
                 return Err(format!("{}: duplicate variable name {}", def.name, v.name));

@@ -53,6 +53,9 @@ pub fn base_unit(unit: &str) -> Option<&'static [(&'static str, i32)]> {
         "V/rad" => &[("kg", 1), ("m", 2), ("s", -3), ("A", -1), ("rad", -1)],
         "V s/rad^2" => &[("kg", 1), ("m", 2), ("s", -2), ("A", -1), ("rad", -2)],
         "J" => &[("kg", 1), ("m", 2), ("s", -2)],
+        "1/s" => &[("s", -1)],
+        "1/s^2" => &[("s", -2)],
+        "m/(s^2 J)" => &[("kg", -1), ("m", -1)],
         _ => return None,
     })
 }
@@ -225,6 +228,13 @@ fn initial_unknowns(spec: &Spec) -> Vec<usize> {
     rows
 }
 
+/// ` dependencies="..."` of an output (FMI 2: 1-based indices, FMI 3: value references);
+/// `dependenciesKind` is optional and left out (the kinds are not claimed).
+fn dependencies_attr(rows: &[usize], map: impl Fn(usize) -> usize) -> String {
+    let list: Vec<String> = rows.iter().map(|&r| map(r).to_string()).collect();
+    format!(r#" dependencies="{}""#, list.join(" "))
+}
+
 fn header(spec: &Spec) -> String {
     format!(
         r#"modelName="{}" description="{}" author="rotpen" version="{}" generationTool="rotpen_fmu {}" variableNamingConvention="structured""#,
@@ -298,7 +308,11 @@ fn fmi2(spec: &Spec) -> Result<String, String> {
         }
         let _ = writeln!(o, "    <{tag}>");
         for i in rows {
-            let _ = writeln!(o, r#"      <Unknown index="{}"/>"#, i + 1);
+            let deps = match (tag, &spec.vars[i].dependencies) {
+                ("Outputs", Some(d)) => dependencies_attr(d, |r| r + 1),
+                _ => String::new(),
+            };
+            let _ = writeln!(o, r#"      <Unknown index="{}"{deps}/>"#, i + 1);
         }
         let _ = writeln!(o, "    </{tag}>");
     }
@@ -352,7 +366,11 @@ fn fmi3(spec: &Spec) -> Result<String, String> {
     }
     o.push_str("  </ModelVariables>\n  <ModelStructure>\n");
     for i in (0..spec.vars.len()).filter(|&i| spec.vars[i].causality == Causality::Output) {
-        let _ = writeln!(o, r#"    <Output valueReference="{i}"/>"#);
+        let deps = spec.vars[i]
+            .dependencies
+            .as_ref()
+            .map_or(String::new(), |d| dependencies_attr(d, |r| r));
+        let _ = writeln!(o, r#"    <Output valueReference="{i}"{deps}/>"#);
     }
     for &i in &spec.derivatives {
         let _ = writeln!(

@@ -296,7 +296,7 @@ impl ClosedLoop {
     /// One control tick at t = k dt (see the module docs): returns the record row of this tick.
     /// On an error the loop does not advance; the row is returned when it was complete (the
     /// plant failed on its step) so that a recording keeps it.
-    #[allow(clippy::type_complexity)]
+    #[allow(clippy::type_complexity, clippy::result_large_err)]
     pub fn tick(&mut self) -> Result<[f64; NCOL], (Option<[f64; NCOL]>, String)> {
         let dt = self.config.dt;
         let t = self.k as f64 * dt;

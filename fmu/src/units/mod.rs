@@ -4,7 +4,20 @@
 
 use crate::model::UnitDef;
 
+pub mod closed_loop;
+mod common;
+pub mod observer;
 pub mod plant;
+pub mod reference;
+pub mod state_feedback;
+pub mod swing_up;
 
 /// Every unit the shared library can instantiate (selected by instantiation token / GUID).
-pub static UNITS: &[&UnitDef] = &[&plant::DEF];
+pub static UNITS: &[&UnitDef] = &[
+    &plant::DEF,
+    &reference::DEF,
+    &state_feedback::DEF,
+    &observer::DEF,
+    &swing_up::DEF,
+    &closed_loop::DEF,
+];

@@ -7,6 +7,7 @@
 //! draws one every `noise_period` s (time events, only while a noise level is > 0).
 
 use crate::model::{Model, StepError, UnitDef, Values, Var};
+use rotpen_core::rng::Rng;
 use rotpen_core::{
     Params, Pendulum, Plant, State, StepError as CoreStepError, NUM_PARAMS, PARAM_TABLE,
 };
@@ -25,12 +26,15 @@ const NOISE_THETA: usize = SATURATE + 1;
 const NOISE_ALPHA: usize = NOISE_THETA + 1;
 const NOISE_SEED: usize = NOISE_ALPHA + 1;
 const NOISE_PERIOD: usize = NOISE_SEED + 1;
+const NOISE_MODEL: usize = NOISE_PERIOD + 1;
+const QUANTIZATION: usize = NOISE_MODEL + 1;
 
 // Internal slots: generator state (2 slots), held noise samples (rad), next ME sample time.
 const RNG: usize = 0;
 const SAMPLE_THETA: usize = 2;
 const SAMPLE_ALPHA: usize = 3;
 const NEXT_SAMPLE: usize = 4;
+const CORE_RNG: usize = 5; // Rng::SLOTS slots: the rotpen_core sensor generator (noise_model 1)
 
 pub static DEF: UnitDef = UnitDef {
     name: "RotpenPlant",
@@ -39,7 +43,7 @@ pub static DEF: UnitDef = UnitDef {
                   outputs measured angles and the full state",
     model_exchange: true,
     variables,
-    n_internal: 5,
+    n_internal: 5 + Rng::SLOTS,
     create,
     default_experiment: (0.0, 10.0, 0.002),
 };
@@ -58,12 +62,14 @@ fn variables() -> Vec<Var> {
             "theta",
             "Measured arm angle (state.theta plus optional noise)",
         )
-        .unit("rad"),
+        .unit("rad")
+        .depends_on(&[STATE]),
         Var::output(
             "alpha",
             "Measured pendulum angle, 0 upright (state.alpha plus optional noise)",
         )
-        .unit("rad"),
+        .unit("rad")
+        .depends_on(&[STATE + 1]),
     ];
     for (name, unit, desc, _) in STATE_ROWS {
         v.push(
@@ -72,7 +78,8 @@ fn variables() -> Vec<Var> {
                 &format!("{desc} (continuous state)"),
             )
             .unit(unit)
-            .nominal(1.0),
+            .nominal(1.0)
+            .depends_on(&[v.len() + 1]),
         );
     }
     for (k, (name, _, desc, dunit)) in STATE_ROWS.iter().enumerate() {
@@ -137,6 +144,22 @@ fn variables() -> Vec<Var> {
         )
         .unit("s")
         .min(1e-9),
+        Var::parameter(
+            "noise_model",
+            "Noise generator: 0 splitmix64 pair per sample, 1 the rotpen_core sensor \
+             (xoshiro256++, the same sequence as a scenario's sensor with this seed)",
+            0.0,
+        )
+        .integer()
+        .min(0.0)
+        .max(1.0),
+        Var::parameter(
+            "quantization",
+            "Encoder resolution of the measured angles, rad per count (0: none; applied before the noise)",
+            0.0,
+        )
+        .unit("rad")
+        .min(0.0),
     ]);
     v
 }
@@ -149,6 +172,8 @@ struct PlantModel {
     noise: [f64; 2],
     period: f64,
     seed: u64,
+    core_noise: bool,
+    quantization: f64,
 }
 
 fn create(v: &Values) -> Result<Box<dyn Model>, String> {
@@ -172,6 +197,8 @@ fn create(v: &Values) -> Result<Box<dyn Model>, String> {
         noise: [v.real(NOISE_THETA), v.real(NOISE_ALPHA)],
         period,
         seed: v.int(NOISE_SEED) as u64,
+        core_noise: v.int(NOISE_MODEL) == 1,
+        quantization: v.real(QUANTIZATION),
     }))
 }
 
@@ -202,8 +229,22 @@ impl PlantModel {
         self.noise.iter().any(|&s| s > 0.0)
     }
 
-    /// Draws the next pair of noise samples (Box-Muller) into the internal slots.
+    /// Draws the next noise samples into the internal slots.
     fn draw(&self, v: &mut Values) {
+        if self.core_noise {
+            // Exactly `rotpen_core::blocks::Sensor::measure`: theta, then alpha, each only
+            // when its level is > 0.
+            let slots: &[f64; Rng::SLOTS] = v.internal[CORE_RNG..CORE_RNG + Rng::SLOTS]
+                .try_into()
+                .expect("slot count");
+            let mut rng = Rng::from_slots(slots);
+            for (k, slot) in [SAMPLE_THETA, SAMPLE_ALPHA].into_iter().enumerate() {
+                let s = self.noise[k];
+                v.internal[slot] = if s > 0.0 { s * rng.normal() } else { 0.0 };
+            }
+            v.internal[CORE_RNG..CORE_RNG + Rng::SLOTS].copy_from_slice(&rng.to_slots());
+            return;
+        }
         let mut s = v.internal_u64(RNG);
         let u1 = ((next_u64(&mut s) >> 11) + 1) as f64 * (1.0 / (1u64 << 53) as f64);
         let u2 = (next_u64(&mut s) >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
@@ -223,6 +264,8 @@ impl Model for PlantModel {
         let mut s = self.seed;
         let mixed = next_u64(&mut s);
         v.set_internal_u64(RNG, mixed);
+        v.internal[CORE_RNG..CORE_RNG + Rng::SLOTS]
+            .copy_from_slice(&Rng::new(self.seed).to_slots());
         self.draw(v);
         v.internal[NEXT_SAMPLE] = t0 + self.period;
         Ok(())
@@ -234,8 +277,10 @@ impl Model for PlantModel {
         for i in 0..4 {
             v.var[DER + i] = dx[i];
         }
-        v.var[THETA_MEAS] = x[0] + v.internal[SAMPLE_THETA];
-        v.var[ALPHA_MEAS] = x[1] + v.internal[SAMPLE_ALPHA];
+        let q = self.quantization;
+        let quantized = |a: f64| if q > 0.0 { (a / q).round() * q } else { a };
+        v.var[THETA_MEAS] = quantized(x[0]) + v.internal[SAMPLE_THETA];
+        v.var[ALPHA_MEAS] = quantized(x[1]) + v.internal[SAMPLE_ALPHA];
     }
 
     fn do_step(&self, v: &mut Values, t: f64, h: f64) -> Result<(), StepError> {
@@ -291,7 +336,8 @@ mod tests {
         assert_eq!(name(X0 + 1), "alpha_0");
         assert_eq!(name(SUBSTEPS), "substeps");
         assert_eq!(name(NOISE_PERIOD), "noise_period");
-        assert_eq!(s.vars.len(), NOISE_PERIOD + 1);
+        assert_eq!(name(QUANTIZATION), "quantization");
+        assert_eq!(s.vars.len(), QUANTIZATION + 1);
         assert_eq!(s.states, vec![STATE, STATE + 1, STATE + 2, STATE + 3]);
     }
 }
