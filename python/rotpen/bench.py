@@ -271,10 +271,14 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
 
         def nb_scalar(steps):
             u = _ramp(steps)
-            out = np.empty((steps, 4))
-            return lambda: nb["scalar"](cc, x0, u, DT, out)
 
-        record("numba_rk4_scalar", f"numba {nb['version']} njit RK4 loop, states recorded",
+            def go():
+                out = np.empty((steps, 4))  # a fresh trajectory per call, as Plant.run returns
+                nb["scalar"](cc, x0, u, DT, out)
+                return out
+            return go
+
+        record("numba_rk4_scalar", f"numba {nb['version']} njit RK4 loop, states recorded (fresh array)",
                _measure(nb_scalar, lambda s: s, seconds, 1000))
     else:
         notes["numba"] = "numba not installed (pip install 'rotpen[numba]'): numba contenders skipped"
