@@ -56,6 +56,12 @@ def _fmu(args) -> int:
     return fmu.main(args.fmu_args)
 
 
+def _cosim(args) -> int:
+    from . import cosim
+
+    return cosim.main(args.cosim_args)
+
+
 def _bench(args) -> int:
     try:
         from . import bench
@@ -132,6 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     f = sub.add_parser("fmu", help="build the FMUs: rotpen fmu build --out DIR", add_help=False)
     f.add_argument("fmu_args", nargs=argparse.REMAINDER)
     f.set_defaults(func=_fmu)
+    c = sub.add_parser("cosim", help="run an SSP system of the FMUs: rotpen cosim FILE.ssp [--stop T]",
+                       add_help=False)
+    c.add_argument("cosim_args", nargs=argparse.REMAINDER)
+    c.set_defaults(func=_cosim)
     b = sub.add_parser("bench", help="benchmark rotpen against the alternatives", add_help=False)
     b.add_argument("bench_args", nargs=argparse.REMAINDER)
     b.set_defaults(func=_bench)

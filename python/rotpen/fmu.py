@@ -160,6 +160,28 @@ def build(
     return result
 
 
+def variable_table(unit: str, artifacts: Artifacts | None = None) -> str:
+    """A Markdown table of a unit's variables (from its FMI 3 modelDescription.xml): value
+    reference, name, causality, type, unit, start, description."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(model_description(unit, "3", artifacts))
+    lines = ["| vr | name | causality | type | unit | start | description |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for v in root.find("ModelVariables"):
+        start = v.get("start", "")
+        desc = v.get("description", "").replace("|", "/")
+        lines.append(f"| {v.get('valueReference')} | `{v.get('name')}` | {v.get('causality', 'local')} | "
+                     f"{v.tag} | {v.get('unit', '')} | {start} | {desc} |")
+    return "\n".join(lines)
+
+
+def tables(artifacts: Artifacts | None = None) -> str:
+    """The variable tables of every unit, as in README.md."""
+    artifacts = artifacts or build_library()
+    return "\n\n".join(f"#### {u}\n\n{variable_table(u, artifacts)}" for u in list_units(artifacts)) + "\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m rotpen.fmu", description="Build the rotpen FMUs.")
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -169,6 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     b.add_argument("--version", action="append", choices=VERSIONS, help="only this FMI version (repeatable)")
     b.add_argument("--debug", action="store_true", help="debug build of the library")
     sub.add_parser("list", help="list the units")
+    sub.add_parser("table", help="print every unit's variable table (Markdown, as in README.md)")
     x = sub.add_parser("xml", help="print a generated modelDescription.xml")
     x.add_argument("unit")
     x.add_argument("version", choices=VERSIONS)
@@ -176,6 +199,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.cmd == "build":
             build(args.out, args.unit, args.version or VERSIONS, release=not args.debug)
+            if not args.unit:
+                from .cosim import write_ssps
+
+                for path in write_ssps(args.out):
+                    print(f"SSP      {path.stem:<24} {path}")
+        elif args.cmd == "table":
+            sys.stdout.write(tables())
         elif args.cmd == "list":
             print("\n".join(list_units()))
         else:

@@ -1,0 +1,197 @@
+"""The wired FMUs (SSP files generated from the scenarios, run by rotpen.cosim) and the
+whole-scenario unit reproduce the Rust closed loop of the same scenario."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+import rotpen
+import rotpen.fmu
+from rotpen import cosim, scenario
+
+pytestmark = pytest.mark.skipif(shutil.which("cargo") is None, reason="building FMUs needs cargo")
+
+#: (system, FMI version, seconds): every swing-up run includes the catch.
+CASES = [("observer", "3", 4.0), ("swing-up", "2", 4.0), ("swing-up-nl-observer", "3", 6.0),
+         ("swing-up-ekf", "2", 4.0)]
+TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fmus")
+    rotpen.fmu.build(out, quiet=True)
+    return out
+
+
+def reference(name: str, seconds: float) -> dict[str, np.ndarray]:
+    sc = scenario.load(name)
+    sc["duration"] = seconds
+    return scenario.run(sc).data
+
+
+#: rotpen.run column -> wired output (the voltage is the swing-up's when there is one).
+def columns(sig: dict) -> dict[str, str]:
+    m = {s: f"plant.state.{s}" for s in cosim.STATE}
+    m.update({"y_theta": "plant.theta", "y_alpha": "plant.alpha", "theta_ref": "reference.theta_ref",
+              "waypoint": "reference.waypoint_index",
+              "u": "swing_up.V" if "swing_up.V" in sig else "feedback.V"})
+    if "observer.xhat.theta" in sig:
+        m.update({f"{s}_hat": f"observer.xhat.{s}" for s in cosim.STATE})
+    if "swing_up.mode" in sig:
+        m["mode"] = "swing_up.mode"
+    return m
+
+
+def deviation(ref: dict, sig: dict, m: dict[str, str]) -> dict[str, float]:
+    out = {}
+    for col, key in m.items():
+        want = np.nan_to_num(ref[col], nan=-1.0 if col == "waypoint" else 0.0)
+        out[col] = float(np.max(np.abs(want - sig[key])))
+    return out
+
+
+@pytest.mark.parametrize(("name", "version", "seconds"), CASES)
+def test_wired_units_reproduce_the_closed_loop(fmus, name, version, seconds, tmp_path):
+    ssp = cosim.write_ssp(name, fmus / f"fmi{version}", tmp_path / f"{name}.ssp")
+    sig = cosim.run(ssp, stop_time=seconds)
+    ref = reference(name, seconds)
+    assert len(sig["time"]) == len(ref["t"])
+    np.testing.assert_allclose(sig["time"], ref["t"], atol=1e-12)
+    m = columns(sig)
+    assert "theta_hat" in m or name == "swing-up"
+    dev = deviation(ref, sig, m)
+    assert max(dev.values()) <= TOL, dev
+    if "mode" in ref:
+        assert ref["mode"].max() == 1, "the run must include the catch"
+
+
+def test_build_writes_the_ssp_files_and_they_validate(tmp_path):
+    from fmpy.ssp.ssd import read_ssd
+
+    out = tmp_path / "out"
+    assert rotpen.fmu.main(["build", "--out", str(out)]) == 0
+    for v in ("2", "3"):
+        for name in cosim.SYSTEMS:
+            path = out / "ssp" / f"fmi{v}" / f"{name}.ssp"
+            with zipfile.ZipFile(path) as zf:
+                names = zf.namelist()
+            assert "SystemStructure.ssd" in names
+            ssd = read_ssd(str(path))  # validates against the SSP 1.0 schema
+            comps = {c.name for c in ssd.system.elements}
+            assert {"plant", "reference", "feedback"} <= comps
+            assert all(f"resources/{c.source.split('/')[-1]}" in names for c in ssd.system.elements)
+
+
+def test_diagrams_wire_as_the_paper():
+    fig7 = cosim.system("observer")
+    assert [c.unit for c in fig7.components] == ["RotpenPlant", "RotpenReference", "RotpenStateFeedback",
+                                                 "RotpenObserver"]
+    assert ("feedback", "V", "observer", "u") in fig7.connections
+    assert ("observer", "xhat.alpha", "feedback", "x.alpha") in fig7.connections
+    fig11 = cosim.system("swing-up")
+    assert ("swing_up", "mode", "reference", "enable") in fig11.connections
+    assert ("feedback", "V", "swing_up", "V_balance") in fig11.connections
+    assert ("plant", "state.theta_dot", "swing_up", "x.theta_dot") in fig11.connections
+    fig17 = cosim.system("swing-up-nl-observer")
+    assert ("observer", "xhat.alpha_dot", "swing_up", "x.alpha_dot") in fig17.connections
+    obs = next(c for c in fig17.components if c.name == "observer")
+    assert obs.parameters["kind"] == 1 and obs.parameters["x0.theta"] == 0.5
+
+
+def test_bare_ssd_and_cli(fmus, tmp_path):
+    ssp = cosim.write_ssp("observer", fmus / "fmi3", tmp_path / "observer.ssp")
+    with zipfile.ZipFile(ssp) as zf:
+        zf.extractall(tmp_path / "x")
+    sig = cosim.run(tmp_path / "x" / "SystemStructure.ssd", stop_time=0.2)
+    assert len(sig["time"]) == 200
+    csv = tmp_path / "o.csv"
+    r = subprocess.run([sys.executable, "-m", "rotpen", "cosim", str(ssp), "--stop", "0.05", "--out", str(csv)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert csv.read_text().splitlines()[0].startswith("time,plant.")
+
+
+def test_algebraic_loops_are_reported(fmus, tmp_path):
+    sysd = cosim.system("swing-up")
+    sysd.connections.append(("swing_up", "V", "feedback", "theta_ref"))
+    sysd.connections.remove(("reference", "theta_ref", "feedback", "theta_ref"))
+    (tmp_path / "resources").mkdir()
+    for c in sysd.components:
+        shutil.copy(fmus / "fmi3" / f"{c.unit}.fmu", tmp_path / "resources")
+    (tmp_path / "loop.ssd").write_text(cosim.ssd_xml(sysd))
+    with pytest.raises(ValueError, match="algebraic loop"):
+        cosim.run(tmp_path / "loop.ssd", stop_time=0.01)
+
+
+def _closed_loop_start(name: str) -> tuple[dict, dict]:
+    """Start values of RotpenClosedLoop for a shipped scenario (from rotpen.scenario.build)."""
+    sc = scenario.load(name)
+    params, g, cfg = scenario.build(sc)
+    sv: dict = dict(zip(rotpen.params.PARAM_NAMES, params.values))
+    sv.update({"dt": cfg["dt"], "plant_substeps": cfg["plant_substeps"], "sensor.quantization": cfg["quantization"],
+               "sensor.seed": cfg["seed"], "feedback": {"true": 0, "measured": 1, "estimate": 2}[cfg["feedback"]],
+               "v_max": cfg["v_max"], "controller": g.K is not None})
+    sv.update({f"x0.{s}": v for s, v in zip(cosim.STATE, cfg["x0"])})
+    sv.update({f"sensor.noise_std[{i + 1}]": v for i, v in enumerate(cfg["noise_std"])})
+    if g.K is not None:
+        sv.update({f"K[{i + 1}]": k for i, k in enumerate(cfg["K"])})
+    est = cfg["estimator"]
+    sv["estimator"] = {"none": 0, "linear": 1, "nonlinear": 2, "ekf": 3}[est]
+    sv.update({f"estimator.x0.{s}": v for s, v in zip(cosim.STATE, cfg["estimator_x0"])})
+    sv["estimator.substeps"] = cfg["estimator_substeps"]
+    poles = np.asarray(g.observer_poles, dtype=complex)
+    sv.update({f"estimator.pole_re[{i + 1}]": p.real for i, p in enumerate(poles)})
+    sv.update({f"estimator.pole_im[{i + 1}]": p.imag for i, p in enumerate(poles)})
+    if est == "linear":
+        sv["estimator.gain_from_poles"] = False
+        sv.update({f"estimator.L[{r + 1},{c + 1}]": g.L[r, c] for r in range(4) for c in range(2)})
+    ref = cfg["reference"]
+    sv["reference.n_waypoints"] = len(ref["waypoints"])
+    sv.update({f"reference.waypoint[{i + 1}]": w for i, w in enumerate(ref["waypoints"])})
+    sv.update({f"reference.{k}": ref[k] for k in ("position_tol", "alpha_tol", "speed_tol", "hold_time",
+                                                  "filter_bandwidth")})
+    if cfg.get("swing_up"):
+        sv["swing_up"] = True
+        sv.update({f"swing_up.{k}": cosim._fin(v) for k, v in cfg["swing_up"].items()})
+    sv["n_pulses"] = len(cfg["pulses"])
+    for i, (start, dur, amp) in enumerate(cfg["pulses"]):
+        sv.update({f"pulse[{i + 1}].start": start, f"pulse[{i + 1}].duration": dur,
+                   f"pulse[{i + 1}].amplitude": amp})
+    return sc, sv
+
+
+@pytest.mark.parametrize(("name", "version", "seconds"),
+                         [("swing-up-nl-observer", "3", 6.0), ("observer", "2", 3.0), ("swing-up-nudge", "3", 4.0),
+                          ("linear-vs-nonlinear", "2", 3.0)])
+def test_closed_loop_unit_reproduces_rotpen_run(fmus, name, version, seconds):
+    from fmpy import simulate_fmu
+
+    sc, sv = _closed_loop_start(name)
+    dt = sv["dt"]
+    res = simulate_fmu(str(fmus / f"fmi{version}" / "RotpenClosedLoop.fmu"), stop_time=seconds - dt, step_size=dt,
+                       output_interval=dt, start_values=sv, output=list(scenario.COLUMNS[1:]) + ["finished"])
+    ref = reference(name, seconds)
+    assert len(res) == len(ref["t"])
+    dev = {c: float(np.max(np.abs(np.nan_to_num(ref[c], nan=-1.0 if c == "waypoint" else 0.0) - res[c])))
+           for c in scenario.COLUMNS[1:]}
+    assert max(dev.values()) <= TOL, dev
+
+
+def test_closed_loop_unit_steps_whole_periods(fmus):
+    from fmpy import simulate_fmu
+
+    _, sv = _closed_loop_start("swing-up")
+    coarse = simulate_fmu(str(fmus / "fmi3" / "RotpenClosedLoop.fmu"), stop_time=0.5, step_size=0.01,
+                          output_interval=0.01, start_values=sv, output=["alpha"])
+    fine = simulate_fmu(str(fmus / "fmi3" / "RotpenClosedLoop.fmu"), stop_time=0.5, step_size=0.001,
+                        output_interval=0.001, start_values=sv, output=["alpha"])
+    np.testing.assert_array_equal(coarse["alpha"], fine["alpha"][::10])
+    with pytest.raises(Exception, match="status"):
+        simulate_fmu(str(fmus / "fmi3" / "RotpenClosedLoop.fmu"), stop_time=0.01, output_interval=0.0015,
+                     start_values=sv)
