@@ -54,14 +54,23 @@ impl Plant {
     /// Applies each input for `dt` in one Rust call (GIL released); returns the (n, 4) states
     /// after each step. On a bad input nothing is advanced.
     fn run<'py>(&mut self, py: Python<'py>, u: &Bound<'py, PyAny>, dt: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let us = inputs(u)?;
+        // A contiguous float64 array is read in place; anything else is converted once.
+        let ro = u.extract::<PyReadonlyArray1<'_, f64>>().ok();
+        let owned;
+        let us: &[f64] = match ro.as_ref().and_then(|a| a.as_slice().ok()) {
+            Some(s) => s,
+            None => {
+                owned = inputs(u)?;
+                &owned
+            }
+        };
         if let Some(i) = us.iter().position(|v| !v.is_finite()) {
             return Err(value_error(format!("u[{i}] = {} is not finite", us[i])));
         }
         rotpen_core::plant::check_dt(dt).map_err(|_| value_error(format!("dt must be finite and > 0, got {dt}")))?;
         let mut out = vec![0.0; 4 * us.len()];
         let mut work = self.inner.clone();
-        let result = py.detach(|| work.run_into(&us, dt, &mut out));
+        let result = py.detach(|| work.run_into(us, dt, &mut out));
         match result {
             Ok(_) => {
                 self.inner = work;

@@ -44,14 +44,23 @@ class Artifacts:
 
 
 def source_root() -> Path:
-    """The repository root (the FMUs are built from source: an editable install or a clone)."""
-    root = Path(__file__).resolve().parents[2]
-    if not (root / "fmu" / "Cargo.toml").is_file():
-        raise RuntimeError(
-            f"the rotpen source tree (with fmu/Cargo.toml) was not found at {root}; "
-            "building FMUs needs a clone of the repository and cargo"
-        )
-    return root
+    """The repository root: the FMUs are built from source with cargo. Looked for in
+    ``$ROTPEN_SOURCE``, beside the package (an editable install), then in the working
+    directory and its parents (a clone with rotpen installed from it)."""
+    candidates = []
+    if os.environ.get("ROTPEN_SOURCE"):
+        candidates.append(Path(os.environ["ROTPEN_SOURCE"]))
+    candidates.append(Path(__file__).resolve().parents[2])
+    cwd = Path.cwd().resolve()
+    candidates += [cwd, *cwd.parents]
+    for root in candidates:
+        if (root / "fmu" / "Cargo.toml").is_file() and (root / "rust_core").is_dir():
+            return root
+    raise RuntimeError(
+        "the rotpen source tree (with fmu/Cargo.toml) was not found beside the package, in the "
+        "working directory or its parents, or in $ROTPEN_SOURCE; building FMUs needs a clone of "
+        "the repository and cargo"
+    )
 
 
 def build_library(release: bool = True, quiet: bool = True) -> Artifacts:
