@@ -329,6 +329,27 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
         else:
             record("fmu_fmpy_fmi2_cs", "RotpenPlant FMI 2.0 co-simulation FMU stepped through fmpy's FMU2Slave", r)
 
+    log("whole closed loop in Rust (control steps/s)")
+    for key, est in (("closed_loop_linear_observer", "linear"), ("closed_loop_nl_observer", "nonlinear")):
+        def make_loop(steps, est=est):
+            from . import scenario
+
+            sc = scenario.load("observer")
+            sc["estimator"]["type"] = est
+            params, _, cfg = scenario.build(sc)
+            cfg["steps"] = steps
+            return lambda: _core.run_loop(params, cfg)
+
+        record(key, f"scenario 'observer' ({est} observer, noise, tracking), one run_loop call",
+               _measure(make_loop, lambda s: s, seconds, 1000))
+
+    if fmu:
+        r = _native_fmu_host(log)
+        if isinstance(r, str):
+            notes["fmu_native"] = r
+        else:
+            record("fmu_native_dostep", "RotpenPlant FMI 2.0 fmi2SetReal + fmi2DoStep (1 ms, RK4) from a C host", r)
+
     log(f"batch of {BATCH_N} pendulums x steps (pendulum-steps/s)")
     rng = np.random.default_rng(0)
     X0 = np.zeros((BATCH_N, 4))
@@ -421,6 +442,42 @@ def _fmu_contender(p: Params, seconds: float, log: Callable[[str], None]) -> dic
         return f"skipped (could not build or run the FMU: {type(e).__name__}: {e})"
 
 
+def _native_fmu_host(log: Callable[[str], None], steps: int = 2_000_000) -> dict[str, Any] | str:
+    """Compiles the small C host beside this module and times the plant FMU's own doStep."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return "skipped (no C compiler)"
+    try:
+        from fmpy import extract, read_model_description
+
+        from . import fmu as rfmu
+
+        tmp = tempfile.mkdtemp(prefix="rotpen-host-")
+        path = rfmu.build(tmp, units=["RotpenPlant"], versions=["2"], quiet=True)[("RotpenPlant", "2")]
+        md = read_model_description(str(path))
+        vr = next(v.valueReference for v in md.modelVariables if v.name == "V_m")
+        unz = Path(extract(str(path), os.path.join(tmp, "unz")))
+        lib = unz / "binaries" / "linux64" / "RotpenPlant.so"
+        host = Path(tmp) / "host"
+        src = Path(__file__).parent / "native" / "fmu_dostep_host.c"
+        subprocess.run([cc, "-O2", "-o", str(host), str(src), "-ldl", "-lm"], check=True, capture_output=True)
+        best = None
+        for _ in range(3):
+            out = subprocess.run([str(host), str(lib), md.guid, (unz / "resources").as_uri(), str(steps), str(vr)],
+                                 check=True, capture_output=True, text=True)
+            ns = float(out.stdout.strip())
+            best = ns if best is None else min(best, ns)
+        secs = best * 1e-9 * steps
+        log(f"  {'fmu_native_dostep':<28} {best:>10.1f} ns per fmi2SetReal + fmi2DoStep")
+        return {"size": steps, "work": steps, "seconds": secs, "rate": steps / secs, "cpu_per_wall": 1.0}
+    except Exception as e:
+        return f"skipped (native FMU host: {type(e).__name__}: {e})"
+
+
 def _ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     def rate(k):
         return res[k]["rate"] if k in res else None
@@ -452,6 +509,15 @@ def _ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         r = res["plant_step_python_loop"]["rate"]
         rows.append({"name": "Plant.step loop rate (M steps/s, target >= 4)", "ratio": r / 1e6, "target": 4.0,
                      "met": r >= 4e6})
+    for key, target in (("closed_loop_linear_observer", 2e6), ("closed_loop_nl_observer", 5e5)):
+        if key in res:
+            r = res[key]["rate"]
+            rows.append({"name": f"{key} (M steps/s, target >= {target / 1e6:g})", "ratio": r / 1e6,
+                         "target": target / 1e6, "met": r >= target})
+    if "fmu_native_dostep" in res:
+        ns = 1e9 / res["fmu_native_dostep"]["rate"]
+        rows.append({"name": "FMU doStep from a C host (ns, target <= 300)", "ratio": ns, "target": 300.0,
+                     "met": ns <= 300.0})
     if "rust_plant_run" in res:
         ns = 1e9 / res["rust_plant_run"]["rate"]
         rows.append({"name": "Rust plant step (ns/step, target ~100)", "ratio": ns, "target": 100.0,

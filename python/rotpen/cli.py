@@ -119,7 +119,14 @@ def _default_plots(df, vary: dict) -> dict:
     return plots
 
 
+#: Subcommands with their own argument parsers: everything after the name is theirs.
+PASSTHROUGH = {"fmu": _fmu, "bench": _bench}
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in PASSTHROUGH:
+        return PASSTHROUGH[argv[0]](argparse.Namespace(fmu_args=argv[1:], bench_args=argv[1:]))
     p = argparse.ArgumentParser(prog="rotpen", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run one scenario (shipped name or TOML path)")
