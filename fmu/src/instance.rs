@@ -63,6 +63,8 @@ pub struct Instance {
     /// Inputs or states changed since `evaluate` ran.
     eval_dirty: bool,
     pub next_event: Option<f64>,
+    /// Working copy for `do_step` (reused, so a step allocates nothing).
+    scratch: Values,
 }
 
 const SNAPSHOT_MAGIC: &[u8; 8] = b"RPFMUST1";
@@ -74,6 +76,7 @@ impl Instance {
             interface,
             mode: Mode::Instantiated,
             vals: spec.start_values(),
+            scratch: spec.start_values(),
             time: 0.0,
             model: None,
             params_dirty: true,
@@ -267,17 +270,20 @@ impl Instance {
             .model
             .as_ref()
             .ok_or_else(|| StepError::Error("the model is not initialized".into()))?;
-        let mut v = self.vals.clone();
-        model.do_step(&mut v, self.time, h)?;
+        // Step a copy so that a failed step leaves the instance as it was.
+        self.scratch.var.clone_from(&self.vals.var);
+        self.scratch.internal.clone_from(&self.vals.internal);
+        let v = &mut self.scratch;
+        model.do_step(v, self.time, h)?;
         let t1 = self.time + h;
-        model.evaluate(&mut v, t1);
+        model.evaluate(v, t1);
         if let Some(i) = v.var.iter().position(|x| !x.is_finite()) {
             return Err(StepError::Discard(format!(
                 "the step to t = {t1} made {} non-finite; state kept at t = {}",
                 self.spec.vars[i].name, self.time
             )));
         }
-        self.vals = v;
+        std::mem::swap(&mut self.vals, &mut self.scratch);
         self.time = t1;
         Ok(())
     }
@@ -578,12 +584,13 @@ mod tests {
                 .map(|&k| i.vals.var[k])
                 .collect::<Vec<_>>()
         };
+        let states_of = |v: &Values, i: &Instance| i.spec.states.iter().map(|&k| v.var[k]).collect::<Vec<_>>();
         let x = states(&i);
         assert!(matches!(i.do_step(0.0, 1e-2), Err(StepError::Discard(_))));
         assert_eq!((i.time, states(&i)), (0.0, x));
-        i.set(VarType::Real, &[vr(&i, "V_m")], &[0.0]).unwrap();
+        i.set(VarType::Real, &[vr(&i, "V_m")], &[1.0]).unwrap();
         i.do_step(0.0, 1e-3).unwrap();
         assert_eq!(i.time, 1e-3);
-        assert_ne!(i.vals, before);
+        assert_ne!(states(&i), states_of(&before, &i));
     }
 }

@@ -231,6 +231,12 @@ impl PlantModel {
 
     /// Draws the next noise samples into the internal slots.
     fn draw(&self, v: &mut Values) {
+        if !self.noisy() {
+            // Nothing to draw: keep the generator where it is (no noise, no cost).
+            v.internal[SAMPLE_THETA] = 0.0;
+            v.internal[SAMPLE_ALPHA] = 0.0;
+            return;
+        }
         if self.core_noise {
             // Exactly `rotpen_core::blocks::Sensor::measure`: theta, then alpha, each only
             // when its level is > 0.
