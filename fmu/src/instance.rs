@@ -265,7 +265,9 @@ impl Instance {
                 self.time
             )));
         }
-        self.refresh();
+        if self.model.as_ref().is_some_and(|m| m.step_reads_outputs()) {
+            self.refresh();
+        }
         let model = self
             .model
             .as_ref()
@@ -285,6 +287,7 @@ impl Instance {
         }
         std::mem::swap(&mut self.vals, &mut self.scratch);
         self.time = t1;
+        self.eval_dirty = false; // evaluated at t1 just above
         Ok(())
     }
 

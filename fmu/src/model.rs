@@ -295,6 +295,13 @@ pub trait Model {
 
     /// Co-Simulation: advances from `t` by `h` (> 0, checked) with the inputs held. On error
     /// `v` must be left as before the call. The generic layer calls `evaluate` afterwards.
+    /// Whether `do_step` reads outputs that `evaluate` computes (then the instance evaluates
+    /// before stepping). A unit whose step reads only inputs and states says no and saves an
+    /// evaluation per step.
+    fn step_reads_outputs(&self) -> bool {
+        true
+    }
+
     fn do_step(&self, v: &mut Values, t: f64, h: f64) -> Result<(), StepError>;
 
     /// Model Exchange, event mode: updates discrete states at `t` and returns the next time

@@ -289,6 +289,10 @@ impl Model for PlantModel {
         v.var[ALPHA_MEAS] = quantized(x[1]) + v.internal[SAMPLE_ALPHA];
     }
 
+    fn step_reads_outputs(&self) -> bool {
+        false // the step reads V_m and the state only
+    }
+
     fn do_step(&self, v: &mut Values, t: f64, h: f64) -> Result<(), StepError> {
         let mut plant = Plant::new(self.pendulum, state(v), self.substeps);
         plant.t = t;
