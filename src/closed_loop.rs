@@ -2,6 +2,7 @@
 //! Rust pole placement.
 
 use crate::{fixed, pendulum, value_error};
+use nalgebra::{Complex, SMatrix};
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -9,12 +10,31 @@ use rotpen_core::blocks::{EkfConfig, SensorConfig, StateFeedback, SwingUpConfig}
 use rotpen_core::closed_loop::{EstimatorConfig, Feedback, LoopConfig, Pulse, COLUMNS, NCOL};
 use rotpen_core::place::place;
 use rotpen_core::{ClosedLoop, Mat4, State};
-use nalgebra::{Complex, SMatrix};
 
 const KEYS: &[&str] = &[
-    "dt", "steps", "plant_substeps", "x0", "noise_std", "quantization", "seed", "estimator",
-    "estimator_x0", "estimator_substeps", "A", "B", "L", "observer_poles", "ekf_q", "ekf_r", "ekf_p0",
-    "feedback", "K", "v_max", "swing_up", "reference", "pulses",
+    "dt",
+    "steps",
+    "plant_substeps",
+    "x0",
+    "noise_std",
+    "quantization",
+    "seed",
+    "estimator",
+    "estimator_x0",
+    "estimator_substeps",
+    "A",
+    "B",
+    "L",
+    "observer_poles",
+    "ekf_q",
+    "ekf_r",
+    "ekf_p0",
+    "feedback",
+    "K",
+    "v_max",
+    "swing_up",
+    "reference",
+    "pulses",
 ];
 
 struct Cfg<'py> {
@@ -37,7 +57,9 @@ impl<'py> Cfg<'py> {
     fn f64_or(&self, key: &str, default: f64) -> PyResult<f64> {
         match self.get(key)? {
             Some(v) => {
-                let x: f64 = v.extract().map_err(|_| value_error(format!("{} must be a number", self.name(key))))?;
+                let x: f64 = v
+                    .extract()
+                    .map_err(|_| value_error(format!("{} must be a number", self.name(key))))?;
                 if x.is_nan() {
                     return Err(value_error(format!("{} must not be NaN", self.name(key))));
                 }
@@ -56,7 +78,9 @@ impl<'py> Cfg<'py> {
 
     fn str_or(&self, key: &str, default: &str) -> PyResult<String> {
         match self.get(key)? {
-            Some(v) => v.extract().map_err(|_| value_error(format!("{} must be a string", self.name(key)))),
+            Some(v) => v
+                .extract()
+                .map_err(|_| value_error(format!("{} must be a string", self.name(key)))),
             None => Ok(default.to_string()),
         }
     }
@@ -64,14 +88,18 @@ impl<'py> Cfg<'py> {
     /// An R x C matrix from nested sequences or an array (a length-R vector when C == 1).
     fn matrix<const R: usize, const C: usize>(&self, key: &str) -> PyResult<SMatrix<f64, R, C>> {
         let name = self.name(key);
-        let v = self.get(key)?.ok_or_else(|| value_error(format!("{name} is required")))?;
+        let v = self
+            .get(key)?
+            .ok_or_else(|| value_error(format!("{name} is required")))?;
         let np = v.py().import("numpy")?;
         let arr = np
             .call_method1("asarray", (&v, "float64"))
             .map_err(|_| value_error(format!("{name} must be a numeric {R}x{C} matrix")))?;
         let shape: Vec<usize> = arr.getattr("shape")?.extract()?;
         if shape != [R, C] && !(C == 1 && shape == [R]) {
-            return Err(value_error(format!("{name} must have shape ({R}, {C}), got {shape:?}")));
+            return Err(value_error(format!(
+                "{name} must have shape ({R}, {C}), got {shape:?}"
+            )));
         }
         let flat: Vec<f64> = arr.call_method0("ravel")?.extract()?;
         if flat.iter().any(|x| !x.is_finite()) {
@@ -87,8 +115,9 @@ fn poles4(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[Complex<f64>; 4]> {
         .map(|p| p.and_then(|p| p.extract::<Complex<f64>>()))
         .collect::<PyResult<_>>()
         .map_err(|_| value_error(format!("{name} must be a sequence of 4 numbers")))?;
-    let arr: [Complex<f64>; 4] =
-        v.try_into().map_err(|_| value_error(format!("{name} must have 4 entries")))?;
+    let arr: [Complex<f64>; 4] = v
+        .try_into()
+        .map_err(|_| value_error(format!("{name} must have 4 entries")))?;
     if arr.iter().any(|p| !p.re.is_finite() || !p.im.is_finite()) {
         return Err(value_error(format!("{name} must be finite")));
     }
@@ -99,17 +128,27 @@ fn check_keys(d: &Bound<'_, PyDict>, allowed: &[&str], what: &str) -> PyResult<(
     for k in d.keys() {
         let k: String = k.extract()?;
         if !allowed.contains(&k.as_str()) {
-            return Err(value_error(format!("unknown {what} key {k:?}; known: {allowed:?}")));
+            return Err(value_error(format!(
+                "unknown {what} key {k:?}; known: {allowed:?}"
+            )));
         }
     }
     Ok(())
 }
 
-fn sub<'py>(c: &Cfg<'py>, key: &str, prefix: &'static str, allowed: &[&str]) -> PyResult<Option<Cfg<'py>>> {
+fn sub<'py>(
+    c: &Cfg<'py>,
+    key: &str,
+    prefix: &'static str,
+    allowed: &[&str],
+) -> PyResult<Option<Cfg<'py>>> {
     match c.get(key)? {
         None => Ok(None),
         Some(v) => {
-            let d = v.cast::<PyDict>().map_err(|_| value_error(format!("{key} must be a table/dict")))?.clone();
+            let d = v
+                .cast::<PyDict>()
+                .map_err(|_| value_error(format!("{key} must be a table/dict")))?
+                .clone();
             check_keys(&d, allowed, key)?;
             Ok(Some(Cfg { d, prefix }))
         }
@@ -118,11 +157,16 @@ fn sub<'py>(c: &Cfg<'py>, key: &str, prefix: &'static str, allowed: &[&str]) -> 
 
 pub(crate) fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
     check_keys(d, KEYS, "loop")?;
-    let c = Cfg { d: d.clone(), prefix: "" };
+    let c = Cfg {
+        d: d.clone(),
+        prefix: "",
+    };
     let dt = c.f64_or("dt", 1e-3)?;
     let steps = c.f64_or("steps", 1000.0)?;
     if !((1.0..=1e9).contains(&steps) && steps.fract() == 0.0) {
-        return Err(value_error(format!("steps must be a positive integer, got {steps}")));
+        return Err(value_error(format!(
+            "steps must be a positive integer, got {steps}"
+        )));
     }
     let mut cfg = LoopConfig::tracking([0.0; 4], 0.0);
     cfg.dt = dt;
@@ -133,7 +177,9 @@ pub(crate) fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
     cfg.estimator_x0 = State::from(c.vec_or::<4>("estimator_x0", [0.0; 4])?);
     let seed = c.f64_or("seed", 0.0)?;
     if !(seed >= 0.0 && seed.fract() == 0.0 && seed < 1.8e19) {
-        return Err(value_error(format!("seed must be a non-negative integer, got {seed}")));
+        return Err(value_error(format!(
+            "seed must be a non-negative integer, got {seed}"
+        )));
     }
     cfg.sensor = SensorConfig {
         noise_std: c.vec_or::<2>("noise_std", [0.0; 2])?,
@@ -149,7 +195,11 @@ pub(crate) fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
         "true" | "state" => Feedback::TrueState,
         "measured" => Feedback::Measured,
         "estimate" => Feedback::Estimate,
-        other => return Err(value_error(format!("feedback must be 'true', 'measured' or 'estimate', got {other:?}"))),
+        other => {
+            return Err(value_error(format!(
+                "feedback must be 'true', 'measured' or 'estimate', got {other:?}"
+            )))
+        }
     };
     cfg.estimator = match c.str_or("estimator", "none")?.as_str() {
         "none" => None,
@@ -159,8 +209,12 @@ pub(crate) fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
             l: c.matrix::<4, 2>("L")?,
         }),
         "nonlinear" => {
-            let p = c.get("observer_poles")?.ok_or_else(|| value_error("observer_poles is required"))?;
-            Some(EstimatorConfig::Nonlinear { poles: poles4(&p, "observer_poles")? })
+            let p = c
+                .get("observer_poles")?
+                .ok_or_else(|| value_error("observer_poles is required"))?;
+            Some(EstimatorConfig::Nonlinear {
+                poles: poles4(&p, "observer_poles")?,
+            })
         }
         "ekf" => {
             let dflt = EkfConfig::default();
@@ -170,15 +224,28 @@ pub(crate) fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
                 p0: c.vec_or::<4>("ekf_p0", dflt.p0)?,
             }))
         }
-        other => return Err(value_error(format!("estimator must be none, linear, nonlinear or ekf, got {other:?}"))),
+        other => {
+            return Err(value_error(format!(
+                "estimator must be none, linear, nonlinear or ekf, got {other:?}"
+            )))
+        }
     };
     if let Some(EstimatorConfig::Linear { b, .. }) = &cfg.estimator {
         if b.iter().any(|v| !v.is_finite()) {
-            return Err(value_error("B is required (4 finite values) for the linear observer"));
+            return Err(value_error(
+                "B is required (4 finite values) for the linear observer",
+            ));
         }
     }
-    const SW: &[&str] =
-        &["mu", "u_max", "v_max", "catch_angle", "catch_energy_tol", "catch_max_arm_speed", "release_angle"];
+    const SW: &[&str] = &[
+        "mu",
+        "u_max",
+        "v_max",
+        "catch_angle",
+        "catch_energy_tol",
+        "catch_max_arm_speed",
+        "release_angle",
+    ];
     if let Some(s) = sub(&c, "swing_up", "swing_up.", SW)? {
         let d = SwingUpConfig::default();
         let cfg_s = SwingUpConfig {
@@ -193,7 +260,14 @@ pub(crate) fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
         cfg_s.validate().map_err(value_error)?;
         cfg.swing_up = Some(cfg_s);
     }
-    const RF: &[&str] = &["waypoints", "position_tol", "alpha_tol", "speed_tol", "hold_time", "filter_bandwidth"];
+    const RF: &[&str] = &[
+        "waypoints",
+        "position_tol",
+        "alpha_tol",
+        "speed_tol",
+        "hold_time",
+        "filter_bandwidth",
+    ];
     if let Some(r) = sub(&c, "reference", "reference.", RF)? {
         let d = &mut cfg.reference;
         if let Some(w) = r.get("waypoints")? {
@@ -209,7 +283,11 @@ pub(crate) fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
     if let Some(p) = c.get("pulses")? {
         for (i, item) in p.try_iter()?.enumerate() {
             let v = fixed::<3>(&item?, &format!("pulses[{i}]"))?;
-            cfg.pulses.push(Pulse { start: v[0], duration: v[1], amplitude: v[2] });
+            cfg.pulses.push(Pulse {
+                start: v[0],
+                duration: v[1],
+                amplitude: v[2],
+            });
         }
     }
     Ok(cfg)
@@ -244,12 +322,24 @@ fn place_poles<'py>(
     b: &Bound<'py, PyAny>,
     poles: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let c = Cfg { d: { let d = PyDict::new(py); d.set_item("A", a)?; d.set_item("B", b)?; d }, prefix: "" };
+    let c = Cfg {
+        d: {
+            let d = PyDict::new(py);
+            d.set_item("A", a)?;
+            d.set_item("B", b)?;
+            d
+        },
+        prefix: "",
+    };
     let a: Mat4 = c.matrix::<4, 4>("A")?;
     let p = poles4(poles, "poles")?;
     let np = py.import("numpy")?;
     let shape: Vec<usize> = np.call_method1("shape", (b,))?.extract()?;
-    let m = if shape.len() == 1 { 1 } else { shape.get(1).copied().unwrap_or(0) };
+    let m = if shape.len() == 1 {
+        1
+    } else {
+        shape.get(1).copied().unwrap_or(0)
+    };
     let rows: Vec<Vec<f64>> = match m {
         1 => {
             let b: SMatrix<f64, 4, 1> = c.matrix::<4, 1>("B")?;
@@ -259,9 +349,15 @@ fn place_poles<'py>(
         2 => {
             let b: SMatrix<f64, 4, 2> = c.matrix::<4, 2>("B")?;
             let k = place(&a, &b, &p).map_err(|e| value_error(format!("place: {e}")))?;
-            (0..2).map(|i| (0..4).map(|j| k[(i, j)]).collect()).collect()
+            (0..2)
+                .map(|i| (0..4).map(|j| k[(i, j)]).collect())
+                .collect()
         }
-        _ => return Err(value_error(format!("B must be 4x1 or 4x2, got shape {shape:?}"))),
+        _ => {
+            return Err(value_error(format!(
+                "B must be 4x1 or 4x2, got shape {shape:?}"
+            )))
+        }
     };
     PyArray2::from_vec2(py, &rows).map_err(|e| value_error(e.to_string()))
 }

@@ -34,7 +34,10 @@ pub(crate) fn floats(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
 
 fn finite(values: &[f64], name: &str) -> PyResult<()> {
     match values.iter().position(|v| !v.is_finite()) {
-        Some(i) => Err(value_error(format!("{name}[{i}] = {} is not finite", values[i]))),
+        Some(i) => Err(value_error(format!(
+            "{name}[{i}] = {} is not finite",
+            values[i]
+        ))),
         None => Ok(()),
     }
 }
@@ -70,7 +73,10 @@ pub(crate) fn pendulum(obj: &Bound<'_, PyAny>) -> PyResult<Pendulum> {
     };
     let v = floats(&source, "params")?;
     let arr: [f64; NUM_PARAMS] = v.as_slice().try_into().map_err(|_| {
-        value_error(format!("params must have {NUM_PARAMS} values in table order, got {}", v.len()))
+        value_error(format!(
+            "params must have {NUM_PARAMS} values in table order, got {}",
+            v.len()
+        ))
     })?;
     let p = Params::from_array(&arr).map_err(|e| value_error(e.to_string()))?;
     Pendulum::new(p).map_err(|e| value_error(e.to_string()))
@@ -121,7 +127,9 @@ fn jacobians<'py>(
 ) -> PyResult<Bound<'py, PyTuple>> {
     let m = pendulum(params)?;
     let (a, b) = m.jacobians(&state(x, "x")?, scalar(u, "u")?);
-    let a_rows: Vec<Vec<f64>> = (0..4).map(|i| (0..4).map(|j| a[(i, j)]).collect()).collect();
+    let a_rows: Vec<Vec<f64>> = (0..4)
+        .map(|i| (0..4).map(|j| a[(i, j)]).collect())
+        .collect();
     let b_rows: Vec<Vec<f64>> = (0..4).map(|i| vec![b[i]]).collect();
     let a = PyArray2::from_vec2(py, &a_rows).map_err(|e| value_error(e.to_string()))?;
     let b = PyArray2::from_vec2(py, &b_rows).map_err(|e| value_error(e.to_string()))?;
@@ -153,4 +161,3 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("STATE_NAMES", rotpen_core::STATE_NAMES.to_vec())?;
     Ok(())
 }
-

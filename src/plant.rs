@@ -28,16 +28,26 @@ pub struct Plant {
 impl Plant {
     #[new]
     #[pyo3(signature = (params, x0 = None, substeps = 1))]
-    fn new(params: Bound<'_, PyAny>, x0: Option<&Bound<'_, PyAny>>, substeps: i64) -> PyResult<Self> {
+    fn new(
+        params: Bound<'_, PyAny>,
+        x0: Option<&Bound<'_, PyAny>>,
+        substeps: i64,
+    ) -> PyResult<Self> {
         let model = pendulum(&params)?;
         let x0 = match x0 {
             Some(x) => state(x, "x0")?,
             None => State::zeros(),
         };
         if !(1..=10_000).contains(&substeps) {
-            return Err(value_error(format!("substeps must be in 1..=10000, got {substeps}")));
+            return Err(value_error(format!(
+                "substeps must be in 1..=10000, got {substeps}"
+            )));
         }
-        Ok(Self { inner: CorePlant::new(model, x0, substeps as u32), x0, params: params.unbind() })
+        Ok(Self {
+            inner: CorePlant::new(model, x0, substeps as u32),
+            x0,
+            params: params.unbind(),
+        })
     }
 
     /// Holds `u` volts for `dt` seconds; returns the new state as a tuple
@@ -45,15 +55,24 @@ impl Plant {
     fn step(&mut self, u: f64, dt: f64) -> PyResult<(f64, f64, f64, f64)> {
         match self.inner.step(u, dt) {
             Ok(x) => Ok((x[0], x[1], x[2], x[3])),
-            Err(rotpen_core::StepError::BadInput(_)) => Err(value_error(format!("u must be finite, got {u}"))),
-            Err(rotpen_core::StepError::BadStep(_)) => Err(value_error(format!("dt must be finite and > 0, got {dt}"))),
+            Err(rotpen_core::StepError::BadInput(_)) => {
+                Err(value_error(format!("u must be finite, got {u}")))
+            }
+            Err(rotpen_core::StepError::BadStep(_)) => {
+                Err(value_error(format!("dt must be finite and > 0, got {dt}")))
+            }
             Err(e) => Err(value_error(e.to_string())),
         }
     }
 
     /// Applies each input for `dt` in one Rust call (GIL released); returns the (n, 4) states
     /// after each step. On a bad input nothing is advanced.
-    fn run<'py>(&mut self, py: Python<'py>, u: &Bound<'py, PyAny>, dt: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn run<'py>(
+        &mut self,
+        py: Python<'py>,
+        u: &Bound<'py, PyAny>,
+        dt: f64,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         // A contiguous float64 array is read in place; anything else is converted once.
         let ro = u.extract::<PyReadonlyArray1<'_, f64>>().ok();
         let owned;
@@ -67,7 +86,8 @@ impl Plant {
         if let Some(i) = us.iter().position(|v| !v.is_finite()) {
             return Err(value_error(format!("u[{i}] = {} is not finite", us[i])));
         }
-        rotpen_core::plant::check_dt(dt).map_err(|_| value_error(format!("dt must be finite and > 0, got {dt}")))?;
+        rotpen_core::plant::check_dt(dt)
+            .map_err(|_| value_error(format!("dt must be finite and > 0, got {dt}")))?;
         let mut out = vec![0.0; 4 * us.len()];
         let mut work = self.inner.clone();
         let result = py.detach(|| work.run_into(us, dt, &mut out));
@@ -125,7 +145,10 @@ impl Plant {
 
     fn __repr__(&self) -> String {
         let x = self.inner.state;
-        format!("Plant(t={}, state=[{}, {}, {}, {}], substeps={})", self.inner.t, x[0], x[1], x[2], x[3], self.inner.substeps)
+        format!(
+            "Plant(t={}, state=[{}, {}, {}, {}], substeps={})",
+            self.inner.t, x[0], x[1], x[2], x[3], self.inner.substeps
+        )
     }
 }
 
@@ -147,18 +170,26 @@ fn integrate_adaptive<'py>(
     let u = scalar(u, "u")?;
     let ts = crate::floats(t_eval, "t_eval")?;
     if ts.iter().any(|t| !t.is_finite() || *t < 0.0) || ts.windows(2).any(|w| w[1] < w[0]) {
-        return Err(value_error("t_eval must be finite, >= 0 and non-decreasing"));
+        return Err(value_error(
+            "t_eval must be finite, >= 0 and non-decreasing",
+        ));
     }
     if !(rtol > 0.0 && atol > 0.0) {
         return Err(value_error("rtol and atol must be > 0"));
     }
-    let opts = Dopri5Options { rtol, atol, ..Default::default() };
+    let opts = Dopri5Options {
+        rtol,
+        atol,
+        ..Default::default()
+    };
     let out = py.detach(|| -> Result<Vec<f64>, String> {
         let mut x = x0;
         let mut t = 0.0;
         let mut out = Vec::with_capacity(4 * ts.len());
         for &te in &ts {
-            x = dopri5(|_, y| m.derivatives(y, u), t, &x, te, &opts).map_err(|e| e.to_string())?.0;
+            x = dopri5(|_, y| m.derivatives(y, u), t, &x, te, &opts)
+                .map_err(|e| e.to_string())?
+                .0;
             t = te;
             out.extend_from_slice(x.as_slice());
         }

@@ -14,18 +14,24 @@ fn case_of(item: &Bound<'_, PyAny>) -> PyResult<Case> {
     if let Ok(s) = item.cast::<PyString>() {
         return Ok(Err(s.to_str()?.to_string()));
     }
-    let t = item
-        .cast::<PyTuple>()
-        .map_err(|_| crate::value_error("each case must be a (params, loop config dict) tuple or a reason string"))?;
+    let t = item.cast::<PyTuple>().map_err(|_| {
+        crate::value_error(
+            "each case must be a (params, loop config dict) tuple or a reason string",
+        )
+    })?;
     if t.len() != 2 {
-        return Err(crate::value_error("each case must be a (params, loop config dict) tuple"));
+        return Err(crate::value_error(
+            "each case must be a (params, loop config dict) tuple",
+        ));
     }
     let model = match pendulum(&t.get_item(0)?) {
         Ok(m) => m,
         Err(e) => return Ok(Err(format!("params: {}", e.value(item.py())))),
     };
     let d = t.get_item(1)?;
-    let d = d.cast::<PyDict>().map_err(|_| crate::value_error("a case's loop config must be a dict"))?;
+    let d = d
+        .cast::<PyDict>()
+        .map_err(|_| crate::value_error("a case's loop config must be a dict"))?;
     Ok(match loop_config(d) {
         Ok(cfg) => Ok((model, cfg)),
         Err(e) => Err(e.value(item.py()).to_string()),
@@ -68,7 +74,8 @@ fn summary_dict<'py>(py: Python<'py>, s: &Summary) -> PyResult<Bound<'py, PyDict
             }
             wps.append(wd)?;
         }
-        let reached = s.waypoints.iter().filter(|w| w.reached).count() + usize::from(s.reference_finished);
+        let reached =
+            s.waypoints.iter().filter(|w| w.reached).count() + usize::from(s.reference_finished);
         d.set_item("waypoints", wps)?;
         d.set_item("waypoints_reached", reached)?;
     }
@@ -92,9 +99,18 @@ fn summary_dict<'py>(py: Python<'py>, s: &Summary) -> PyResult<Bound<'py, PyDict
 /// `threads`: 0 = all cores.
 #[pyfunction]
 #[pyo3(signature = (cases, threads = 0))]
-fn run_sweep_batch<'py>(py: Python<'py>, cases: &Bound<'py, PyAny>, threads: usize) -> PyResult<Bound<'py, PyList>> {
-    let cases: Vec<Case> = cases.try_iter()?.map(|item| case_of(&item?)).collect::<PyResult<_>>()?;
-    let summaries = py.detach(move || run_cases(&cases, threads)).map_err(crate::value_error)?;
+fn run_sweep_batch<'py>(
+    py: Python<'py>,
+    cases: &Bound<'py, PyAny>,
+    threads: usize,
+) -> PyResult<Bound<'py, PyList>> {
+    let cases: Vec<Case> = cases
+        .try_iter()?
+        .map(|item| case_of(&item?))
+        .collect::<PyResult<_>>()?;
+    let summaries = py
+        .detach(move || run_cases(&cases, threads))
+        .map_err(crate::value_error)?;
     let out = PyList::empty(py);
     for s in &summaries {
         out.append(summary_dict(py, s)?)?;

@@ -16,3 +16,13 @@ def test_readme_names_existing_scenarios():
 
     for name in rotpen.scenario.available():
         assert f"`{name}`" in README, name
+
+
+def test_native_stub_covers_every_native_name():
+    import re
+
+    import rotpen._core as core
+
+    stub = (Path(__file__).parents[1] / "python" / "rotpen" / "_core.pyi").read_text()
+    for name in (n for n in dir(core) if not n.startswith("_")):
+        assert re.search(rf"\b(def|class) {name}\b|^{name}\s*:", stub, re.M), name

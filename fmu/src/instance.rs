@@ -587,7 +587,8 @@ mod tests {
                 .map(|&k| i.vals.var[k])
                 .collect::<Vec<_>>()
         };
-        let states_of = |v: &Values, i: &Instance| i.spec.states.iter().map(|&k| v.var[k]).collect::<Vec<_>>();
+        let states_of =
+            |v: &Values, i: &Instance| i.spec.states.iter().map(|&k| v.var[k]).collect::<Vec<_>>();
         let x = states(&i);
         assert!(matches!(i.do_step(0.0, 1e-2), Err(StepError::Discard(_))));
         assert_eq!((i.time, states(&i)), (0.0, x));

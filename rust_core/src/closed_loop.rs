@@ -9,7 +9,10 @@
 //!   row k is recorded; the plant advances x_k -> x_{k+1}.
 
 use crate::blocks::estimator::{Ekf, EkfConfig, Estimator, LinearObserver, NonlinearObserver};
-use crate::blocks::{Mode, ReferenceConfig, ReferenceGenerator, Sensor, SensorConfig, StateFeedback, SwingUp, SwingUpConfig};
+use crate::blocks::{
+    Mode, ReferenceConfig, ReferenceGenerator, Sensor, SensorConfig, StateFeedback, SwingUp,
+    SwingUpConfig,
+};
 use crate::model::{Mat4, Pendulum, State};
 use crate::plant::{check_dt, Plant};
 use crate::rng::Rng;
@@ -28,8 +31,14 @@ pub enum Feedback {
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum EstimatorConfig {
-    Linear { a: Mat4, b: State, l: SMatrix<f64, 4, 2> },
-    Nonlinear { poles: [Complex<f64>; 4] },
+    Linear {
+        a: Mat4,
+        b: State,
+        l: SMatrix<f64, 4, 2>,
+    },
+    Nonlinear {
+        poles: [Complex<f64>; 4],
+    },
     Ekf(EkfConfig),
 }
 
@@ -82,8 +91,21 @@ impl LoopConfig {
 
 /// Column names of a record row, in order.
 pub const COLUMNS: [&str; 15] = [
-    "t", "theta", "alpha", "theta_dot", "alpha_dot", "u", "theta_ref", "theta_hat", "alpha_hat",
-    "theta_dot_hat", "alpha_dot_hat", "y_theta", "y_alpha", "mode", "waypoint",
+    "t",
+    "theta",
+    "alpha",
+    "theta_dot",
+    "alpha_dot",
+    "u",
+    "theta_ref",
+    "theta_hat",
+    "alpha_hat",
+    "theta_dot_hat",
+    "alpha_dot_hat",
+    "y_theta",
+    "y_alpha",
+    "mode",
+    "waypoint",
 ];
 pub const NCOL: usize = COLUMNS.len();
 
@@ -118,14 +140,20 @@ pub struct ClosedLoop {
 impl ClosedLoop {
     pub fn new(model: Pendulum, config: LoopConfig) -> Result<Self, String> {
         check_dt(config.dt).map_err(|e| format!("dt: {e}"))?;
-        if config.x0.iter().any(|v| !v.is_finite()) || config.estimator_x0.iter().any(|v| !v.is_finite()) {
+        if config.x0.iter().any(|v| !v.is_finite())
+            || config.estimator_x0.iter().any(|v| !v.is_finite())
+        {
             return Err("x0 and estimator x0 must be finite".into());
         }
         if config.plant_substeps == 0 || config.estimator_substeps == 0 {
             return Err("substeps must be >= 1".into());
         }
         for p in &config.pulses {
-            if !(p.start.is_finite() && p.duration.is_finite() && p.duration >= 0.0 && p.amplitude.is_finite()) {
+            if !(p.start.is_finite()
+                && p.duration.is_finite()
+                && p.duration >= 0.0
+                && p.amplitude.is_finite())
+            {
                 return Err("input pulses must be finite with duration >= 0".into());
             }
         }
@@ -139,15 +167,15 @@ impl ClosedLoop {
         let sub = config.estimator_substeps;
         let estimator = match &config.estimator {
             None => None,
-            Some(EstimatorConfig::Linear { a, b, l }) => {
-                Some(Estimator::Linear(LinearObserver::new(*a, *b, *l, x_hat0).map_err(|e| e.to_string())?))
-            }
+            Some(EstimatorConfig::Linear { a, b, l }) => Some(Estimator::Linear(
+                LinearObserver::new(*a, *b, *l, x_hat0).map_err(|e| e.to_string())?,
+            )),
             Some(EstimatorConfig::Nonlinear { poles }) => Some(Estimator::Nonlinear(
                 NonlinearObserver::new(model, *poles, x_hat0, sub).map_err(|e| e.to_string())?,
             )),
-            Some(EstimatorConfig::Ekf(c)) => {
-                Some(Estimator::Ekf(Ekf::new(model, *c, x_hat0, sub).map_err(|e| e.to_string())?))
-            }
+            Some(EstimatorConfig::Ekf(c)) => Some(Estimator::Ekf(
+                Ekf::new(model, *c, x_hat0, sub).map_err(|e| e.to_string())?,
+            )),
         };
         let swing_up = match &config.swing_up {
             Some(c) => Some(SwingUp::new(&model, *c)?),
@@ -184,7 +212,8 @@ impl ClosedLoop {
     }
 
     /// Slots in [`ClosedLoop::save_state`].
-    pub const STATE_SLOTS: usize = 5 + Rng::SLOTS + Estimator::SLOTS + ReferenceGenerator::SLOTS + 4;
+    pub const STATE_SLOTS: usize =
+        5 + Rng::SLOTS + Estimator::SLOTS + ReferenceGenerator::SLOTS + 4;
 
     /// Everything that evolves, as exactly representable numbers (for checkpoints, e.g. FMU
     /// state slots): plant state and time, sensor generator, estimator, reference, swing-up
@@ -203,7 +232,10 @@ impl ClosedLoop {
         i += Estimator::SLOTS;
         s[i..i + ReferenceGenerator::SLOTS].copy_from_slice(&self.reference.save());
         i += ReferenceGenerator::SLOTS;
-        s[i] = self.swing_up.as_ref().map_or(0.0, |w| w.mode() as u8 as f64);
+        s[i] = self
+            .swing_up
+            .as_ref()
+            .map_or(0.0, |w| w.mode() as u8 as f64);
         s[i + 1] = self.k as f64;
         s[i + 2] = f64::from(u8::from(self.reference_running));
         s[i + 3] = self.warnings as f64;
@@ -214,16 +246,26 @@ impl ClosedLoop {
         self.plant.state = State::from_column_slice(&s[..4]);
         self.plant.t = s[4];
         let mut i = 5;
-        self.sensor.set_rng(Rng::from_slots(s[i..i + Rng::SLOTS].try_into().expect("slot count")));
+        self.sensor.set_rng(Rng::from_slots(
+            s[i..i + Rng::SLOTS].try_into().expect("slot count"),
+        ));
         i += Rng::SLOTS;
         if let Some(e) = &mut self.estimator {
             e.load(s[i..i + Estimator::SLOTS].try_into().expect("slot count"));
         }
         i += Estimator::SLOTS;
-        self.reference.load(s[i..i + ReferenceGenerator::SLOTS].try_into().expect("slot count"));
+        self.reference.load(
+            s[i..i + ReferenceGenerator::SLOTS]
+                .try_into()
+                .expect("slot count"),
+        );
         i += ReferenceGenerator::SLOTS;
         if let Some(w) = &mut self.swing_up {
-            w.set_mode(if s[i] != 0.0 { Mode::Balance } else { Mode::SwingUp });
+            w.set_mode(if s[i] != 0.0 {
+                Mode::Balance
+            } else {
+                Mode::SwingUp
+            });
         }
         self.k = s[i + 1].max(0.0) as usize;
         self.reference_running = s[i + 2] != 0.0;
@@ -346,8 +388,21 @@ impl ClosedLoop {
         u += self.pulse_input(t);
         let xh = x_hat.unwrap_or(State::repeat(f64::NAN));
         let row = [
-            t, x[0], x[1], x[2], x[3], u, theta_ref, xh[0], xh[1], xh[2], xh[3], y[0], y[1],
-            mode as u8 as f64, waypoint,
+            t,
+            x[0],
+            x[1],
+            x[2],
+            x[3],
+            u,
+            theta_ref,
+            xh[0],
+            xh[1],
+            xh[2],
+            xh[3],
+            y[0],
+            y[1],
+            mode as u8 as f64,
+            waypoint,
         ];
         if let Err(e) = self.plant.step(u, dt) {
             return Err((Some(row), format!("plant at t = {t}: {e}")));
@@ -372,9 +427,20 @@ mod tests {
         let r = cl.run();
         assert!(r.error.is_none());
         assert!(r.reference_finished, "all waypoints reached");
-        let max_alpha = r.rows.chunks(NCOL).map(|row| row[2].abs()).fold(0.0, f64::max);
-        let max_u = r.rows.chunks(NCOL).map(|row| row[5].abs()).fold(0.0, f64::max);
-        assert!(max_alpha < 15f64.to_radians() && max_u < 6.0, "{max_alpha} {max_u}");
+        let max_alpha = r
+            .rows
+            .chunks(NCOL)
+            .map(|row| row[2].abs())
+            .fold(0.0, f64::max);
+        let max_u = r
+            .rows
+            .chunks(NCOL)
+            .map(|row| row[5].abs())
+            .fold(0.0, f64::max);
+        assert!(
+            max_alpha < 15f64.to_radians() && max_u < 6.0,
+            "{max_alpha} {max_u}"
+        );
     }
 
     #[test]
@@ -389,7 +455,10 @@ mod tests {
         }
         b.load_state(&a.save_state());
         for _ in 0..300 {
-            assert_eq!(a.tick().unwrap().map(f64::to_bits), b.tick().unwrap().map(f64::to_bits));
+            assert_eq!(
+                a.tick().unwrap().map(f64::to_bits),
+                b.tick().unwrap().map(f64::to_bits)
+            );
         }
     }
 

@@ -33,7 +33,12 @@ where
 
 /// `substeps` RK4 steps of the time-varying x_dot = f(s, x) over s in [0, dt].
 #[inline]
-pub fn rk4_tv<const N: usize, F>(f: F, x: &SVector<f64, N>, dt: f64, substeps: u32) -> SVector<f64, N>
+pub fn rk4_tv<const N: usize, F>(
+    f: F,
+    x: &SVector<f64, N>,
+    dt: f64,
+    substeps: u32,
+) -> SVector<f64, N>
 where
     F: Fn(f64, &SVector<f64, N>) -> SVector<f64, N>,
 {
@@ -90,7 +95,12 @@ pub struct Dopri5Options {
 
 impl Default for Dopri5Options {
     fn default() -> Self {
-        Self { rtol: 1e-10, atol: 1e-12, max_steps: 10_000_000, max_step: f64::INFINITY }
+        Self {
+            rtol: 1e-10,
+            atol: 1e-12,
+            max_steps: 10_000_000,
+            max_step: f64::INFINITY,
+        }
     }
 }
 
@@ -152,7 +162,11 @@ where
     let scale0 = x.abs() * opts.rtol + SVector::<f64, N>::repeat(opts.atol);
     let d0 = x.component_div(&scale0).norm();
     let d1 = k1.component_div(&scale0).norm();
-    let h0 = if d0 < 1e-5 || d1 < 1e-5 { 1e-6 } else { 0.01 * d0 / d1 };
+    let h0 = if d0 < 1e-5 || d1 < 1e-5 {
+        1e-6
+    } else {
+        0.01 * d0 / d1
+    };
     let mut h = dir * h0.min(opts.max_step).min(span.abs());
     while (t1 - t) * dir > 0.0 {
         if stats.accepted + stats.rejected >= opts.max_steps {
@@ -164,8 +178,14 @@ where
         let k2 = f(t + C2 * h, &(x + k1 * (A21 * h)));
         let k3 = f(t + C3 * h, &(x + (k1 * A31 + k2 * A32) * h));
         let k4 = f(t + C4 * h, &(x + (k1 * A41 + k2 * A42 + k3 * A43) * h));
-        let k5 = f(t + C5 * h, &(x + (k1 * A51 + k2 * A52 + k3 * A53 + k4 * A54) * h));
-        let k6 = f(t + h, &(x + (k1 * A61 + k2 * A62 + k3 * A63 + k4 * A64 + k5 * A65) * h));
+        let k5 = f(
+            t + C5 * h,
+            &(x + (k1 * A51 + k2 * A52 + k3 * A53 + k4 * A54) * h),
+        );
+        let k6 = f(
+            t + h,
+            &(x + (k1 * A61 + k2 * A62 + k3 * A63 + k4 * A64 + k5 * A65) * h),
+        );
         let xn = x + (k1 * B1 + k3 * B3 + k4 * B4 + k5 * B5 + k6 * B6) * h;
         let k7 = f(t + h, &xn);
         let err = (k1 * E1 + k3 * E3 + k4 * E4 + k5 * E5 + k6 * E6 + k7 * E7) * h;
@@ -188,7 +208,11 @@ where
         } else {
             stats.rejected += 1;
         }
-        let factor = if en == 0.0 { 5.0 } else { (0.9 * en.powf(-0.2)).clamp(0.2, 5.0) };
+        let factor = if en == 0.0 {
+            5.0
+        } else {
+            (0.9 * en.powf(-0.2)).clamp(0.2, 5.0)
+        };
         h = dir * (h.abs() * factor).min(opts.max_step);
         if h.abs() < 1e-14 * t.abs().max(1.0) {
             return Err(IntegrateError::StepTooSmall { t });
@@ -225,7 +249,11 @@ mod tests {
         let exact = Vector2::new(10f64.cos(), -(10f64.sin()));
         let mut last = f64::INFINITY;
         for &tol in &[1e-6, 1e-8, 1e-10] {
-            let opts = Dopri5Options { rtol: tol, atol: tol, ..Default::default() };
+            let opts = Dopri5Options {
+                rtol: tol,
+                atol: tol,
+                ..Default::default()
+            };
             let (x, _) = dopri5(|_, x| osc(x), 0.0, &x0, 10.0, &opts).unwrap();
             let e = (x - exact).norm();
             assert!(e < 1e3 * tol, "tol {tol}: err {e}");
@@ -234,7 +262,12 @@ mod tests {
         }
         // Fixed-step order check: force equal steps through max_step and a loose tolerance.
         let fixed = |h: f64| {
-            let opts = Dopri5Options { rtol: 1.0, atol: 1.0, max_step: h, ..Default::default() };
+            let opts = Dopri5Options {
+                rtol: 1.0,
+                atol: 1.0,
+                max_step: h,
+                ..Default::default()
+            };
             (dopri5(|_, x| osc(x), 0.0, &x0, 2.0, &opts).unwrap().0
                 - Vector2::new(2f64.cos(), -(2f64.sin())))
             .norm()
@@ -256,7 +289,13 @@ mod tests {
     fn dopri5_reports_blow_up() {
         let x0 = SVector::<f64, 1>::new(1.0);
         // x' = x^2 blows up at t = 1.
-        let r = dopri5(|_, x| x.component_mul(x), 0.0, &x0, 2.0, &Dopri5Options::default());
+        let r = dopri5(
+            |_, x| x.component_mul(x),
+            0.0,
+            &x0,
+            2.0,
+            &Dopri5Options::default(),
+        );
         assert!(r.is_err());
     }
 }

@@ -32,7 +32,11 @@ pub fn discretize_zoh<const N: usize, const M: usize>(
     // Gamma = integral_0^h e^{A s} ds B, from the series of phi1(A h) = sum (A h)^k / (k+1)!,
     // with scaling and squaring on the pair (e^{Ah}, phi1).
     let norm = (a * h).abs().row_sum().max();
-    let squarings = if norm > 0.5 { (norm / 0.5).log2().ceil() as u32 } else { 0 };
+    let squarings = if norm > 0.5 {
+        (norm / 0.5).log2().ceil() as u32
+    } else {
+        0
+    };
     let hs = h / 2f64.powi(squarings as i32);
     let x = a * hs;
     let mut term = SMatrix::<f64, N, N>::identity();

@@ -84,7 +84,12 @@ impl Pendulum {
     /// Inertia matrix H(q).
     pub fn mass_matrix(&self, alpha: f64) -> Matrix2<f64> {
         let (s, c) = alpha.sin_cos();
-        Matrix2::new(self.a1 + self.c1 * s * s, -self.h12 * c, -self.h12 * c, self.h22)
+        Matrix2::new(
+            self.a1 + self.c1 * s * s,
+            -self.h12 * c,
+            -self.h12 * c,
+            self.h22,
+        )
     }
 
     /// C(q, q_d) as the paper writes it: Coriolis/centrifugal terms plus damping and back-EMF.
@@ -210,7 +215,9 @@ mod tests {
     use super::*;
 
     fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((*seed >> 11) as f64) / ((1u64 << 53) as f64)
     }
 
@@ -221,8 +228,14 @@ mod tests {
         let want_a3 = [0.0, 12.2761, -8.6711, -0.0764];
         let want_a4 = [0.0, 51.4399, -3.4932, -0.3201];
         for j in 0..4 {
-            assert!((a[(2, j)] - want_a3[j]).abs() <= 5e-5 * want_a3[j].abs().max(1.0), "A3{j}");
-            assert!((a[(3, j)] - want_a4[j]).abs() <= 5e-5 * want_a4[j].abs().max(1.0), "A4{j}");
+            assert!(
+                (a[(2, j)] - want_a3[j]).abs() <= 5e-5 * want_a3[j].abs().max(1.0),
+                "A3{j}"
+            );
+            assert!(
+                (a[(3, j)] - want_a4[j]).abs() <= 5e-5 * want_a4[j].abs().max(1.0),
+                "A4{j}"
+            );
         }
         assert!((b[2] - 15.0712).abs() < 5e-4 && (b[3] - 6.0715).abs() < 5e-4);
     }
@@ -249,7 +262,12 @@ mod tests {
                 let fd = (m.derivatives(&xp, u) - m.derivatives(&xm, u)) / (2.0 * h);
                 for i in 0..4 {
                     let tol = 1e-6 * (1.0 + fd[i].abs());
-                    assert!((a[(i, j)] - fd[i]).abs() < tol, "A[{i},{j}] {} vs {}", a[(i, j)], fd[i]);
+                    assert!(
+                        (a[(i, j)] - fd[i]).abs() < tol,
+                        "A[{i},{j}] {} vs {}",
+                        a[(i, j)],
+                        fd[i]
+                    );
                 }
             }
             let fd = (m.derivatives(&x, u + 1e-6) - m.derivatives(&x, u - 1e-6)) / 2e-6;

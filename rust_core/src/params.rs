@@ -35,7 +35,11 @@ pub struct ParamError {
 
 impl fmt::Display for ParamError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "parameter {} = {} is invalid: {}", self.name, self.value, self.reason)
+        write!(
+            f,
+            "parameter {} = {} is invalid: {}",
+            self.name, self.value, self.reason
+        )
     }
 }
 
@@ -127,7 +131,11 @@ impl Params {
                 }
             };
             if let Some(reason) = reason {
-                return Err(ParamError { name: info.name.to_string(), value, reason });
+                return Err(ParamError {
+                    name: info.name.to_string(),
+                    value,
+                    reason,
+                });
             }
         }
         Ok(())
@@ -172,7 +180,12 @@ mod tests {
         t.validate().unwrap();
         for (i, info) in PARAM_TABLE.iter().enumerate() {
             let differ = p.to_array()[i] != t.to_array()[i];
-            assert_eq!(differ, info.name == "k_t" || info.name == "k_m", "{}", info.name);
+            assert_eq!(
+                differ,
+                info.name == "k_t" || info.name == "k_m",
+                "{}",
+                info.name
+            );
         }
         assert_eq!(t.k_t, 0.042);
         assert!((p.eta() - 0.621).abs() < 1e-12);
@@ -186,7 +199,10 @@ mod tests {
         assert_eq!(e.name, "B_r");
         assert!(Params::paper().with("B_p", 0.0).is_ok());
         assert!(Params::paper().with("K_g", 0.0).is_err());
-        assert_eq!(Params::paper().with("nope", 1.0).unwrap_err().reason, "unknown parameter");
+        assert_eq!(
+            Params::paper().with("nope", 1.0).unwrap_err().reason,
+            "unknown parameter"
+        );
     }
 
     #[test]

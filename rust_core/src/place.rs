@@ -79,7 +79,9 @@ pub enum PlaceError {
 impl std::fmt::Display for PlaceError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let msg = match self {
-            PlaceError::NotConjugateClosed => "requested poles are not closed under complex conjugation",
+            PlaceError::NotConjugateClosed => {
+                "requested poles are not closed under complex conjugation"
+            }
             PlaceError::NonFinite => "input contains NaN or infinite values",
             PlaceError::RankDeficientInput => "input matrix does not have full rank",
             PlaceError::Uncontrollable => "system is not controllable at the requested poles",
@@ -115,7 +117,9 @@ pub fn place<const N: usize, const M: usize>(
     poles: &[Complex<f64>; N],
 ) -> Result<SMatrix<f64, M, N>, PlaceError> {
     if a.iter().chain(b.iter()).any(|v| !v.is_finite())
-        || poles.iter().any(|p| !(p.re.is_finite() && p.im.is_finite()))
+        || poles
+            .iter()
+            .any(|p| !(p.re.is_finite() && p.im.is_finite()))
     {
         return Err(PlaceError::NonFinite);
     }
@@ -239,7 +243,8 @@ pub fn place<const N: usize, const M: usize>(
     if placed.iter().any(|p| !p) {
         return Err(diagnose(&a_cols, &bqr.q, M));
     }
-    finish(&a_cols, &b_cols, &bqr, &atq, &x, &lam, &kind).ok_or_else(|| diagnose(&a_cols, &bqr.q, M))
+    finish(&a_cols, &b_cols, &bqr, &atq, &x, &lam, &kind)
+        .ok_or_else(|| diagnose(&a_cols, &bqr.q, M))
 }
 
 /// Observer gain L (N x P) such that eig(A - L C) = poles (duality: place(A^T, C^T)^T).
@@ -334,7 +339,15 @@ fn cabs(z: C64) -> f64 {
 // Small helpers
 
 /// The arithmetic shared by the real and the complex Householder QR.
-trait Scalar: Copy + PartialEq + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + AddAssign + SubAssign {
+trait Scalar:
+    Copy
+    + PartialEq
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + AddAssign
+    + SubAssign
+{
     const ZERO: Self;
     const ONE: Self;
     fn conj(self) -> Self;
@@ -470,7 +483,10 @@ fn qr_b<const N: usize, const M: usize>(b: &[[f64; N]; M]) -> Result<BQr<N, M>, 
 /// routine would need width N - M, which is not a stable const expression.
 /// Column pivoting makes the pivots reveal rank; a pivot `<= tol` (the span
 /// is smaller than `N - K`, i.e. the PBH test fails) gives `None`.
-fn complement<T: Scalar, const N: usize, const K: usize>(w: &mut [[T; N]; N], tol: f64) -> Option<[[T; N]; K]> {
+fn complement<T: Scalar, const N: usize, const K: usize>(
+    w: &mut [[T; N]; N],
+    tol: f64,
+) -> Option<[[T; N]; K]> {
     let k = N.checked_sub(K)?;
     let mut vs = [[T::ZERO; N]; N];
     let mut taus = [0.0; N];
@@ -572,7 +588,10 @@ fn invert<const N: usize>(x: &[[f64; N]; N]) -> Option<[[f64; N]; N]> {
 
 /// Solves `m z = rhs` (both row-major) by Gaussian elimination with partial
 /// pivoting, which is backward stable, unlike multiplying by an inverse.
-fn solve_rows<const N: usize, const K: usize>(mut m: [[f64; N]; N], mut rhs: [[f64; K]; N]) -> Option<[[f64; K]; N]> {
+fn solve_rows<const N: usize, const K: usize>(
+    mut m: [[f64; N]; N],
+    mut rhs: [[f64; K]; N],
+) -> Option<[[f64; K]; N]> {
     for k in 0..N {
         let mut p = k;
         for r in k + 1..N {
@@ -616,7 +635,10 @@ fn solve_rows<const N: usize, const K: usize>(mut m: [[f64; N]; N], mut rhs: [[f
 
 /// 1-norm condition number from X (column-major) and X^{-1} (row-major).
 fn cond1<const N: usize>(x: &[[f64; N]; N], xinv_rows: &[[f64; N]; N]) -> f64 {
-    let nx = x.iter().map(|col| col.iter().map(|v| v.abs()).sum::<f64>()).fold(0.0, f64::max);
+    let nx = x
+        .iter()
+        .map(|col| col.iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max);
     let mut ni = 0.0f64;
     for c in 0..N {
         ni = ni.max(xinv_rows.iter().map(|row| row[c].abs()).sum::<f64>());
@@ -637,7 +659,11 @@ fn generic_start<const N: usize>(kind: &[Kind; N]) -> ([[f64; N]; N], [[f64; N];
     let mut x = [[0.0; N]; N];
     let mut xinv = [[0.0; N]; N];
     for j in 0..N {
-        let d = if kind[j] == Kind::Real { 1.0 } else { std::f64::consts::FRAC_1_SQRT_2 };
+        let d = if kind[j] == Kind::Real {
+            1.0
+        } else {
+            std::f64::consts::FRAC_1_SQRT_2
+        };
         for i in 0..N {
             // H is symmetric, so X^{-1} = D^{-1} H for X = H D.
             let h = f64::from(u8::from(i == j)) - 2.0 * v[i] * v[j] / vv;
@@ -788,7 +814,11 @@ fn knv_sweep<const N: usize, const M: usize>(
                     sc += u[t] * w[t].conj();
                 }
                 let disc = ((p + q) * (p + q) - 4.0 * sc.norm_sqr()).max(0.0).sqrt();
-                let mu = if p >= q { 0.5 * (p - q + disc) } else { 0.5 * (p - q - disc) };
+                let mu = if p >= q {
+                    0.5 * (p - q + disc)
+                } else {
+                    0.5 * (p - q - disc)
+                };
                 let usable = mu.abs() > PROJ_TOL * (p + q);
                 if !usable {
                     continue;
@@ -797,11 +827,12 @@ fn knv_sweep<const N: usize, const M: usize>(
                 // whichever row gives the larger (better conditioned) vector.
                 let ca = (sc, C64::new(mu - p, 0.0));
                 let cb = (C64::new(q + mu, 0.0), -sc.conj());
-                let (c1, c2) = if ca.0.norm_sqr() + ca.1.norm_sqr() >= cb.0.norm_sqr() + cb.1.norm_sqr() {
-                    ca
-                } else {
-                    cb
-                };
+                let (c1, c2) =
+                    if ca.0.norm_sqr() + ca.1.norm_sqr() >= cb.0.norm_sqr() + cb.1.norm_sqr() {
+                        ca
+                    } else {
+                        cb
+                    };
                 let mut nr = [0.0; N];
                 let mut ni = [0.0; N];
                 for t in 0..M {
@@ -1135,7 +1166,10 @@ mod tests {
     struct Lcg(u64);
     impl Lcg {
         fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (self.0 >> 11) as f64 / (1u64 << 53) as f64
         }
         fn range(&mut self, lo: f64, hi: f64) -> f64 {
@@ -1279,21 +1313,31 @@ mod tests {
             let a = SMatrix::<f64, N, N>::from_fn(|_, _| rng.range(-3.0, 3.0));
             let b = SMatrix::<f64, N, M>::from_fn(|_, _| rng.range(-2.0, 2.0));
             let poles = random_poles::<N>(&mut rng);
-            let k = place(&a, &b, &poles).unwrap_or_else(|e| panic!("trial {t}: {e:?} for {poles:?}"));
+            let k =
+                place(&a, &b, &poles).unwrap_or_else(|e| panic!("trial {t}: {e:?} for {poles:?}"));
             let acl = closed_loop(&a, &b, &k);
             let err = eig_error(&acl, &poles);
             if err < 1e-8 {
                 worst = worst.max(err);
                 continue;
             }
-            assert!(M == 1, "N={N} M={M} trial {t}: error {err:e}, poles {poles:?}");
+            assert!(
+                M == 1,
+                "N={N} M={M} trial {t}: error {err:e}, poles {poles:?}"
+            );
             let pmin = poles.iter().map(|p| p.norm()).fold(f64::INFINITY, f64::min);
             let verifiable =
                 1e3 * f64::EPSILON * eigvec_cond(&acl) * (a.norm() + b.norm() * k.norm()) / pmin;
-            assert!(err < verifiable, "N={N} M={M} trial {t}: error {err:e} > {verifiable:e}");
+            assert!(
+                err < verifiable,
+                "N={N} M={M} trial {t}: error {err:e} > {verifiable:e}"
+            );
             relaxed += 1;
         }
-        assert!(relaxed * 50 <= trials, "N={N} M={M}: {relaxed} of {trials} trials beyond 1e-8");
+        assert!(
+            relaxed * 50 <= trials,
+            "N={N} M={M}: {relaxed} of {trials} trials beyond 1e-8"
+        );
         worst
     }
 
@@ -1329,7 +1373,13 @@ mod tests {
     #[test]
     fn complex_pairs_two_inputs() {
         let (a, b1) = pendulum();
-        let b = SMatrix::<f64, 4, 2>::from_fn(|r, col| if col == 0 { b1[r] } else { [0.0, 1.0, 0.5, -2.0][r] });
+        let b = SMatrix::<f64, 4, 2>::from_fn(|r, col| {
+            if col == 0 {
+                b1[r]
+            } else {
+                [0.0, 1.0, 0.5, -2.0][r]
+            }
+        });
         let sets = [
             [c(-2.0, 2.04), c(-2.0, -2.04), c(-30.0, 0.0), c(-40.0, 0.0)],
             [c(-1.0, -3.0), c(-6.0, 0.5), c(-1.0, 3.0), c(-6.0, -0.5)],
@@ -1345,7 +1395,13 @@ mod tests {
     #[test]
     fn repeated_poles_two_inputs() {
         let (a, b1) = pendulum();
-        let b = SMatrix::<f64, 4, 2>::from_fn(|r, col| if col == 0 { b1[r] } else { [1.0, 0.0, 0.0, 0.3][r] });
+        let b = SMatrix::<f64, 4, 2>::from_fn(|r, col| {
+            if col == 0 {
+                b1[r]
+            } else {
+                [1.0, 0.0, 0.0, 0.3][r]
+            }
+        });
         for poles in [
             [c(-3.0, 0.0), c(-3.0, 0.0), c(-5.0, 0.0), c(-6.0, 0.0)],
             [c(-3.0, 0.0), c(-5.0, 0.0), c(-3.0, 0.0), c(-5.0, 0.0)],
@@ -1392,13 +1448,21 @@ mod tests {
             [c(-5.0, 0.0), c(-5.0, 0.0), c(-5.0, 0.0), c(-5.0, 0.0)],
             [c(-3.0, 0.0), c(-3.0, 0.0), c(-8.0, 1.0), c(-8.0, -1.0)],
             // Distinct but clustered: eigenvector matrix too ill-conditioned.
-            [c(-4.0, 0.0), c(-4.0 + 1e-9, 0.0), c(-6.0, 0.0), c(-7.0, 0.0)],
+            [
+                c(-4.0, 0.0),
+                c(-4.0 + 1e-9, 0.0),
+                c(-6.0, 0.0),
+                c(-7.0, 0.0),
+            ],
         ] {
             let k = place(&a, &b, &poles).unwrap();
             let got = charpoly(&closed_loop(&a, &b, &k));
             let want = poly_from_roots(&poles);
             for (g, w) in got.iter().zip(&want) {
-                assert!((g - w).abs() <= 1e-8 * w.abs().max(1.0), "{got:?} vs {want:?}");
+                assert!(
+                    (g - w).abs() <= 1e-8 * w.abs().max(1.0),
+                    "{got:?} vs {want:?}"
+                );
             }
         }
     }
@@ -1441,7 +1505,13 @@ mod tests {
     #[test]
     fn error_cases() {
         let (a, b1) = pendulum();
-        let b = SMatrix::<f64, 4, 2>::from_fn(|r, col| if col == 0 { b1[r] } else { [1.0, 0.0, 0.0, 0.3][r] });
+        let b = SMatrix::<f64, 4, 2>::from_fn(|r, col| {
+            if col == 0 {
+                b1[r]
+            } else {
+                [1.0, 0.0, 0.0, 0.3][r]
+            }
+        });
         let good = [c(-1.0, 0.0), c(-2.0, 0.0), c(-3.0, 0.0), c(-4.0, 0.0)];
 
         let mut an = a;
@@ -1454,7 +1524,10 @@ mod tests {
         assert_eq!(place(&a, &b, &bad), Err(PlaceError::NonFinite));
 
         let unpaired = [c(-1.0, 1.0), c(-1.0, -1.1), c(-3.0, 0.0), c(-4.0, 0.0)];
-        assert_eq!(place(&a, &b, &unpaired), Err(PlaceError::NotConjugateClosed));
+        assert_eq!(
+            place(&a, &b, &unpaired),
+            Err(PlaceError::NotConjugateClosed)
+        );
         let lone = [c(-1.0, 1.0), c(-2.0, 0.0), c(-3.0, 0.0), c(-4.0, 0.0)];
         assert_eq!(place(&a, &b, &lone), Err(PlaceError::NotConjugateClosed));
         // Tiny imaginary parts from upstream arithmetic are accepted as real.
@@ -1462,18 +1535,31 @@ mod tests {
         assert!(place(&a, &b, &nearly_real).is_ok());
 
         let parallel = SMatrix::<f64, 4, 2>::from_fn(|r, col| b1[r] * (col as f64 + 1.0));
-        assert_eq!(place(&a, &parallel, &good), Err(PlaceError::RankDeficientInput));
-        assert_eq!(place(&a, &SMatrix::<f64, 4, 1>::zeros(), &good), Err(PlaceError::RankDeficientInput));
-        assert_eq!(place(&a, &SMatrix::<f64, 4, 2>::zeros(), &good), Err(PlaceError::RankDeficientInput));
+        assert_eq!(
+            place(&a, &parallel, &good),
+            Err(PlaceError::RankDeficientInput)
+        );
+        assert_eq!(
+            place(&a, &SMatrix::<f64, 4, 1>::zeros(), &good),
+            Err(PlaceError::RankDeficientInput)
+        );
+        assert_eq!(
+            place(&a, &SMatrix::<f64, 4, 2>::zeros(), &good),
+            Err(PlaceError::RankDeficientInput)
+        );
         let wide = SMatrix::<f64, 2, 3>::from_fn(|r, col| (r + col) as f64);
         let a2 = SMatrix::<f64, 2, 2>::identity();
-        assert_eq!(place(&a2, &wide, &[c(-1.0, 0.0), c(-2.0, 0.0)]), Err(PlaceError::RankDeficientInput));
+        assert_eq!(
+            place(&a2, &wide, &[c(-1.0, 0.0), c(-2.0, 0.0)]),
+            Err(PlaceError::RankDeficientInput)
+        );
 
         let thrice = [c(-2.0, 0.0), c(-2.0, 0.0), c(-2.0, 0.0), c(-4.0, 0.0)];
         assert_eq!(place(&a, &b, &thrice), Err(PlaceError::RepeatedPoleTooMany));
 
         // Third state is neither driven nor coupled: mode at 0.5 is uncontrollable.
-        let au = SMatrix::<f64, 3, 3>::from_row_slice(&[0.0, 1.0, 0.0, -2.0, -1.0, 0.0, 0.0, 0.0, 0.5]);
+        let au =
+            SMatrix::<f64, 3, 3>::from_row_slice(&[0.0, 1.0, 0.0, -2.0, -1.0, 0.0, 0.0, 0.0, 0.5]);
         let bu = SMatrix::<f64, 3, 1>::from_column_slice(&[0.0, 1.0, 0.0]);
         let p3 = [c(-1.0, 0.0), c(-2.0, 0.0), c(-3.0, 0.0)];
         assert_eq!(place(&au, &bu, &p3), Err(PlaceError::Uncontrollable));
@@ -1485,14 +1571,25 @@ mod tests {
         // Observer dual: the second state is not seen by C.
         let ao = SMatrix::<f64, 2, 2>::from_row_slice(&[-1.0, 0.0, 0.0, -2.0]);
         let co = SMatrix::<f64, 1, 2>::from_row_slice(&[1.0, 0.0]);
-        assert_eq!(place_observer(&ao, &co, &[c(-3.0, 0.0), c(-4.0, 0.0)]), Err(PlaceError::Uncontrollable));
+        assert_eq!(
+            place_observer(&ao, &co, &[c(-3.0, 0.0), c(-4.0, 0.0)]),
+            Err(PlaceError::Uncontrollable)
+        );
 
         // Three poles 1e-10 apart (farther than REPEAT_TOL, so distinct) with
         // two inputs: solvable in principle, but X is nearly singular.
-        let cluster = [c(-2.0, 0.0), c(-2.0 * (1.0 + 1e-10), 0.0), c(-2.0 * (1.0 - 1e-10), 0.0), c(-4.0, 0.0)];
+        let cluster = [
+            c(-2.0, 0.0),
+            c(-2.0 * (1.0 + 1e-10), 0.0),
+            c(-2.0 * (1.0 - 1e-10), 0.0),
+            c(-4.0, 0.0),
+        ];
         assert_eq!(place(&a, &b, &cluster), Err(PlaceError::IllConditioned));
 
-        assert_eq!(PlaceError::IllConditioned.to_string(), "pole placement is too ill-conditioned to be reliable");
+        assert_eq!(
+            PlaceError::IllConditioned.to_string(),
+            "pole placement is too ill-conditioned to be reliable"
+        );
     }
 
     #[test]
@@ -1502,7 +1599,10 @@ mod tests {
         assert_eq!(place(&a0, &b0, &[]).map(|k| k.len()), Ok(0));
         let a1 = SMatrix::<f64, 1, 1>::new(2.0);
         let bz = SMatrix::<f64, 1, 0>::zeros();
-        assert_eq!(place(&a1, &bz, &[c(-1.0, 0.0)]), Err(PlaceError::Uncontrollable));
+        assert_eq!(
+            place(&a1, &bz, &[c(-1.0, 0.0)]),
+            Err(PlaceError::Uncontrollable)
+        );
         let k = place(&a1, &SMatrix::<f64, 1, 1>::new(4.0), &[c(-1.0, 0.0)]).unwrap();
         assert!((k[0] - 0.75).abs() < 1e-14);
     }
@@ -1519,10 +1619,18 @@ mod tests {
             let sp = scales[(rng.next() * 7.0) as usize % 7];
             let sparse = rng.next();
             let a = SMatrix::<f64, 4, 4>::from_fn(|_, _| {
-                if rng.next() < sparse { 0.0 } else { sa * rng.range(-1.0, 1.0) }
+                if rng.next() < sparse {
+                    0.0
+                } else {
+                    sa * rng.range(-1.0, 1.0)
+                }
             });
             let b = SMatrix::<f64, 4, 2>::from_fn(|_, _| {
-                if rng.next() < sparse { 0.0 } else { sb * rng.range(-1.0, 1.0) }
+                if rng.next() < sparse {
+                    0.0
+                } else {
+                    sb * rng.range(-1.0, 1.0)
+                }
             });
             let mut poles = random_poles::<4>(&mut rng).map(|p| p * sp);
             if rng.next() < 0.2 {

@@ -48,7 +48,12 @@ pub struct Plant {
 
 impl Plant {
     pub fn new(model: Pendulum, x0: State, substeps: u32) -> Self {
-        Self { model, state: x0, t: 0.0, substeps: substeps.max(1) }
+        Self {
+            model,
+            state: x0,
+            t: 0.0,
+            substeps: substeps.max(1),
+        }
     }
 
     /// The state after holding `u` for `dt`, without changing the plant.
@@ -76,7 +81,12 @@ impl Plant {
 
     /// Steps through `inputs`, writing the state after each step into `out` (4 values a step).
     /// Stops at the first error and returns how many steps were completed.
-    pub fn run_into(&mut self, inputs: &[f64], dt: f64, out: &mut [f64]) -> Result<usize, (usize, StepError)> {
+    pub fn run_into(
+        &mut self,
+        inputs: &[f64],
+        dt: f64,
+        out: &mut [f64],
+    ) -> Result<usize, (usize, StepError)> {
         check_dt(dt).map_err(|e| (0, e))?;
         for (i, (&u, row)) in inputs.iter().zip(out.chunks_exact_mut(4)).enumerate() {
             let x = self.step(u, dt).map_err(|e| (i, e))?;

@@ -17,7 +17,10 @@ impl Rng {
             x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
             x ^ (x >> 31)
         };
-        Self { s: [next(), next(), next(), next()], spare: None }
+        Self {
+            s: [next(), next(), next(), next()],
+            spare: None,
+        }
     }
 
     /// Slots in [`Rng::to_slots`]: the four state words as 32-bit halves, the spare flag and
@@ -38,8 +41,13 @@ impl Rng {
     }
 
     pub fn from_slots(slots: &[f64; Self::SLOTS]) -> Self {
-        let s = std::array::from_fn(|i| ((slots[2 * i] as u64) << 32) | (slots[2 * i + 1] as u64 & 0xffff_ffff));
-        Self { s, spare: (slots[8] != 0.0).then_some(slots[9]) }
+        let s = std::array::from_fn(|i| {
+            ((slots[2 * i] as u64) << 32) | (slots[2 * i + 1] as u64 & 0xffff_ffff)
+        });
+        Self {
+            s,
+            spare: (slots[8] != 0.0).then_some(slots[9]),
+        }
     }
 
     pub fn next_u64(&mut self) -> u64 {

@@ -145,7 +145,12 @@ pub struct Summary {
 
 impl Summary {
     pub fn invalid(reason: impl Into<String>) -> Self {
-        Self { invalid: Some(reason.into()), max_abs_u: f64::NAN, final_state: [f64::NAN; 4], ..Self::default() }
+        Self {
+            invalid: Some(reason.into()),
+            max_abs_u: f64::NAN,
+            final_state: [f64::NAN; 4],
+            ..Self::default()
+        }
     }
 }
 
@@ -240,7 +245,13 @@ impl Summarizer {
         let err_sq = std::mem::take(&mut self.err_sq);
         let mut wps = std::mem::take(&mut self.waypoints);
         wps.clear();
-        wps.extend(config.reference.waypoints.iter().map(|&w| WaypointAcc::new(w)));
+        wps.extend(
+            config
+                .reference
+                .waypoints
+                .iter()
+                .map(|&w| WaypointAcc::new(w)),
+        );
         *self = Self {
             swing: config.swing_up.is_some(),
             controller: config.controller.is_some(),
@@ -308,7 +319,11 @@ impl Summarizer {
                 let i = idx as usize;
                 if self.current != Some(i) && i < self.waypoints.len() && idx == i as f64 {
                     self.current = Some(i);
-                    let prev = if i > 0 { self.waypoints[i - 1].target } else { row[X] };
+                    let prev = if i > 0 {
+                        self.waypoints[i - 1].target
+                    } else {
+                        row[X]
+                    };
                     let w = &mut self.waypoints[i];
                     if w.k0.is_none() {
                         w.k0 = Some(k);
@@ -398,14 +413,21 @@ impl Summarizer {
                 .enumerate()
                 .map(|(i, w)| {
                     let started = w.k0.is_some();
-                    let mut ws = WaypointSummary { waypoint_deg: w.target / DEG, ..WaypointSummary::default() };
+                    let mut ws = WaypointSummary {
+                        waypoint_deg: w.target / DEG,
+                        ..WaypointSummary::default()
+                    };
                     if started {
                         ws.started = Some(w.t0);
                         ws.reached = i + 1 < n && self.waypoints[i + 1].k0.is_some();
                         ws.step_deg = w.step / DEG;
                         ws.overshoot = if w.step != 0.0 {
                             // Python: max(0.0, x) is x only if x > 0.0
-                            let m = if w.max_signed_err > 0.0 { w.max_signed_err } else { 0.0 };
+                            let m = if w.max_signed_err > 0.0 {
+                                w.max_signed_err
+                            } else {
+                                0.0
+                            };
                             m / w.step.abs()
                         } else {
                             0.0
@@ -475,7 +497,10 @@ pub fn run_cases(cases: &[Case], threads: usize) -> Result<Vec<Summary>, String>
         cases
             .par_iter()
             .with_max_len(1)
-            .map_init(|| Summarizer::new(&LoopConfig::tracking([0.0; 4], 0.0)), |s, case| run_case(case, s))
+            .map_init(
+                || Summarizer::new(&LoopConfig::tracking([0.0; 4], 0.0)),
+                |s, case| run_case(case, s),
+            )
             .collect()
     };
     if threads == 0 {
@@ -502,7 +527,12 @@ mod tests {
     fn swing_case(mu: f64, u_max: f64, seconds: f64) -> (Pendulum, LoopConfig) {
         let mut cfg = LoopConfig::tracking(K, seconds);
         cfg.x0 = State::new(0.0, PI + 0.5, 0.0, 0.0);
-        cfg.swing_up = Some(SwingUpConfig { mu, u_max, v_max: 6.0, ..SwingUpConfig::default() });
+        cfg.swing_up = Some(SwingUpConfig {
+            mu,
+            u_max,
+            v_max: 6.0,
+            ..SwingUpConfig::default()
+        });
         (Pendulum::paper(), cfg)
     }
 
@@ -558,7 +588,10 @@ mod tests {
         assert!(out[5].invalid.as_deref().unwrap().contains("substeps"));
         assert_eq!(out[6].invalid.as_deref(), Some("params.m_p: must be > 0"));
         assert!(out[..5].iter().all(|s| s.invalid.is_none()));
-        let bad = Params { m_p: -1.0, ..Params::paper() };
+        let bad = Params {
+            m_p: -1.0,
+            ..Params::paper()
+        };
         assert!(Pendulum::new(bad).is_err());
     }
 
@@ -573,7 +606,10 @@ mod tests {
         assert_eq!(s.caught, Some(true));
         let max_u = rows.iter().map(|row| row[U].abs()).fold(0.0, f64::max);
         assert_eq!(s.max_abs_u, max_u);
-        let max_a = rows[first..].iter().map(|row| wrap_np(row[2]).abs()).fold(0.0, f64::max);
+        let max_a = rows[first..]
+            .iter()
+            .map(|row| wrap_np(row[2]).abs())
+            .fold(0.0, f64::max);
         assert_eq!(s.max_abs_alpha_deg, Some(max_a / DEG));
         assert_eq!(s.final_state[0], rows.last().unwrap()[1]);
     }

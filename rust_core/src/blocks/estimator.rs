@@ -70,7 +70,10 @@ struct Held {
 }
 
 impl Held {
-    const EMPTY: Self = Self { y_prev: None, u: 0.0 };
+    const EMPTY: Self = Self {
+        y_prev: None,
+        u: 0.0,
+    };
 
     fn save(&self, out: &mut [f64]) {
         out[0] = f64::from(u8::from(self.y_prev.is_some()));
@@ -81,7 +84,10 @@ impl Held {
     }
 
     fn load(s: &[f64]) -> Self {
-        Self { y_prev: (s[0] != 0.0).then_some([s[1], s[2]]), u: s[3] }
+        Self {
+            y_prev: (s[0] != 0.0).then_some([s[1], s[2]]),
+            u: s[3],
+        }
     }
 }
 
@@ -129,7 +135,8 @@ impl LinearObserver {
         m.fixed_view_mut::<4, 4>(0, 0).copy_from(&acl);
         m.fixed_view_mut::<4, 1>(0, 4).copy_from(&self.b);
         m.fixed_view_mut::<4, 2>(0, 5).copy_from(&self.l);
-        m.fixed_view_mut::<3, 3>(4, 7).copy_from(&nalgebra::Matrix3::identity());
+        m.fixed_view_mut::<3, 3>(4, 7)
+            .copy_from(&nalgebra::Matrix3::identity());
         let e = crate::linalg::expm(&(m * dt));
         self.phi = e.fixed_view::<4, 4>(0, 0).into_owned();
         self.gamma0 = e.fixed_view::<4, 3>(0, 4).into_owned();
@@ -187,12 +194,25 @@ pub struct NonlinearObserver {
 }
 
 impl NonlinearObserver {
-    pub fn new(model: Pendulum, poles: [Complex<f64>; 4], x_hat0: State, substeps: u32) -> Result<Self, EstimatorError> {
+    pub fn new(
+        model: Pendulum,
+        poles: [Complex<f64>; 4],
+        x_hat0: State,
+        substeps: u32,
+    ) -> Result<Self, EstimatorError> {
         check_finite(x_hat0.as_slice(), "observer.x0")?;
         // Validate the poles once on the upright linearization, and start from that gain.
         let (a, _) = model.jacobians(&State::zeros(), 0.0);
         let l = place_observer(&a, &output_matrix(), &poles).map_err(EstimatorError::Place)?;
-        Ok(Self { model, poles, substeps: substeps.max(1), x_hat: x_hat0, held: Held::EMPTY, l, place_failures: 0 })
+        Ok(Self {
+            model,
+            poles,
+            substeps: substeps.max(1),
+            x_hat: x_hat0,
+            held: Held::EMPTY,
+            l,
+            place_failures: 0,
+        })
     }
 
     pub fn estimate(&self) -> State {
@@ -232,7 +252,9 @@ impl NonlinearObserver {
             }
         };
         let (m, l) = (&self.model, self.l);
-        let f = |s: f64, x: &State| m.derivatives(x, u) + l * innovation(&interpolate(&y0, y, s / dt), x);
+        let f = |s: f64, x: &State| {
+            m.derivatives(x, u) + l * innovation(&interpolate(&y0, y, s / dt), x)
+        };
         let next = rk4_tv(f, &self.x_hat, dt, self.substeps);
         if !next.iter().all(|v| v.is_finite()) {
             return Err(EstimatorError::Diverged);
@@ -256,7 +278,11 @@ pub struct EkfConfig {
 
 impl Default for EkfConfig {
     fn default() -> Self {
-        Self { q: [1e-6, 1e-6, 1e-2, 1e-2], r: [1e-4, 1e-4], p0: [1.0, 1.0, 1.0, 1.0] }
+        Self {
+            q: [1e-6, 1e-6, 1e-2, 1e-2],
+            r: [1e-4, 1e-4],
+            p0: [1.0, 1.0, 1.0, 1.0],
+        }
     }
 }
 
@@ -273,15 +299,33 @@ pub struct Ekf {
 }
 
 impl Ekf {
-    pub fn new(model: Pendulum, config: EkfConfig, x_hat0: State, substeps: u32) -> Result<Self, EstimatorError> {
+    pub fn new(
+        model: Pendulum,
+        config: EkfConfig,
+        x_hat0: State,
+        substeps: u32,
+    ) -> Result<Self, EstimatorError> {
         check_finite(x_hat0.as_slice(), "ekf.x0")?;
-        let ok = config.q.iter().chain(&config.p0).all(|v| v.is_finite() && *v >= 0.0)
+        let ok = config
+            .q
+            .iter()
+            .chain(&config.p0)
+            .all(|v| v.is_finite() && *v >= 0.0)
             && config.r.iter().all(|v| v.is_finite() && *v > 0.0);
         if !ok {
-            return Err(EstimatorError::BadConfig("ekf: q and p0 must be >= 0, r must be > 0".into()));
+            return Err(EstimatorError::BadConfig(
+                "ekf: q and p0 must be >= 0, r must be > 0".into(),
+            ));
         }
         let p = Mat4::from_diagonal(&State::from(config.p0));
-        Ok(Self { model, config, substeps: substeps.max(1), x_hat: x_hat0, p, held: Held::EMPTY })
+        Ok(Self {
+            model,
+            config,
+            substeps: substeps.max(1),
+            x_hat: x_hat0,
+            p,
+            held: Held::EMPTY,
+        })
     }
 
     pub fn estimate(&self) -> State {
@@ -315,7 +359,9 @@ impl Ekf {
         // Correct with y_k (Joseph form keeps P symmetric positive semi-definite).
         let c = output_matrix();
         let r = Matrix2::new(self.config.r[0], 0.0, 0.0, self.config.r[1]);
-        let s_inv = (c * p * c.transpose() + r).try_inverse().ok_or(EstimatorError::Diverged)?;
+        let s_inv = (c * p * c.transpose() + r)
+            .try_inverse()
+            .ok_or(EstimatorError::Diverged)?;
         let k = p * c.transpose() * s_inv;
         x += k * innovation(y, &x);
         let ikc = Mat4::identity() - k * c;
@@ -439,7 +485,13 @@ mod tests {
 
     /// Runs an estimator against a plant with the loop's timing; returns the worst error
     /// over the last `late` steps.
-    fn track(est: &mut Estimator, plant: &mut Plant, steps: usize, late: usize, u: impl Fn(usize) -> f64) -> f64 {
+    fn track(
+        est: &mut Estimator,
+        plant: &mut Plant,
+        steps: usize,
+        late: usize,
+        u: impl Fn(usize) -> f64,
+    ) -> f64 {
         let dt = 1e-3;
         let mut worst: f64 = 0.0;
         for k in 0..steps {
@@ -465,7 +517,12 @@ mod tests {
             obs.update(&[0.0, 0.0], 1e-3).unwrap();
         }
         let want = crate::linalg::expm(&((a - l * output_matrix()) * 2.0)) * e0;
-        assert!((obs.estimate() - want).amax() < 1e-12, "{} vs {}", obs.estimate(), want);
+        assert!(
+            (obs.estimate() - want).amax() < 1e-12,
+            "{} vs {}",
+            obs.estimate(),
+            want
+        );
     }
 
     #[test]
@@ -476,7 +533,11 @@ mod tests {
         let l = place_observer(&a, &output_matrix(), &poles()).unwrap();
         let mut obs = LinearObserver::new(a, b, l, State::repeat(0.05)).unwrap();
         let dt = 1e-3;
-        let (phi, gam) = crate::linalg::discretize_zoh(&a, &SMatrix::<f64, 4, 1>::from_column_slice(b.as_slice()), dt);
+        let (phi, gam) = crate::linalg::discretize_zoh(
+            &a,
+            &SMatrix::<f64, 4, 1>::from_column_slice(b.as_slice()),
+            dt,
+        );
         let mut x = State::zeros();
         let mut worst: f64 = 0.0;
         for k in 0..3000 {
@@ -501,7 +562,9 @@ mod tests {
         let mut est = Estimator::Nonlinear(obs);
         let worst = track(&mut est, &mut plant, 4000, 1000, |_| 0.0);
         assert!(worst < 1e-4, "{worst}");
-        let Estimator::Nonlinear(obs) = est else { unreachable!() };
+        let Estimator::Nonlinear(obs) = est else {
+            unreachable!()
+        };
         assert_eq!(obs.place_failures, 0);
     }
 
@@ -509,7 +572,8 @@ mod tests {
     fn ekf_converges_on_a_falling_pendulum() {
         let m = Pendulum::paper();
         let mut plant = Plant::new(m, State::new(0.0, 0.05, 0.0, 0.0), 2);
-        let mut est = Estimator::Ekf(Ekf::new(m, EkfConfig::default(), State::repeat(0.5), 1).unwrap());
+        let mut est =
+            Estimator::Ekf(Ekf::new(m, EkfConfig::default(), State::repeat(0.5), 1).unwrap());
         let worst = track(&mut est, &mut plant, 4000, 1000, |_| 0.0);
         assert!(worst < 1e-2, "{worst}");
     }
@@ -521,7 +585,9 @@ mod tests {
         let l = place_observer(&a, &output_matrix(), &poles()).unwrap();
         let all = [
             Estimator::Linear(LinearObserver::new(a, b, l, State::repeat(0.1)).unwrap()),
-            Estimator::Nonlinear(NonlinearObserver::new(m, poles(), State::repeat(0.1), 1).unwrap()),
+            Estimator::Nonlinear(
+                NonlinearObserver::new(m, poles(), State::repeat(0.1), 1).unwrap(),
+            ),
             Estimator::Ekf(Ekf::new(m, EkfConfig::default(), State::repeat(0.1), 1).unwrap()),
         ];
         for mut e in all {
@@ -541,7 +607,10 @@ mod tests {
     fn bad_configs_are_rejected() {
         let m = Pendulum::paper();
         assert!(NonlinearObserver::new(m, poles(), State::repeat(f64::NAN), 1).is_err());
-        let bad = EkfConfig { r: [0.0, 1.0], ..Default::default() };
+        let bad = EkfConfig {
+            r: [0.0, 1.0],
+            ..Default::default()
+        };
         assert!(Ekf::new(m, bad, State::zeros(), 1).is_err());
         let l = Mat42::repeat(f64::INFINITY);
         assert!(LinearObserver::new(Mat4::zeros(), State::zeros(), l, State::zeros()).is_err());

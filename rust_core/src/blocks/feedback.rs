@@ -16,7 +16,9 @@ impl StateFeedback {
             return Err("controller.K must be finite".into());
         }
         if !(v_max.is_finite() && v_max > 0.0) {
-            return Err(format!("controller.v_max must be finite and > 0, got {v_max}"));
+            return Err(format!(
+                "controller.v_max must be finite and > 0, got {v_max}"
+            ));
         }
         Ok(Self { k, v_max })
     }
@@ -45,7 +47,10 @@ mod tests {
         let u = f.raw(0.0, &State::new(0.0, 0.01, 0.0, 0.0));
         assert!((u + 2.938).abs() < 1e-12);
         // Wrapping: alpha = 2 pi - 0.01 is the same as -0.01.
-        let u2 = f.raw(0.0, &State::new(0.0, std::f64::consts::TAU - 0.01, 0.0, 0.0));
+        let u2 = f.raw(
+            0.0,
+            &State::new(0.0, std::f64::consts::TAU - 0.01, 0.0, 0.0),
+        );
         assert!((u2 - 2.938).abs() < 1e-9);
         assert_eq!(f.voltage(0.0, &State::new(0.0, 1.0, 0.0, 0.0)), -6.0);
         assert!(StateFeedback::new([f64::NAN, 0.0, 0.0, 0.0], 6.0).is_err());

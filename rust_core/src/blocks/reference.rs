@@ -52,7 +52,10 @@ impl ReferenceConfig {
             }
         }
         if !(self.hold_time.is_finite() && self.hold_time >= 0.0) {
-            return Err(format!("reference.hold_time must be >= 0, got {}", self.hold_time));
+            return Err(format!(
+                "reference.hold_time must be >= 0, got {}",
+                self.hold_time
+            ));
         }
         Ok(())
     }
@@ -85,7 +88,14 @@ pub struct ReferenceGenerator {
 impl ReferenceGenerator {
     pub fn new(config: ReferenceConfig) -> Result<Self, String> {
         config.validate()?;
-        Ok(Self { config, index: 0, held: 0.0, filtered: 0.0, finished: false, offset: 0.0 })
+        Ok(Self {
+            config,
+            index: 0,
+            held: 0.0,
+            filtered: 0.0,
+            finished: false,
+            offset: 0.0,
+        })
     }
 
     /// Restarts at the first waypoint with the filter output at `theta_ref0`.
@@ -116,7 +126,13 @@ impl ReferenceGenerator {
     /// checkpoints, e.g. FMU state slots); `load` restores it on a generator of the same
     /// configuration.
     pub fn save(&self) -> [f64; Self::SLOTS] {
-        [self.index as f64, self.held, self.filtered, f64::from(u8::from(self.finished)), self.offset]
+        [
+            self.index as f64,
+            self.held,
+            self.filtered,
+            f64::from(u8::from(self.finished)),
+            self.offset,
+        ]
     }
 
     pub fn load(&mut self, s: &[f64; Self::SLOTS]) {
@@ -198,13 +214,21 @@ mod tests {
 
     #[test]
     fn finishes_at_last_waypoint() {
-        let cfg = ReferenceConfig { waypoints: vec![0.1], hold_time: 0.01, ..Default::default() };
+        let cfg = ReferenceConfig {
+            waypoints: vec![0.1],
+            hold_time: 0.01,
+            ..Default::default()
+        };
         let mut g = ReferenceGenerator::new(cfg).unwrap();
         for _ in 0..20 {
             g.step(&State::new(0.1, 0.0, 0.0, 0.0), 1e-3);
         }
         assert!(g.output().finished);
-        assert!(ReferenceGenerator::new(ReferenceConfig { waypoints: vec![], ..Default::default() }).is_err());
+        assert!(ReferenceGenerator::new(ReferenceConfig {
+            waypoints: vec![],
+            ..Default::default()
+        })
+        .is_err());
         g.reset_near(-20.1);
         assert!((g.output().waypoint - (0.1 - 6.0 * std::f64::consts::PI)).abs() < 1e-12);
         assert_eq!(g.output().theta_ref, -20.1);

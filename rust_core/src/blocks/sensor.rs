@@ -15,7 +15,11 @@ pub struct SensorConfig {
 
 impl Default for SensorConfig {
     fn default() -> Self {
-        Self { noise_std: [0.0; 2], quantization: 0.0, seed: 0 }
+        Self {
+            noise_std: [0.0; 2],
+            quantization: 0.0,
+            seed: 0,
+        }
     }
 }
 
@@ -27,13 +31,26 @@ pub struct Sensor {
 
 impl Sensor {
     pub fn new(config: SensorConfig) -> Result<Self, String> {
-        if config.noise_std.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {
-            return Err(format!("sensor.noise_std must be finite and >= 0, got {:?}", config.noise_std));
+        if config
+            .noise_std
+            .iter()
+            .any(|s| !(s.is_finite() && *s >= 0.0))
+        {
+            return Err(format!(
+                "sensor.noise_std must be finite and >= 0, got {:?}",
+                config.noise_std
+            ));
         }
         if !(config.quantization.is_finite() && config.quantization >= 0.0) {
-            return Err(format!("sensor.quantization must be >= 0, got {}", config.quantization));
+            return Err(format!(
+                "sensor.quantization must be >= 0, got {}",
+                config.quantization
+            ));
         }
-        Ok(Self { config, rng: Rng::new(config.seed) })
+        Ok(Self {
+            config,
+            rng: Rng::new(config.seed),
+        })
     }
 
     pub fn reset(&mut self) {
@@ -73,15 +90,27 @@ mod tests {
     fn noiseless_is_exact_and_quantization_rounds() {
         let mut s = Sensor::new(SensorConfig::default()).unwrap();
         assert_eq!(s.measure(&State::new(0.3, -0.2, 1.0, 2.0)), [0.3, -0.2]);
-        let mut s = Sensor::new(SensorConfig { quantization: 0.01, ..Default::default() }).unwrap();
+        let mut s = Sensor::new(SensorConfig {
+            quantization: 0.01,
+            ..Default::default()
+        })
+        .unwrap();
         let y = s.measure(&State::new(0.304, -0.2049, 0.0, 0.0));
         assert!((y[0] - 0.30).abs() < 1e-12 && (y[1] + 0.20).abs() < 1e-12);
-        assert!(Sensor::new(SensorConfig { noise_std: [-1.0, 0.0], ..Default::default() }).is_err());
+        assert!(Sensor::new(SensorConfig {
+            noise_std: [-1.0, 0.0],
+            ..Default::default()
+        })
+        .is_err());
     }
 
     #[test]
     fn noise_is_seeded() {
-        let cfg = SensorConfig { noise_std: [0.01, 0.02], seed: 9, ..Default::default() };
+        let cfg = SensorConfig {
+            noise_std: [0.01, 0.02],
+            seed: 9,
+            ..Default::default()
+        };
         let (mut a, mut b) = (Sensor::new(cfg).unwrap(), Sensor::new(cfg).unwrap());
         let ya: Vec<_> = (0..100).map(|_| a.measure(&State::zeros())).collect();
         let yb: Vec<_> = (0..100).map(|_| b.measure(&State::zeros())).collect();

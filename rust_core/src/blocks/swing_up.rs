@@ -71,16 +71,27 @@ impl SwingUpConfig {
     }
 
     pub fn validate(&self) -> Result<(), String> {
-        for (name, v) in [("mu", self.mu), ("u_max", self.u_max), ("v_max", self.v_max), ("catch_angle", self.catch_angle)] {
+        for (name, v) in [
+            ("mu", self.mu),
+            ("u_max", self.u_max),
+            ("v_max", self.v_max),
+            ("catch_angle", self.catch_angle),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("swing_up.{name} must be finite and > 0, got {v}"));
             }
         }
         if !(self.catch_energy_tol > 0.0) {
-            return Err(format!("swing_up.catch_energy_tol must be > 0, got {}", self.catch_energy_tol));
+            return Err(format!(
+                "swing_up.catch_energy_tol must be > 0, got {}",
+                self.catch_energy_tol
+            ));
         }
         if !(self.catch_max_arm_speed > 0.0) {
-            return Err(format!("swing_up.catch_max_arm_speed must be > 0, got {}", self.catch_max_arm_speed));
+            return Err(format!(
+                "swing_up.catch_max_arm_speed must be > 0, got {}",
+                self.catch_max_arm_speed
+            ));
         }
         if !(self.release_angle.is_finite() && self.release_angle >= self.catch_angle) {
             return Err(format!(
@@ -145,13 +156,21 @@ impl SwingUp {
     /// Pivot acceleration of the energy law, m/s^2.
     pub fn acceleration(&self, x: &State) -> f64 {
         let s = x[3] * x[1].cos();
-        let sign = if s > 0.0 { 1.0 } else if s < 0.0 { -1.0 } else { 0.0 };
-        (self.config.mu * (self.e_ref - self.energy(x)) * sign).clamp(-self.config.u_max, self.config.u_max)
+        let sign = if s > 0.0 {
+            1.0
+        } else if s < 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
+        (self.config.mu * (self.e_ref - self.energy(x)) * sign)
+            .clamp(-self.config.u_max, self.config.u_max)
     }
 
     /// Eq. 43 voltage of the energy law, saturated.
     pub fn swing_voltage(&self, x: &State) -> f64 {
-        (self.volts_per_accel * self.acceleration(x) + self.back_emf * x[2]).clamp(-self.config.v_max, self.config.v_max)
+        (self.volts_per_accel * self.acceleration(x) + self.back_emf * x[2])
+            .clamp(-self.config.v_max, self.config.v_max)
     }
 
     /// Updates the mode (the switch of Eq. 44 with the energy gate and hysteresis).
@@ -160,7 +179,8 @@ impl SwingUp {
         let c = &self.config;
         self.mode = match self.mode {
             Mode::SwingUp => {
-                let energy_ok = ((self.energy(x) - self.e_ref) / self.e_ref).abs() < c.catch_energy_tol;
+                let energy_ok =
+                    ((self.energy(x) - self.e_ref) / self.e_ref).abs() < c.catch_energy_tol;
                 if alpha < c.catch_angle && energy_ok && x[2].abs() < c.catch_max_arm_speed {
                     Mode::Balance
                 } else {
@@ -196,7 +216,14 @@ mod tests {
     #[test]
     fn corrected_sign_pumps_energy_in_and_papers_sign_drains_it() {
         let m = Pendulum::paper();
-        let s = SwingUp::new(&m, SwingUpConfig { u_max: 2.0, ..Default::default() }).unwrap();
+        let s = SwingUp::new(
+            &m,
+            SwingUpConfig {
+                u_max: 2.0,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         let dt = 1e-3;
         let run = |flip: f64| {
             let mut plant = Plant::new(m, State::new(0.0, std::f64::consts::PI - 0.3, 0.0, 0.0), 2);
@@ -217,15 +244,33 @@ mod tests {
         let m = Pendulum::paper();
         let mut s = SwingUp::new(&m, SwingUpConfig::default()).unwrap();
         // Near upright but far too fast: stays in swing-up.
-        assert_eq!(s.step(&State::new(0.0, 0.1, 0.0, 20.0), 1.0).1, Mode::SwingUp);
+        assert_eq!(
+            s.step(&State::new(0.0, 0.1, 0.0, 20.0), 1.0).1,
+            Mode::SwingUp
+        );
         // Near upright with about the upright energy: catches and uses the balance voltage.
-        assert_eq!(s.step(&State::new(0.0, 0.1, 0.0, 0.1), 1.5), (1.5, Mode::Balance));
+        assert_eq!(
+            s.step(&State::new(0.0, 0.1, 0.0, 0.1), 1.5),
+            (1.5, Mode::Balance)
+        );
         // Between catch and release angles: keeps balancing.
-        assert_eq!(s.step(&State::new(0.0, 0.4, 0.0, 0.0), 9.0), (6.0, Mode::Balance));
-        assert_eq!(s.step(&State::new(0.0, 0.6, 0.0, 0.0), 0.0).1, Mode::SwingUp);
+        assert_eq!(
+            s.step(&State::new(0.0, 0.4, 0.0, 0.0), 9.0),
+            (6.0, Mode::Balance)
+        );
+        assert_eq!(
+            s.step(&State::new(0.0, 0.6, 0.0, 0.0), 0.0).1,
+            Mode::SwingUp
+        );
         // The paper's switch releases at the catch angle.
         let mut p = SwingUp::new(&m, SwingUpConfig::default().paper_switch()).unwrap();
-        assert_eq!(p.step(&State::new(0.0, 0.1, 0.0, 20.0), 0.0).1, Mode::Balance);
-        assert_eq!(p.step(&State::new(0.0, 0.2, 0.0, 0.0), 0.0).1, Mode::SwingUp);
+        assert_eq!(
+            p.step(&State::new(0.0, 0.1, 0.0, 20.0), 0.0).1,
+            Mode::Balance
+        );
+        assert_eq!(
+            p.step(&State::new(0.0, 0.2, 0.0, 0.0), 0.0).1,
+            Mode::SwingUp
+        );
     }
 }
