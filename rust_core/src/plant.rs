@@ -88,8 +88,20 @@ impl Plant {
         out: &mut [f64],
     ) -> Result<usize, (usize, StepError)> {
         check_dt(dt).map_err(|e| (0, e))?;
+        if let Some(i) = inputs.iter().position(|u| !u.is_finite()) {
+            return Err((i, StepError::BadInput(inputs[i])));
+        }
+        // Checked once above, so the loop is the integrator and the divergence test only.
+        let (m, substeps) = (self.model, self.substeps);
+        let mut x = self.state;
         for (i, (&u, row)) in inputs.iter().zip(out.chunks_exact_mut(4)).enumerate() {
-            let x = self.step(u, dt).map_err(|e| (i, e))?;
+            let next = rk4(|z| m.derivatives(z, u), &x, dt, substeps);
+            if !next.iter().all(|v| v.is_finite()) {
+                return Err((i, StepError::Diverged));
+            }
+            x = next;
+            self.state = x;
+            self.t += dt;
             row.copy_from_slice(x.as_slice());
         }
         Ok(inputs.len().min(out.len() / 4))
