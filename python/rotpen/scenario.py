@@ -324,6 +324,8 @@ def run(scenario: str | Path | dict, params: Params | None = None) -> Run:
     sc = load(scenario)
     params, g, cfg = build(sc, params)
     rows, info = _core.run_loop(params, cfg)
+    if rows.shape[0] == 0:
+        raise ValueError(f"scenario {sc['name']!r} did not run: {info['error']}")
     data = {name: rows[:, i].copy() for i, name in enumerate(COLUMNS)}
     if sc["compare_linear"]:
         lin = _linear_response(g, np.asarray(sc["x0"]), data["u"], sc["dt"])

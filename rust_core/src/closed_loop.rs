@@ -304,8 +304,18 @@ impl ClosedLoop {
 
     /// Runs the whole scenario from the initial state.
     pub fn run(&mut self) -> LoopResult {
-        let mut rows = Vec::with_capacity(self.config.steps * NCOL);
         let mut out = LoopResult::default();
+        // The recording is reserved up front: a run too long for memory is an error, not an
+        // abort of the host process.
+        let mut rows: Vec<f64> = Vec::new();
+        let want = self.config.steps.checked_mul(NCOL);
+        if want.is_none_or(|n| rows.try_reserve_exact(n).is_err()) {
+            out.error = Some(format!(
+                "cannot allocate the recording of {} steps ({} values each)",
+                self.config.steps, NCOL
+            ));
+            return out;
+        }
         self.run_with(|row| rows.extend_from_slice(row), &mut out);
         out.rows = rows;
         out
@@ -460,6 +470,15 @@ mod tests {
                 b.tick().unwrap().map(f64::to_bits)
             );
         }
+    }
+
+    #[test]
+    fn a_recording_too_large_for_memory_is_an_error() {
+        let mut cfg = LoopConfig::tracking(K, 1.0);
+        cfg.steps = usize::MAX / 4;
+        let r = ClosedLoop::new(Pendulum::paper(), cfg).unwrap().run();
+        assert_eq!(r.steps, 0);
+        assert!(r.error.unwrap().contains("cannot allocate"));
     }
 
     #[test]
