@@ -88,7 +88,15 @@ impl Plant {
         }
         rotpen_core::plant::check_dt(dt)
             .map_err(|_| value_error(format!("dt must be finite and > 0, got {dt}")))?;
-        let mut out = vec![0.0; 4 * us.len()];
+        // Reserved fallibly: an output too large for memory is a MemoryError, not an abort.
+        let mut out: Vec<f64> = Vec::new();
+        if out.try_reserve_exact(4 * us.len()).is_err() {
+            return Err(pyo3::exceptions::PyMemoryError::new_err(format!(
+                "cannot allocate the ({}, 4) trajectory",
+                us.len()
+            )));
+        }
+        out.resize(4 * us.len(), 0.0);
         let mut work = self.inner.clone();
         let result = py.detach(|| work.run_into(us, dt, &mut out));
         match result {
