@@ -315,3 +315,48 @@ def test_many_instances_in_threads_match_one_instance(fmus, unzipped, version):
     for a, b in zip(serial, parallel):
         assert a.tobytes() == b.tobytes()
     assert not np.array_equal(serial[1], serial[2])
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_plant_directional_derivatives_are_the_analytic_jacobians(fmus, unzipped, version):
+    assert all(_dd_flags(plant_fmu(fmus, version)).values())
+    rng = np.random.default_rng(int(version))
+    x0 = rng.uniform([-1, -3, -5, -8], [1, 3, 5, 8])
+    s = Slave(fmus, unzipped, version, **dict(zip(["theta_0", "alpha_0", "theta_dot_0", "alpha_dot_0"], x0)))
+    try:
+        s.set(V_m=1.5)
+        a, b = rotpen.jacobians(rotpen.Params.paper(), x0, 1.5)
+        der = [s.vr[f"der({n})"] for n in STATE]
+        knowns = [s.vr[n] for n in STATE] + [s.vr["V_m"]]
+        dd = s.fmu.getDirectionalDerivative
+        for j, kn in enumerate(knowns):
+            col = np.array(dd(der, [kn], [1.0]))
+            np.testing.assert_allclose(col, (a[:, j] if j < 4 else b[:, 0]), rtol=1e-12, atol=1e-12)
+        # a seed combination is the matching linear combination; outputs follow the states
+        seed = rng.normal(size=5)
+        np.testing.assert_allclose(dd(der, knowns, list(seed)), np.hstack([a, b]) @ seed, rtol=1e-12, atol=1e-12)
+        out = dd([s.vr["theta"], s.vr["alpha"]], knowns, list(seed))
+        np.testing.assert_allclose(out, seed[:2], rtol=1e-15)
+    finally:
+        s.free()
+
+
+def _dd_flags(path):
+    """providesDirectionalDerivative(s) of each interface, read from the XML itself."""
+    import xml.etree.ElementTree as ET
+    import zipfile
+
+    root = ET.fromstring(zipfile.ZipFile(path).read("modelDescription.xml"))
+    flags = {}
+    for tag in ("ModelExchange", "CoSimulation"):
+        el = root.find(tag)
+        if el is not None:
+            v = el.get("providesDirectionalDerivative", el.get("providesDirectionalDerivatives"))
+            flags[tag] = v == "true"
+    return flags
+
+
+def test_units_without_derivatives_say_so(fmus):
+    for (unit, version), path in fmus.items():
+        flags = _dd_flags(str(path))
+        assert flags and all(f == (unit == "RotpenPlant") for f in flags.values()), (unit, version, flags)

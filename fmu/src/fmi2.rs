@@ -411,15 +411,19 @@ pub unsafe extern "C" fn fmi2DeSerializeFMUstate(
 #[no_mangle]
 pub unsafe extern "C" fn fmi2GetDirectionalDerivative(
     c: Fmi2Component,
-    _unknown: *const Vr,
-    _n_unknown: usize,
-    _known: *const Vr,
-    _n_known: usize,
-    _dv_known: *const f64,
-    _dv_unknown: *mut f64,
+    unknown: *const Vr,
+    n_unknown: usize,
+    known: *const Vr,
+    n_known: usize,
+    dv_known: *const f64,
+    dv_unknown: *mut f64,
 ) -> Fmi2Status {
-    run(c, "fmi2GetDirectionalDerivative", GET, None, |_| {
-        Err("directional derivatives are not provided (providesDirectionalDerivative=false)".into())
+    run(c, "fmi2GetDirectionalDerivative", GET, None, |c| {
+        let unknown = slice(unknown, n_unknown, "vUnknown_ref")?;
+        let known = slice(known, n_known, "vKnown_ref")?;
+        let seed = slice(dv_known, n_known, "dvKnown")?;
+        let out = slice_mut(dv_unknown, n_unknown, "dvUnknown")?;
+        Ok(c.inst.directional_derivative(unknown, known, seed, out)?)
     })
 }
 

@@ -581,20 +581,21 @@ pub unsafe extern "C" fn fmi3DeserializeFMUState(
 #[no_mangle]
 pub unsafe extern "C" fn fmi3GetDirectionalDerivative(
     c: Fmi3Instance,
-    _unknowns: *const Vr,
-    _n_unknowns: usize,
-    _knowns: *const Vr,
-    _n_knowns: usize,
-    _seed: *const f64,
-    _n_seed: usize,
-    _sensitivity: *mut f64,
-    _n_sensitivity: usize,
+    unknowns: *const Vr,
+    n_unknowns: usize,
+    knowns: *const Vr,
+    n_knowns: usize,
+    seed: *const f64,
+    n_seed: usize,
+    sensitivity: *mut f64,
+    n_sensitivity: usize,
 ) -> Fmi3Status {
-    run(c, "fmi3GetDirectionalDerivative", GET, None, |_| {
-        Err(
-            "directional derivatives are not provided (providesDirectionalDerivatives=false)"
-                .into(),
-        )
+    run(c, "fmi3GetDirectionalDerivative", GET, None, |c| {
+        let unknowns = slice(unknowns, n_unknowns, "unknowns")?;
+        let knowns = slice(knowns, n_knowns, "knowns")?;
+        let seed = slice(seed, n_seed, "seed")?;
+        let out = slice_mut(sensitivity, n_sensitivity, "sensitivity")?;
+        Ok(c.inst.directional_derivative(unknowns, knowns, seed, out)?)
     })
 }
 

@@ -291,6 +291,51 @@ impl Instance {
         Ok(())
     }
 
+    /// `out[i] = sum_j d unknowns[i] / d knowns[j] * seed[j]` at the current values.
+    pub fn directional_derivative(
+        &mut self,
+        unknowns: &[u32],
+        knowns: &[u32],
+        seed: &[f64],
+        out: &mut [f64],
+    ) -> Result<(), String> {
+        if !self.spec.def.directional_derivatives {
+            return Err(format!(
+                "{} provides no directional derivatives",
+                self.spec.name()
+            ));
+        }
+        if seed.len() != knowns.len() || out.len() != unknowns.len() {
+            return Err(format!(
+                "need one seed per known ({} for {}) and one sensitivity per unknown ({} for {})",
+                seed.len(),
+                knowns.len(),
+                out.len(),
+                unknowns.len()
+            ));
+        }
+        let n = self.spec.vars.len();
+        let index = |vrs: &[u32], what: &str| -> Result<Vec<usize>, String> {
+            vrs.iter()
+                .map(|&vr| {
+                    let k = vr as usize;
+                    if k < n {
+                        Ok(k)
+                    } else {
+                        Err(format!("{what} value reference {vr} does not exist"))
+                    }
+                })
+                .collect()
+        };
+        let (unknowns, knowns) = (index(unknowns, "unknown")?, index(knowns, "known")?);
+        if let Some(j) = seed.iter().position(|s| !s.is_finite()) {
+            return Err(format!("seed[{j}] = {} is not finite", seed[j]));
+        }
+        self.update()?;
+        let model = self.model.as_ref().ok_or("the model is not initialized")?;
+        model.directional_derivative(&self.vals, &unknowns, &knowns, seed, out)
+    }
+
     pub fn set_time(&mut self, t: f64) -> Result<(), String> {
         if !t.is_finite() {
             return Err(format!("time {t} is not finite"));

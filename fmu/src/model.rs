@@ -304,6 +304,20 @@ pub trait Model {
 
     fn do_step(&self, v: &mut Values, t: f64, h: f64) -> Result<(), StepError>;
 
+    /// Directional derivatives: `out[i] = sum_j d unknowns[i] / d knowns[j] * seed[j]` at the
+    /// current values, for unknowns among the derivatives and outputs and knowns among the
+    /// states and inputs (value references). Default: not provided.
+    fn directional_derivative(
+        &self,
+        _v: &Values,
+        _unknowns: &[usize],
+        _knowns: &[usize],
+        _seed: &[f64],
+        _out: &mut [f64],
+    ) -> Result<(), String> {
+        Err("directional derivatives are not provided by this unit".into())
+    }
+
     /// Model Exchange, event mode: updates discrete states at `t` and returns the next time
     /// event, if any. Default: no discrete states, no time events.
     fn update_discrete(&self, _v: &mut Values, _t: f64) -> Option<f64> {
@@ -318,6 +332,8 @@ pub struct UnitDef {
     pub description: &'static str,
     /// Whether Model Exchange is offered (Co-Simulation always is).
     pub model_exchange: bool,
+    /// Whether `Model::directional_derivative` is implemented (declared in the XML).
+    pub directional_derivatives: bool,
     /// The unit's rows, value references 1, 2, ... in this order (`time` is prepended).
     pub variables: fn() -> Vec<Var>,
     /// Number of hidden f64 state slots (`Values::internal`).

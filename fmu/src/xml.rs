@@ -254,7 +254,10 @@ pub fn model_description(spec: &Spec, version: FmiVersion) -> Result<String, Str
 
 fn fmi2(spec: &Spec) -> Result<String, String> {
     let id = spec.name();
-    let caps = r#"canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="true" canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="false""#;
+    let caps = format!(
+        r#"canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="true" canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="{}""#,
+        spec.def.directional_derivatives
+    );
     let mut o = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     let _ = writeln!(
         o,
@@ -322,7 +325,10 @@ fn fmi2(spec: &Spec) -> Result<String, String> {
 
 fn fmi3(spec: &Spec) -> Result<String, String> {
     let id = spec.name();
-    let caps = r#"canBeInstantiatedOnlyOncePerProcess="false" canGetAndSetFMUState="true" canSerializeFMUState="true" providesDirectionalDerivatives="false" providesAdjointDerivatives="false""#;
+    let caps = format!(
+        r#"canBeInstantiatedOnlyOncePerProcess="false" canGetAndSetFMUState="true" canSerializeFMUState="true" providesDirectionalDerivatives="{}" providesAdjointDerivatives="false""#,
+        spec.def.directional_derivatives
+    );
     let mut o = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     let _ = writeln!(
         o,

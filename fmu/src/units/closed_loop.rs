@@ -89,6 +89,7 @@ pub static DEF: UnitDef = UnitDef {
     description: "A whole rotpen scenario in one unit: plant, sensor, estimator, reference, state \
                   feedback, swing-up switch (rotpen_core::ClosedLoop, one tick per dt)",
     model_exchange: false,
+    directional_derivatives: false,
     variables,
     n_internal: ClosedLoop::STATE_SLOTS + NCOL,
     create,

@@ -35,6 +35,7 @@ pub static DEF: UnitDef = UnitDef {
         "State estimator from y = [theta, alpha] and u: linear observer, nonlinear observer \
                   (gain placed every step) or EKF (the rotpen_core blocks)",
     model_exchange: false,
+    directional_derivatives: false,
     variables,
     n_internal: Estimator::SLOTS + 2,
     create,

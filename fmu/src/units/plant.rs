@@ -42,6 +42,7 @@ pub static DEF: UnitDef = UnitDef {
         "Quanser rotary inverted (Furuta) pendulum: nonlinear plant, input motor voltage, \
                   outputs measured angles and the full state",
     model_exchange: true,
+    directional_derivatives: true,
     variables,
     n_internal: 5 + Rng::SLOTS,
     create,
@@ -287,6 +288,59 @@ impl Model for PlantModel {
         let quantized = |a: f64| if q > 0.0 { (a / q).round() * q } else { a };
         v.var[THETA_MEAS] = quantized(x[0]) + v.internal[SAMPLE_THETA];
         v.var[ALPHA_MEAS] = quantized(x[1]) + v.internal[SAMPLE_ALPHA];
+    }
+
+    fn directional_derivative(
+        &self,
+        v: &Values,
+        unknowns: &[usize],
+        knowns: &[usize],
+        seed: &[f64],
+        out: &mut [f64],
+    ) -> Result<(), String> {
+        let (x, u) = (state(v), self.input(v));
+        let (a, b) = self.pendulum.jacobians(&x, u);
+        // A saturated input has no effect at the margin.
+        let du = if self.saturate && v.real(V_M).abs() > self.v_max {
+            0.0
+        } else {
+            1.0
+        };
+        // d unknown / d known: knowns are the states (columns of A) and V_m (B).
+        let partial = |un: usize, kn: usize| -> Result<f64, String> {
+            let col = match kn {
+                k if (STATE..STATE + 4).contains(&k) => Some(k - STATE),
+                V_M => None,
+                k => {
+                    return Err(format!(
+                        "known value reference {k} is not a state or the input"
+                    ))
+                }
+            };
+            let unit = |i: usize| if col == Some(i) { 1.0 } else { 0.0 };
+            match un {
+                k if (DER..DER + 4).contains(&k) => {
+                    let i = k - DER;
+                    Ok(col.map_or(b[i] * du, |j| a[(i, j)]))
+                }
+                k if (STATE..STATE + 4).contains(&k) => Ok(unit(k - STATE)),
+                // Quantized outputs are piecewise constant: zero almost everywhere.
+                THETA_MEAS | ALPHA_MEAS if self.quantization > 0.0 => Ok(0.0),
+                THETA_MEAS => Ok(unit(0)),
+                ALPHA_MEAS => Ok(unit(1)),
+                k => Err(format!(
+                    "unknown value reference {k} is not a derivative or an output"
+                )),
+            }
+        };
+        for (o, &un) in out.iter_mut().zip(unknowns) {
+            let mut acc = 0.0;
+            for (&kn, &s) in knowns.iter().zip(seed) {
+                acc += s * partial(un, kn)?;
+            }
+            *o = acc;
+        }
+        Ok(())
     }
 
     fn step_reads_outputs(&self) -> bool {

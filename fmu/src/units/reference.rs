@@ -40,6 +40,7 @@ pub static DEF: UnitDef = UnitDef {
     description: "Arm-angle waypoints advanced by the hold rule, theta_ref filtered by a/(s+a) \
                   (the rotpen_core reference generator)",
     model_exchange: false,
+    directional_derivatives: false,
     variables,
     n_internal: ReferenceGenerator::SLOTS + 1,
     create,

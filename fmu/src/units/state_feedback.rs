@@ -17,6 +17,7 @@ pub static DEF: UnitDef = UnitDef {
         "State feedback V = sat(K (r - x)), r = [theta_ref, 0, 0, 0], alpha error wrapped \
                   (the rotpen_core block)",
     model_exchange: false,
+    directional_derivatives: false,
     variables,
     n_internal: 0,
     create,

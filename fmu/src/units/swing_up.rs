@@ -31,6 +31,7 @@ pub static DEF: UnitDef = UnitDef {
         "Energy swing-up (Eq. 38-43, sign corrected) and the switch to the balance voltage \
                   (the rotpen_core block, with energy and arm-speed gates and hysteresis)",
     model_exchange: false,
+    directional_derivatives: false,
     variables,
     n_internal: 1,
     create,
