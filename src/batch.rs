@@ -279,8 +279,12 @@ impl BatchPlant {
         let us = ua.as_slice().map_err(|e| value_error(e.to_string()))?;
         let inner = &self.inner;
         if record {
-            // SAFETY: as in `step`.
-            let out = unsafe { PyArray3::<f64>::new(py, [steps, n, 4], false) };
+            // numpy.empty, so that a recording too large for memory is a MemoryError.
+            let out = py
+                .import("numpy")?
+                .call_method1("empty", ((steps, n, 4),))?
+                .cast_into::<PyArray3<f64>>()
+                .map_err(|e| value_error(e.to_string()))?;
             let slice = unsafe { out.as_slice_mut() }.map_err(|e| value_error(e.to_string()))?;
             py.detach(|| inner.advance_into(us, dt, true, slice))
                 .map_err(|e| batch_error(e, n, false))?;
