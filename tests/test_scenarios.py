@@ -216,3 +216,13 @@ def test_papers_swing_up_gains_never_swing_up():
     sc["swing_up"].update(mu=1.0, u_max=0.6)
     m = rotpen.run(sc).metrics
     assert not m["caught"]
+
+
+def test_estimators_on_the_falling_pendulum():
+    from rotpen.reproduce import estimator_comparison
+
+    ec = estimator_comparison()
+    assert ec["linear"]["converged_at"] is None  # the linearization cannot follow the fall
+    assert ec["linear"]["alpha_rms"] > 0.5
+    assert ec["nonlinear"]["converged_at"] is not None and ec["nonlinear"]["alpha_rms"] < 1e-2
+    assert ec["ekf"]["converged_at"] is not None and ec["ekf"]["alpha_rms"] < 1e-2

@@ -110,6 +110,13 @@ def run_claims(runs: dict[str, scenario.Run]) -> list[Claim]:
         out.append(Claim("nl-observer: converges while the pendulum falls", "yes (Fig. 15, 16)",
                          f"angle error < 1e-3 rad from t = {tc:.2f} s" if tc is not None else "never",
                          tc is not None and tc <= 2.0))
+    ec = runs.get("_estimator_comparison")
+    if ec is not None:
+        lin, nl, ekf = ec["linear"], ec["nonlinear"], ec["ekf"]
+        out.append(Claim(f"estimators on the falling pendulum (noise std {ec['noise']:g} rad), alpha RMS after 1 s",
+                         "the linear observer fails far from upright (Sec. V-D)",
+                         f"linear {lin['alpha_rms']:.3g} rad, nonlinear {nl['alpha_rms']:.2g}, "
+                         f"EKF {ekf['alpha_rms']:.2g}", lin["alpha_rms"] > 100 * nl["alpha_rms"]))
     for name, paper in (("swing-up-nl-observer", "fails (ode15s crashes, ode45 loses it)"),
                         ("swing-up-ekf", "(not in the paper)")):
         r = runs.get(name)
@@ -191,6 +198,21 @@ def sweep_studies(out_dir: str | Path, runs: dict, figures: bool = True, quiet: 
     return claims
 
 
+def estimator_comparison(noise: float = 2e-3, seed: int = 3) -> dict:
+    """The falling pendulum of `nl-observer` with noisy angles, seen by each estimator: the
+    alpha RMS error after 1 s and when the angle error first stays below 1e-3 rad."""
+    out = {}
+    for est in ("linear", "nonlinear", "ekf"):
+        sc = scenario.load("nl-observer")
+        sc["name"] = f"nl-observer-{est}"
+        sc["estimator"]["type"] = est
+        sc["sensor"].update(noise_std=[noise, noise], seed=seed)
+        m = scenario.run(sc).metrics
+        out[est] = {"alpha_rms": m["estimator_rms_after_1s"]["alpha"],
+                    "converged_at": m["estimator_converged_1e-3_at"]}
+    return {"noise": noise, **out}
+
+
 def table(claims: list[Claim]) -> str:
     rows = [["claim", "paper", "ours", "holds"]] + [c.row() for c in claims]
     widths = [max(len(r[i]) for r in rows) for i in range(4)]
@@ -215,6 +237,7 @@ def reproduce(out_dir: str | Path = "results", figures: bool = True, quiet: bool
         if not quiet:
             print(f"  {name:24s} -> {out / name}.csv, .json" + (", figures" if figures else ""))
     runs["_handover_robustness"] = handover_robustness()
+    runs["_estimator_comparison"] = estimator_comparison()
     claims = model_claims() + run_claims(runs) + sweep_studies(out, runs, figures=figures, quiet=quiet)
     with open(out / "claims.json", "w") as f:
         json.dump([c.__dict__ for c in claims], f, indent=2)
