@@ -91,22 +91,30 @@ impl<'py> Cfg<'py> {
         let v = self
             .get(key)?
             .ok_or_else(|| value_error(format!("{name} is required")))?;
-        let np = v.py().import("numpy")?;
-        let arr = np
-            .call_method1("asarray", (&v, "float64"))
-            .map_err(|_| value_error(format!("{name} must be a numeric {R}x{C} matrix")))?;
-        let shape: Vec<usize> = arr.getattr("shape")?.extract()?;
-        if shape != [R, C] && !(C == 1 && shape == [R]) {
-            return Err(value_error(format!(
-                "{name} must have shape ({R}, {C}), got {shape:?}"
-            )));
-        }
-        let flat: Vec<f64> = arr.call_method0("ravel")?.extract()?;
-        if flat.iter().any(|x| !x.is_finite()) {
-            return Err(value_error(format!("{name} must be finite")));
-        }
-        Ok(SMatrix::<f64, R, C>::from_row_slice(&flat))
+        matrix_arg(&v, &name)
     }
+}
+
+/// An R x C matrix from nested sequences or an array (a length-R vector when C == 1).
+fn matrix_arg<const R: usize, const C: usize>(
+    v: &Bound<'_, PyAny>,
+    name: &str,
+) -> PyResult<SMatrix<f64, R, C>> {
+    let np = v.py().import("numpy")?;
+    let arr = np
+        .call_method1("asarray", (v, "float64"))
+        .map_err(|_| value_error(format!("{name} must be a numeric {R}x{C} matrix")))?;
+    let shape: Vec<usize> = arr.getattr("shape")?.extract()?;
+    if shape != [R, C] && !(C == 1 && shape == [R]) {
+        return Err(value_error(format!(
+            "{name} must have shape ({R}, {C}), got {shape:?}"
+        )));
+    }
+    let flat: Vec<f64> = arr.call_method0("ravel")?.extract()?;
+    if flat.iter().any(|x| !x.is_finite()) {
+        return Err(value_error(format!("{name} must be finite")));
+    }
+    Ok(SMatrix::<f64, R, C>::from_row_slice(&flat))
 }
 
 fn poles4(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[Complex<f64>; 4]> {
@@ -322,19 +330,9 @@ fn place_poles<'py>(
     b: &Bound<'py, PyAny>,
     poles: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let c = Cfg {
-        d: {
-            let d = PyDict::new(py);
-            d.set_item("A", a)?;
-            d.set_item("B", b)?;
-            d
-        },
-        prefix: "",
-    };
-    let a: Mat4 = c.matrix::<4, 4>("A")?;
+    let a: Mat4 = matrix_arg::<4, 4>(a, "a")?;
     let p = poles4(poles, "poles")?;
-    let np = py.import("numpy")?;
-    let shape: Vec<usize> = np.call_method1("shape", (b,))?.extract()?;
+    let shape: Vec<usize> = py.import("numpy")?.call_method1("shape", (b,))?.extract()?;
     let m = if shape.len() == 1 {
         1
     } else {
@@ -342,12 +340,12 @@ fn place_poles<'py>(
     };
     let rows: Vec<Vec<f64>> = match m {
         1 => {
-            let b: SMatrix<f64, 4, 1> = c.matrix::<4, 1>("B")?;
+            let b: SMatrix<f64, 4, 1> = matrix_arg::<4, 1>(b, "b")?;
             let k = place(&a, &b, &p).map_err(|e| value_error(format!("place: {e}")))?;
             vec![k.iter().copied().collect()]
         }
         2 => {
-            let b: SMatrix<f64, 4, 2> = c.matrix::<4, 2>("B")?;
+            let b: SMatrix<f64, 4, 2> = matrix_arg::<4, 2>(b, "b")?;
             let k = place(&a, &b, &p).map_err(|e| value_error(format!("place: {e}")))?;
             (0..2)
                 .map(|i| (0..4).map(|j| k[(i, j)]).collect())
@@ -355,7 +353,7 @@ fn place_poles<'py>(
         }
         _ => {
             return Err(value_error(format!(
-                "B must be 4x1 or 4x2, got shape {shape:?}"
+                "b must be 4x1 or 4x2, got shape {shape:?}"
             )))
         }
     };
