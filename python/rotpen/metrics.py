@@ -108,8 +108,13 @@ def compute(run: Run) -> dict[str, Any]:
         else:
             m["estimator_converged_1e-3_at"] = float(t[above[-1] + 1])
         m["estimator_warnings"] = int(run.info.get("estimator_warnings", 0))
-    # The paper's requirements, judged on the balancing phase.
-    req: dict[str, Any] = {}
+    m["requirements"] = requirements(m, swing)
+    return m
+
+
+def requirements(m: dict[str, Any], swing: bool) -> dict[str, bool]:
+    """The paper's requirements, judged on the balancing phase of a run's metrics."""
+    req: dict[str, bool] = {}
     if m["max_abs_alpha_deg"] is not None:
         req["alpha_below_15deg"] = m["max_abs_alpha_deg"] < REQUIREMENTS["max_alpha_deg"]
         # The swing-up saturates at the limit by design; |V| <= 6 there, < 6 when balancing.
@@ -121,5 +126,4 @@ def compute(run: Run) -> dict[str, Any]:
         req["settling_below_2s"] = all(
             w["settling_time"] is not None and w["settling_time"] <= REQUIREMENTS["settling_time"] for w in wp
         )
-    m["requirements"] = req
-    return m
+    return req

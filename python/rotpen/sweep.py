@@ -50,7 +50,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import _core, scenario
-from .metrics import REQUIREMENTS
+from .metrics import requirements
 from .params import PARAM_NAMES, Params
 
 STUDY_DIR = scenario.SCENARIO_DIR / "studies"
@@ -314,22 +314,6 @@ def _jsonable(o: Any) -> Any:
 # ----------------------------------------------------------------------------- running
 
 
-def _requirements(m: dict, swing: bool) -> dict:
-    """rotpen.metrics.compute's requirement flags, from the batch's metrics."""
-    req: dict[str, Any] = {}
-    if m["max_abs_alpha_deg"] is not None:
-        req["alpha_below_15deg"] = m["max_abs_alpha_deg"] < REQUIREMENTS["max_alpha_deg"]
-        limit_ok = m["max_abs_u"] <= REQUIREMENTS["max_voltage"] + 1e-12
-        req["voltage_within_6V"] = bool(limit_ok if swing else m["max_abs_u"] < REQUIREMENTS["max_voltage"])
-    wp = [w for w in m.get("waypoints", []) if w.get("started") is not None]
-    if wp:
-        req["overshoot_below_5pct"] = all(w["overshoot"] <= REQUIREMENTS["overshoot"] for w in wp)
-        req["settling_below_2s"] = all(
-            w["settling_time"] is not None and w["settling_time"] <= REQUIREMENTS["settling_time"] for w in wp
-        )
-    return req
-
-
 _DESIGNS: dict = {}
 
 
@@ -372,7 +356,7 @@ def run_batch(scenarios: Sequence[dict], nominal: Params | None = None, threads:
     out = _core.run_sweep_batch(built, int(threads))
     for m, sc in zip(out, scenarios):
         if m["invalid"] is None:
-            m["requirements"] = _requirements(m, bool(sc["swing_up"]["enabled"]))
+            m["requirements"] = requirements(m, bool(sc["swing_up"]["enabled"]))
     return out
 
 
