@@ -1014,14 +1014,8 @@ impl BatchPlant {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::Rng;
     use crate::{Params, Plant, State};
-
-    fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*seed >> 11) as f64) / ((1u64 << 53) as f64)
-    }
 
     fn check_trig(x: f64, worst: &mut f64) {
         let (s, c) = sin_cos(f64x4::splat(x));
@@ -1041,13 +1035,13 @@ mod tests {
 
     #[test]
     fn simd_sin_cos_error_bound_over_a_wide_range() {
-        let mut seed = 11;
+        let mut seed = Rng::new(11);
         let mut worst = 0.0f64;
         for &scale in &[
             1e-300, 1e-8, 1e-3, 0.5, 1.0, 4.0, 10.0, 100.0, 1e3, 1e4, 1e5, 7.9e5, 1e6, 1e12, 1e300,
         ] {
             for _ in 0..20_000 {
-                let x = (2.0 * lcg(&mut seed) - 1.0) * scale;
+                let x = (2.0 * seed.uniform() - 1.0) * scale;
                 check_trig(x, &mut worst);
             }
         }
@@ -1087,20 +1081,20 @@ mod tests {
         assert_eq!(s.to_array()[3], 1f64.sin());
     }
 
-    fn models(n: usize, seed: &mut u64) -> Vec<Pendulum> {
+    fn models(n: usize, seed: &mut Rng) -> Vec<Pendulum> {
         (0..n)
             .map(|_| {
                 let p = Params::paper();
-                let p = p.with("m_p", p.m_p * (0.5 + lcg(seed))).unwrap();
-                let p = p.with("L_r", p.L_r * (0.5 + lcg(seed))).unwrap();
-                let p = p.with("B_p", p.B_p * 2.0 * lcg(seed)).unwrap();
+                let p = p.with("m_p", p.m_p * (0.5 + seed.uniform())).unwrap();
+                let p = p.with("L_r", p.L_r * (0.5 + seed.uniform())).unwrap();
+                let p = p.with("B_p", p.B_p * 2.0 * seed.uniform()).unwrap();
                 Pendulum::new(p).unwrap()
             })
             .collect()
     }
 
-    fn states(n: usize, seed: &mut u64) -> Vec<f64> {
-        (0..4 * n).map(|_| 2.0 * lcg(seed) - 1.0).collect()
+    fn states(n: usize, seed: &mut Rng) -> Vec<f64> {
+        (0..4 * n).map(|_| 2.0 * seed.uniform() - 1.0).collect()
     }
 
     fn singles(ms: &[Pendulum], x0: &[f64], u: &[f64], dt: f64, substeps: u32) -> Vec<f64> {
@@ -1124,11 +1118,11 @@ mod tests {
     #[test]
     fn consts_match_pendulum_derivatives() {
         // Same constants and the same operations: the exact kernel is bit-identical to Plant.
-        let mut seed = 5;
+        let mut seed = Rng::new(5);
         let n = 37; // not a multiple of any lane width
         let ms = models(n, &mut seed);
         let x0 = states(n, &mut seed);
-        let u: Vec<f64> = (0..50 * n).map(|_| 6.0 * lcg(&mut seed) - 3.0).collect();
+        let u: Vec<f64> = (0..50 * n).map(|_| 6.0 * seed.uniform() - 3.0).collect();
         for substeps in [1, 3] {
             let want = singles(&ms, &x0, &u, 2e-3, substeps);
             let mut b = BatchPlant::new(&ms, x0.clone(), substeps, Some(1), Kernel::Exact).unwrap();
@@ -1143,11 +1137,11 @@ mod tests {
 
     #[test]
     fn fast_kernels_track_single_plants() {
-        let mut seed = 9;
+        let mut seed = Rng::new(9);
         let n = 29;
         let ms = models(n, &mut seed);
         let x0 = states(n, &mut seed);
-        let u: Vec<f64> = (0..200 * n).map(|_| 6.0 * lcg(&mut seed) - 3.0).collect();
+        let u: Vec<f64> = (0..200 * n).map(|_| 6.0 * seed.uniform() - 3.0).collect();
         let want = singles(&ms, &x0, &u, 1e-3, 2);
         let first = BatchPlant::new(&ms, x0.clone(), 2, Some(1), Kernel::X4)
             .unwrap()
@@ -1179,11 +1173,11 @@ mod tests {
 
     #[test]
     fn threads_and_record_modes_agree() {
-        let mut seed = 21;
+        let mut seed = Rng::new(21);
         let n = 3001;
         let ms = models(n, &mut seed);
         let x0 = states(n, &mut seed);
-        let u: Vec<f64> = (0..20 * n).map(|_| 2.0 * lcg(&mut seed) - 1.0).collect();
+        let u: Vec<f64> = (0..20 * n).map(|_| 2.0 * seed.uniform() - 1.0).collect();
         let mut a = BatchPlant::new(&ms, x0.clone(), 1, Some(1), Kernel::best()).unwrap();
         let mut b = BatchPlant::new(&ms, x0.clone(), 1, Some(2), Kernel::best()).unwrap();
         assert_eq!(a.run(&u, 1e-3).unwrap(), b.run(&u, 1e-3).unwrap());

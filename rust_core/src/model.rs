@@ -213,13 +213,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*seed >> 11) as f64) / ((1u64 << 53) as f64)
-    }
+    use crate::rng::Rng;
 
     #[test]
     fn upright_jacobian_matches_paper() {
@@ -243,15 +237,15 @@ mod tests {
     #[test]
     fn jacobian_matches_central_differences_at_random_states() {
         let m = Pendulum::paper();
-        let mut seed = 7;
+        let mut seed = Rng::new(7);
         for _ in 0..500 {
             let x = State::new(
-                4.0 * lcg(&mut seed) - 2.0,
-                8.0 * lcg(&mut seed) - 4.0,
-                20.0 * lcg(&mut seed) - 10.0,
-                40.0 * lcg(&mut seed) - 20.0,
+                4.0 * seed.uniform() - 2.0,
+                8.0 * seed.uniform() - 4.0,
+                20.0 * seed.uniform() - 10.0,
+                40.0 * seed.uniform() - 20.0,
             );
-            let u = 12.0 * lcg(&mut seed) - 6.0;
+            let u = 12.0 * seed.uniform() - 6.0;
             let (a, b) = m.jacobians(&x, u);
             for j in 0..4 {
                 let h = 1e-6 * (1.0 + x[j].abs());
@@ -290,10 +284,10 @@ mod tests {
     #[test]
     fn energy_rate_equals_input_power() {
         let m = Pendulum::paper();
-        let mut seed = 3;
+        let mut seed = Rng::new(3);
         for _ in 0..100 {
-            let x = State::from_fn(|_, _| 6.0 * lcg(&mut seed) - 3.0);
-            let u = 4.0 * lcg(&mut seed) - 2.0;
+            let x = State::from_fn(|_, _| 6.0 * seed.uniform() - 3.0);
+            let u = 4.0 * seed.uniform() - 2.0;
             let f = m.derivatives(&x, u);
             let grad = {
                 let mut g = State::zeros();

@@ -1162,15 +1162,14 @@ mod tests {
         (a, b)
     }
 
-    /// Tiny deterministic LCG so the tests need no rand crate.
-    struct Lcg(u64);
-    impl Lcg {
+    /// The crate's seeded generator, with a range helper.
+    struct TestRng(crate::rng::Rng);
+    impl TestRng {
+        fn new(seed: u64) -> Self {
+            Self(crate::rng::Rng::new(seed))
+        }
         fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+            self.0.uniform()
         }
         fn range(&mut self, lo: f64, hi: f64) -> f64 {
             lo + (hi - lo) * self.next()
@@ -1255,7 +1254,7 @@ mod tests {
         worst
     }
 
-    fn random_poles<const N: usize>(rng: &mut Lcg) -> [C64; N] {
+    fn random_poles<const N: usize>(rng: &mut TestRng) -> [C64; N] {
         let mut poles = [ZERO; N];
         let mut i = 0;
         while i < N {
@@ -1306,7 +1305,7 @@ mod tests {
     /// to 6e-11); those trials are held to the bound f64 can verify,
     /// 1e3·ε·cond(V)·(‖A‖ + ‖B‖‖K‖), and must stay rare.
     fn random_case<const N: usize, const M: usize>(seed: u64, trials: usize) -> f64 {
-        let mut rng = Lcg(seed);
+        let mut rng = TestRng::new(seed);
         let mut worst = 0.0f64;
         let mut relaxed = 0usize;
         for t in 0..trials {
@@ -1490,7 +1489,7 @@ mod tests {
 
     #[test]
     fn random_observers() {
-        let mut rng = Lcg(99);
+        let mut rng = TestRng::new(99);
         for t in 0..500 {
             let a = SMatrix::<f64, 4, 4>::from_fn(|_, _| rng.range(-3.0, 3.0));
             let cm = SMatrix::<f64, 2, 4>::from_fn(|_, _| rng.range(-2.0, 2.0));
@@ -1611,7 +1610,7 @@ mod tests {
     /// Ok or Err, never a panic, and Ok results must be finite.
     #[test]
     fn never_panics() {
-        let mut rng = Lcg(2024);
+        let mut rng = TestRng::new(2024);
         let scales = [0.0, 1e-300, 1e-12, 1.0, 1e12, 1e300, f64::MAX];
         for _ in 0..3000 {
             let sa = scales[(rng.next() * 7.0) as usize % 7];
