@@ -70,6 +70,12 @@ impl Plant {
         if !u.is_finite() {
             return Err(StepError::BadInput(u));
         }
+        self.advance(u, dt)
+    }
+
+    /// `step` for arguments already checked: integrates and rejects a divergence.
+    #[inline]
+    fn advance(&mut self, u: f64, dt: f64) -> Result<&State, StepError> {
         let next = self.peek(u, dt);
         if !next.iter().all(|v| v.is_finite()) {
             return Err(StepError::Diverged);
@@ -91,17 +97,9 @@ impl Plant {
         if let Some(i) = inputs.iter().position(|u| !u.is_finite()) {
             return Err((i, StepError::BadInput(inputs[i])));
         }
-        // Checked once above, so the loop is the integrator and the divergence test only.
-        let (m, substeps) = (self.model, self.substeps);
-        let mut x = self.state;
+        // Checked once above, so the loop only integrates and watches for divergence.
         for (i, (&u, row)) in inputs.iter().zip(out.chunks_exact_mut(4)).enumerate() {
-            let next = rk4(|z| m.derivatives(z, u), &x, dt, substeps);
-            if !next.iter().all(|v| v.is_finite()) {
-                return Err((i, StepError::Diverged));
-            }
-            x = next;
-            self.state = x;
-            self.t += dt;
+            let x = self.advance(u, dt).map_err(|e| (i, e))?;
             row.copy_from_slice(x.as_slice());
         }
         Ok(inputs.len().min(out.len() / 4))
