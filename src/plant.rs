@@ -4,7 +4,7 @@ use crate::{pendulum, scalar, state, value_error};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1};
 use pyo3::prelude::*;
 use rotpen_core::integrate::{dopri5, Dopri5Options};
-use rotpen_core::{Plant as CorePlant, State};
+use rotpen_core::{Plant as CorePlant, State, StepError};
 
 /// Inputs as a contiguous f64 slice, copied only when the caller's array is not one.
 fn inputs(obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
@@ -14,6 +14,17 @@ fn inputs(obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
         crate::floats(obj, "u")?
     };
     Ok(v)
+}
+
+/// A refused step as a ValueError naming the argument (`at`: the step of a run).
+fn step_error(e: StepError, at: Option<usize>) -> PyErr {
+    match (e, at) {
+        (StepError::BadInput(u), None) => value_error(format!("u must be finite, got {u}")),
+        (StepError::BadInput(u), Some(i)) => value_error(format!("u[{i}] = {u} is not finite")),
+        (StepError::BadStep(dt), _) => value_error(format!("dt must be finite and > 0, got {dt}")),
+        (e, None) => value_error(e.to_string()),
+        (e, Some(i)) => value_error(format!("step {i}: {e}")),
+    }
 }
 
 /// The nonlinear plant, advanced one control step at a time by RK4 with the input held.
@@ -55,13 +66,7 @@ impl Plant {
     fn step(&mut self, u: f64, dt: f64) -> PyResult<(f64, f64, f64, f64)> {
         match self.inner.step(u, dt) {
             Ok(x) => Ok((x[0], x[1], x[2], x[3])),
-            Err(rotpen_core::StepError::BadInput(_)) => {
-                Err(value_error(format!("u must be finite, got {u}")))
-            }
-            Err(rotpen_core::StepError::BadStep(_)) => {
-                Err(value_error(format!("dt must be finite and > 0, got {dt}")))
-            }
-            Err(e) => Err(value_error(e.to_string())),
+            Err(e) => Err(step_error(e, None)),
         }
     }
 
@@ -83,11 +88,6 @@ impl Plant {
                 &owned
             }
         };
-        if let Some(i) = us.iter().position(|v| !v.is_finite()) {
-            return Err(value_error(format!("u[{i}] = {} is not finite", us[i])));
-        }
-        rotpen_core::plant::check_dt(dt)
-            .map_err(|_| value_error(format!("dt must be finite and > 0, got {dt}")))?;
         // Reserved fallibly: an output too large for memory is a MemoryError, not an abort.
         let mut out: Vec<f64> = Vec::new();
         if out.try_reserve_exact(4 * us.len()).is_err() {
@@ -104,7 +104,7 @@ impl Plant {
                 self.inner = work;
                 PyArray1::from_vec(py, out).reshape([us.len(), 4])
             }
-            Err((i, e)) => Err(value_error(format!("step {i}: {e}"))),
+            Err((i, e)) => Err(step_error(e, Some(i))),
         }
     }
 
