@@ -5,11 +5,15 @@
 // `!(x > 0.0)` is how validation rejects NaN along with the out-of-range values.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+#[macro_use]
+pub mod config;
 pub mod batch;
 pub mod blocks;
 pub mod closed_loop;
+pub mod design;
 pub mod integrate;
 pub mod linalg;
+pub mod metrics;
 pub mod model;
 pub mod params;
 pub mod place;
@@ -18,6 +22,7 @@ pub mod rng;
 pub mod sweep;
 
 pub use closed_loop::{ClosedLoop, LoopConfig, LoopResult};
+pub use config::{Config, ConfigError};
 pub use model::{wrap_angle, Mat4, Pendulum, State, STATE_NAMES};
 pub use params::{Constraint, ParamError, ParamInfo, Params, NUM_PARAMS, PARAM_TABLE};
 pub use plant::{Plant, StepError};

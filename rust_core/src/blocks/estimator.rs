@@ -9,11 +9,65 @@
 //! known at t_k). The controller then reads `estimate()` and the loop calls
 //! `set_input(u_k)`. The first `update` only records y_0 (the EKF also corrects with it).
 
+use crate::config::{validate, ConfigError};
+use crate::design::paper_observer_poles;
 use crate::integrate::{rk4, rk4_tv};
 use crate::model::{Mat4, Pendulum, State};
 use crate::place::{place_observer, PlaceError};
 use nalgebra::{Complex, Matrix2, SMatrix, Vector2};
 use std::fmt;
+
+crate::choice! {
+    /// Which estimator runs.
+    pub enum EstimatorKind {
+        None = "none": "no estimator",
+        Linear = "linear": "the paper's linear observer on the upright linearization (Eq. 34)",
+        Nonlinear = "nonlinear": "the paper's nonlinear observer, its gain placed every step (Eq. 45)",
+        Ekf = "ekf": "an extended Kalman filter on the same model"
+    }
+}
+
+crate::config! {
+    /// The state estimator from y = [theta, alpha] and u, and the gains it is designed with.
+    pub struct EstimatorConfig {
+        /// Which estimator.
+        kind: EstimatorKind = EstimatorKind::None => "", Any;
+        /// Observer poles (linear: of A - L C at upright; nonlinear: at every step).
+        poles: [Complex<f64>; 4] = paper_observer_poles() => "1/s", Any;
+        /// Linear observer gain (4 x 2); absent: placed at the poles on the design model.
+        L: Option<[[f64; 2]; 4]> = None => "1/s|1/s|1/s^2|1/s^2", Any;
+        /// Initial estimate.
+        x0: State = State::zeros() => "rad|rad|rad/s|rad/s", Any;
+        /// RK4 substeps per control step (nonlinear observer, EKF).
+        substeps: u32 = 1 => "", Range(1.0, 10000.0);
+        /// EKF process noise spectral density on the state derivatives (diagonal).
+        ekf_q: [f64; 4] = [1e-6, 1e-6, 1e-2, 1e-2] => "", NonNegative;
+        /// EKF measurement noise variance on [theta, alpha] (diagonal).
+        ekf_r: [f64; 2] = [1e-4, 1e-4] => "rad^2", Positive;
+        /// EKF initial covariance (diagonal).
+        ekf_p0: [f64; 4] = [1.0; 4] => "", NonNegative;
+    }
+}
+
+impl EstimatorConfig {
+    /// The EKF's noise model.
+    pub fn ekf(&self) -> EkfConfig {
+        EkfConfig {
+            q: self.ekf_q,
+            r: self.ekf_r,
+            p0: self.ekf_p0,
+        }
+    }
+
+    /// The linear observer's gain: given, or placed at the poles on `design`.
+    pub fn linear_gain(&self, design: &Pendulum) -> Result<Mat42, ConfigError> {
+        match self.L {
+            Some(l) => Ok(Mat42::from_fn(|r, c| l[r][c])),
+            None => crate::design::observer_gain(design, &self.poles)
+                .map_err(|e| ConfigError::new("poles", e.0)),
+        }
+    }
+}
 
 type Mat42 = SMatrix<f64, 4, 2>;
 type Mat24 = SMatrix<f64, 2, 4>;
@@ -276,16 +330,6 @@ pub struct EkfConfig {
     pub p0: [f64; 4],
 }
 
-impl Default for EkfConfig {
-    fn default() -> Self {
-        Self {
-            q: [1e-6, 1e-6, 1e-2, 1e-2],
-            r: [1e-4, 1e-4],
-            p0: [1.0, 1.0, 1.0, 1.0],
-        }
-    }
-}
-
 /// Continuous-discrete extended Kalman filter on the same model: `update(y_k)` predicts
 /// from t_{k-1} with u_{k-1} and then corrects with y_k.
 #[derive(Debug, Clone, PartialEq)]
@@ -386,6 +430,30 @@ pub enum Estimator {
 }
 
 impl Estimator {
+    /// The estimator a configuration selects, designed on `design` (None for kind = none).
+    pub fn new(design: &Pendulum, config: &EstimatorConfig) -> Result<Option<Self>, ConfigError> {
+        validate(config)?;
+        let bad = |e: EstimatorError| match e {
+            EstimatorError::Place(p) => ConfigError::new("poles", p.to_string()),
+            e => ConfigError::new("", e.to_string()),
+        };
+        let (x0, sub) = (config.x0, config.substeps);
+        Ok(match config.kind {
+            EstimatorKind::None => None,
+            EstimatorKind::Linear => {
+                let (a, b) = design.jacobians(&State::zeros(), 0.0);
+                let l = config.linear_gain(design)?;
+                Some(Self::Linear(LinearObserver::new(a, b, l, x0).map_err(bad)?))
+            }
+            EstimatorKind::Nonlinear => Some(Self::Nonlinear(
+                NonlinearObserver::new(*design, config.poles, x0, sub).map_err(bad)?,
+            )),
+            EstimatorKind::Ekf => Some(Self::Ekf(
+                Ekf::new(*design, config.ekf(), x0, sub).map_err(bad)?,
+            )),
+        })
+    }
+
     /// Slots in [`Estimator::save`].
     pub const SLOTS: usize = 24;
 
@@ -572,8 +640,9 @@ mod tests {
     fn ekf_converges_on_a_falling_pendulum() {
         let m = Pendulum::paper();
         let mut plant = Plant::new(m, State::new(0.0, 0.05, 0.0, 0.0), 2);
-        let mut est =
-            Estimator::Ekf(Ekf::new(m, EkfConfig::default(), State::repeat(0.5), 1).unwrap());
+        let mut est = Estimator::Ekf(
+            Ekf::new(m, EstimatorConfig::default().ekf(), State::repeat(0.5), 1).unwrap(),
+        );
         let worst = track(&mut est, &mut plant, 4000, 1000, |_| 0.0);
         assert!(worst < 1e-2, "{worst}");
     }
@@ -588,7 +657,9 @@ mod tests {
             Estimator::Nonlinear(
                 NonlinearObserver::new(m, poles(), State::repeat(0.1), 1).unwrap(),
             ),
-            Estimator::Ekf(Ekf::new(m, EkfConfig::default(), State::repeat(0.1), 1).unwrap()),
+            Estimator::Ekf(
+                Ekf::new(m, EstimatorConfig::default().ekf(), State::repeat(0.1), 1).unwrap(),
+            ),
         ];
         for mut e in all {
             let mut fresh = e.clone();
@@ -609,7 +680,7 @@ mod tests {
         assert!(NonlinearObserver::new(m, poles(), State::repeat(f64::NAN), 1).is_err());
         let bad = EkfConfig {
             r: [0.0, 1.0],
-            ..Default::default()
+            ..EstimatorConfig::default().ekf()
         };
         assert!(Ekf::new(m, bad, State::zeros(), 1).is_err());
         let l = Mat42::repeat(f64::INFINITY);

@@ -8,8 +8,11 @@ pub mod reference;
 pub mod sensor;
 pub mod swing_up;
 
-pub use estimator::{Ekf, EkfConfig, Estimator, EstimatorError, LinearObserver, NonlinearObserver};
-pub use feedback::StateFeedback;
+pub use estimator::{
+    Ekf, EkfConfig, Estimator, EstimatorConfig, EstimatorError, EstimatorKind, LinearObserver,
+    NonlinearObserver,
+};
+pub use feedback::{StateFeedback, StateFeedbackConfig};
 pub use reference::{ReferenceConfig, ReferenceGenerator};
 pub use sensor::{Sensor, SensorConfig};
 pub use swing_up::{Mode, SwingUp, SwingUpConfig};

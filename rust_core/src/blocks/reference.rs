@@ -1,63 +1,26 @@
 //! Reference generator: waypoints for theta, advanced by the hold rule of the authors'
 //! model, with theta_ref smoothed by the first-order filter a / (s + a).
 
+use crate::config::{validate, ConfigError};
 use crate::model::{wrap_angle, State};
 
-#[derive(Debug, Clone, PartialEq)]
-pub struct ReferenceConfig {
-    /// Arm-angle waypoints, rad (paper: [30, -60, 45, -30] deg).
-    pub waypoints: Vec<f64>,
-    /// |theta - waypoint| below this counts as arrived, rad (3 deg).
-    pub position_tol: f64,
-    /// |alpha| below this, rad (3 deg).
-    pub alpha_tol: f64,
-    /// |theta_dot| and |alpha_dot| below this, rad/s (0.1).
-    pub speed_tol: f64,
-    /// How long all four conditions must hold before the next waypoint, s (3).
-    pub hold_time: f64,
-    /// Filter pole a of a / (s + a), rad/s (5).
-    pub filter_bandwidth: f64,
-}
-
-impl Default for ReferenceConfig {
-    fn default() -> Self {
-        let deg = std::f64::consts::PI / 180.0;
-        Self {
-            waypoints: vec![30.0 * deg, -60.0 * deg, 45.0 * deg, -30.0 * deg],
-            position_tol: 3.0 * deg,
-            alpha_tol: 3.0 * deg,
-            speed_tol: 0.1,
-            hold_time: 3.0,
-            filter_bandwidth: 5.0,
-        }
-    }
-}
-
-impl ReferenceConfig {
-    pub fn validate(&self) -> Result<(), String> {
-        if self.waypoints.is_empty() {
-            return Err("reference.waypoints must not be empty".into());
-        }
-        if self.waypoints.iter().any(|w| !w.is_finite()) {
-            return Err("reference.waypoints must be finite".into());
-        }
-        for (name, v) in [
-            ("position_tol", self.position_tol),
-            ("alpha_tol", self.alpha_tol),
-            ("speed_tol", self.speed_tol),
-            ("filter_bandwidth", self.filter_bandwidth),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("reference.{name} must be finite and > 0, got {v}"));
-            }
-        }
-        if !(self.hold_time.is_finite() && self.hold_time >= 0.0) {
-            return Err(format!(
-                "reference.hold_time must be >= 0, got {}",
-                self.hold_time
-            ));
-        }
-        Ok(())
+crate::config! {
+    /// The reference generator: arm-angle waypoints advanced by the hold rule of the authors'
+    /// model, theta_ref smoothed by the filter a / (s + a).
+    pub struct ReferenceConfig {
+        /// Arm-angle waypoints, visited in order (the paper: 30, -60, 45, -30 deg).
+        waypoints: Vec<f64> = [30.0, -60.0, 45.0, -30.0].map(f64::to_radians).to_vec()
+            => "rad", Any, len 1..=8;
+        /// Arrived: |theta - waypoint| below this.
+        position_tol: f64 = 3f64.to_radians() => "rad", Positive;
+        /// ... and |alpha| below this.
+        alpha_tol: f64 = 3f64.to_radians() => "rad", Positive;
+        /// ... and |theta_dot|, |alpha_dot| below this.
+        speed_tol: f64 = 0.1 => "rad/s", Positive;
+        /// How long arrival must hold before the next waypoint.
+        hold_time: f64 = 3.0 => "s", NonNegative;
+        /// Pole a of the reference filter a / (s + a).
+        filter_bandwidth: f64 = 5.0 => "rad/s", Positive;
     }
 }
 
@@ -86,8 +49,8 @@ pub struct ReferenceGenerator {
 }
 
 impl ReferenceGenerator {
-    pub fn new(config: ReferenceConfig) -> Result<Self, String> {
-        config.validate()?;
+    pub fn new(config: ReferenceConfig) -> Result<Self, ConfigError> {
+        validate(&config)?;
         Ok(Self {
             config,
             index: 0,
@@ -114,13 +77,10 @@ impl ReferenceGenerator {
         self.offset = std::f64::consts::TAU * (theta / std::f64::consts::TAU).round();
     }
 
-    /// The whole turns added to the waypoints, rad.
-    pub fn offset(&self) -> f64 {
-        self.offset
-    }
-
     /// Slots in [`ReferenceGenerator::save`].
     pub const SLOTS: usize = 5;
+    /// The slot of the `finished` flag.
+    pub const FINISHED_SLOT: usize = 3;
 
     /// The evolving state [index, held time, filter output, finished, turn offset] (for
     /// checkpoints, e.g. FMU state slots); `load` restores it on a generator of the same

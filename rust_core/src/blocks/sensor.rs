@@ -1,25 +1,21 @@
 //! Measurement: y = C x = [theta, alpha], optionally quantized like an encoder, plus seeded
-//! white Gaussian noise.
+//! white Gaussian noise. Its only evolving state is the noise generator.
 
+use crate::config::{validate, ConfigError};
 use crate::model::State;
 use crate::rng::Rng;
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SensorConfig {
-    /// Standard deviation of the noise on [theta, alpha], rad (the paper: order 1e-2).
-    pub noise_std: [f64; 2],
-    /// Encoder resolution, rad per count; 0 disables quantization.
-    pub quantization: f64,
-    pub seed: u64,
-}
-
-impl Default for SensorConfig {
-    fn default() -> Self {
-        Self {
-            noise_std: [0.0; 2],
-            quantization: 0.0,
-            seed: 0,
-        }
+crate::config! {
+    /// The sensor of the paper's diagrams: y = C x = [theta, alpha], optionally quantized
+    /// like an encoder, plus seeded white Gaussian noise.
+    pub struct SensorConfig {
+        /// Standard deviation of the white Gaussian noise on [theta, alpha] (the paper: of
+        /// order 1e-2).
+        noise_std: [f64; 2] = [0.0; 2] => "rad", NonNegative;
+        /// Encoder resolution, rad per count (applied before the noise); 0 measures exactly.
+        quantization: f64 = 0.0 => "rad", NonNegative;
+        /// Seed of the noise generator (xoshiro256++): the same seed gives the same noise.
+        seed: u32 = 1 => "", Range(0.0, 2147483647.0);
     }
 }
 
@@ -30,31 +26,17 @@ pub struct Sensor {
 }
 
 impl Sensor {
-    pub fn new(config: SensorConfig) -> Result<Self, String> {
-        if config
-            .noise_std
-            .iter()
-            .any(|s| !(s.is_finite() && *s >= 0.0))
-        {
-            return Err(format!(
-                "sensor.noise_std must be finite and >= 0, got {:?}",
-                config.noise_std
-            ));
-        }
-        if !(config.quantization.is_finite() && config.quantization >= 0.0) {
-            return Err(format!(
-                "sensor.quantization must be >= 0, got {}",
-                config.quantization
-            ));
-        }
+    pub fn new(config: SensorConfig) -> Result<Self, ConfigError> {
+        validate(&config)?;
         Ok(Self {
+            rng: Rng::new(u64::from(config.seed)),
             config,
-            rng: Rng::new(config.seed),
         })
     }
 
+    /// Back to the first sample of the seeded noise sequence.
     pub fn reset(&mut self) {
-        self.rng = Rng::new(self.config.seed);
+        self.rng = Rng::new(u64::from(self.config.seed));
     }
 
     /// The noise generator (its state is the sensor's only evolving state).
@@ -111,7 +93,7 @@ mod tests {
             seed: 9,
             ..Default::default()
         };
-        let (mut a, mut b) = (Sensor::new(cfg).unwrap(), Sensor::new(cfg).unwrap());
+        let (mut a, mut b) = (Sensor::new(cfg.clone()).unwrap(), Sensor::new(cfg).unwrap());
         let ya: Vec<_> = (0..100).map(|_| a.measure(&State::zeros())).collect();
         let yb: Vec<_> = (0..100).map(|_| b.measure(&State::zeros())).collect();
         assert_eq!(ya, yb);

@@ -17,6 +17,7 @@
 //!   at the catch angle, so that the feedback's first, saturated correction is not cut off
 //!   and the two laws do not chatter at the boundary.
 
+use crate::config::{validate, ConfigError};
 use crate::model::{wrap_angle, Pendulum, State};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -25,87 +26,54 @@ pub enum Mode {
     Balance = 1,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SwingUpConfig {
-    /// Energy gain mu, (m/s^2) / J.
-    pub mu: f64,
-    /// Pivot acceleration limit, m/s^2.
-    pub u_max: f64,
-    /// Voltage limit, V.
-    pub v_max: f64,
-    /// Hand over to state feedback when |alpha| is below this, rad (paper: 10 deg).
-    pub catch_angle: f64,
-    /// ... and |E - E_r| / E_r below this (infinity: the paper's switch).
-    pub catch_energy_tol: f64,
-    /// ... and |theta_dot| below this, rad/s (infinity: the paper's switch).
-    pub catch_max_arm_speed: f64,
-    /// Back to swing-up when |alpha| exceeds this, rad (paper: the catch angle).
-    pub release_angle: f64,
+fn check_switch(c: &SwingUpConfig) -> Result<(), ConfigError> {
+    if !c.paper_switch && c.release_angle < c.catch_angle {
+        return Err(ConfigError::new(
+            "release_angle",
+            format!(
+                "must be >= catch_angle ({}), got {}",
+                c.catch_angle, c.release_angle
+            ),
+        ));
+    }
+    Ok(())
 }
 
-impl Default for SwingUpConfig {
-    fn default() -> Self {
-        let deg = std::f64::consts::PI / 180.0;
-        Self {
-            // Found by a (mu, u_max) scan: catches within ~2.5 s from hanging under +-6 V.
-            mu: 1000.0,
-            u_max: 6.0,
-            v_max: 6.0,
-            catch_angle: 10.0 * deg,
-            catch_energy_tol: 0.1,
-            catch_max_arm_speed: 4.0,
-            release_angle: 30.0 * deg,
-        }
-    }
-}
-
-impl SwingUpConfig {
-    /// The switch exactly as the paper has it (no gate, no hysteresis).
-    pub fn paper_switch(self) -> Self {
-        Self {
-            catch_energy_tol: f64::INFINITY,
-            catch_max_arm_speed: f64::INFINITY,
-            release_angle: self.catch_angle,
-            ..self
-        }
-    }
-
-    pub fn validate(&self) -> Result<(), String> {
-        for (name, v) in [
-            ("mu", self.mu),
-            ("u_max", self.u_max),
-            ("v_max", self.v_max),
-            ("catch_angle", self.catch_angle),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("swing_up.{name} must be finite and > 0, got {v}"));
-            }
-        }
-        if !(self.catch_energy_tol > 0.0) {
-            return Err(format!(
-                "swing_up.catch_energy_tol must be > 0, got {}",
-                self.catch_energy_tol
-            ));
-        }
-        if !(self.catch_max_arm_speed > 0.0) {
-            return Err(format!(
-                "swing_up.catch_max_arm_speed must be > 0, got {}",
-                self.catch_max_arm_speed
-            ));
-        }
-        if !(self.release_angle.is_finite() && self.release_angle >= self.catch_angle) {
-            return Err(format!(
-                "swing_up.release_angle must be finite and >= catch_angle, got {}",
-                self.release_angle
-            ));
-        }
-        Ok(())
+crate::config! {
+    /// The energy swing-up law (Eq. 38-43, sign corrected) and its switch to the balance
+    /// controller (Eq. 44, with the energy and arm-speed gates and the hysteresis).
+    #[cross_check(check_switch)]
+    pub struct SwingUpConfig {
+        /// Energy gain mu of a = sat(mu (E_r - E) sign(alpha_dot cos alpha)); found by a
+        /// (mu, u_max) scan: catches within ~2.5 s from hanging under +-6 V.
+        mu: f64 = 1000.0 => "m/(s^2 J)", Positive;
+        /// Pivot acceleration limit.
+        u_max: f64 = 6.0 => "m/s^2", Positive;
+        /// Voltage limit of both laws; absent: the balance controller's saturation.
+        v_max: Option<f64> = None => "V", Positive;
+        /// Hand over to the balance controller when |alpha| is below this (paper: 10 deg).
+        catch_angle: f64 = 10f64.to_radians() => "rad", Range(1e-9, std::f64::consts::PI);
+        /// ... and |E - E_r| / E_r below this.
+        catch_energy_tol: f64 = 0.1 => "", Positive;
+        /// ... and |theta_dot| below this.
+        catch_max_arm_speed: f64 = 4.0 => "rad/s", Positive;
+        /// Back to swing-up when |alpha| exceeds this (>= catch_angle).
+        release_angle: f64 = 30f64.to_radians() => "rad", Range(1e-9, std::f64::consts::PI);
+        /// The paper's bare switch instead: no energy or arm-speed gate, release at the catch
+        /// angle (the three fields above are ignored).
+        paper_switch: bool = false => "", Any;
     }
 }
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct SwingUp {
     pub config: SwingUpConfig,
+    /// The voltage limit in use (the config's, or the balance controller's).
+    v_max: f64,
+    /// The switch's thresholds with the paper's switch applied.
+    energy_tol: f64,
+    arm_speed: f64,
+    release: f64,
     /// Pendulum inertia about its pivot (Eq. 38's J_p, which must be the pivot inertia).
     j_pivot: f64,
     /// E_r = (1/2) m_p g L_p.
@@ -118,10 +86,40 @@ pub struct SwingUp {
 }
 
 impl SwingUp {
-    pub fn new(model: &Pendulum, config: SwingUpConfig) -> Result<Self, String> {
-        config.validate()?;
+    /// The law on `model` (its energy and motor constants); `balance_v_max` is the limit when
+    /// the config gives none.
+    pub fn new(
+        model: &Pendulum,
+        config: SwingUpConfig,
+        balance_v_max: f64,
+    ) -> Result<Self, ConfigError> {
+        validate(&config)?;
+        let v_max = config.v_max.unwrap_or(balance_v_max);
+        if !(v_max.is_finite() && v_max > 0.0) {
+            return Err(ConfigError::new(
+                "v_max",
+                format!("must be > 0, got {v_max}"),
+            ));
+        }
         let p = model.params();
+        let paper = config.paper_switch;
         Ok(Self {
+            v_max,
+            energy_tol: if paper {
+                f64::INFINITY
+            } else {
+                config.catch_energy_tol
+            },
+            arm_speed: if paper {
+                f64::INFINITY
+            } else {
+                config.catch_max_arm_speed
+            },
+            release: if paper {
+                config.catch_angle
+            } else {
+                config.release_angle
+            },
             config,
             j_pivot: model.pendulum_pivot_inertia(),
             e_ref: model.gravity_torque(),
@@ -149,10 +147,6 @@ impl SwingUp {
         0.5 * self.j_pivot * x[3] * x[3] + self.e_ref * x[1].cos()
     }
 
-    pub fn reference_energy(&self) -> f64 {
-        self.e_ref
-    }
-
     /// Pivot acceleration of the energy law, m/s^2.
     pub fn acceleration(&self, x: &State) -> f64 {
         let s = x[3] * x[1].cos();
@@ -170,24 +164,23 @@ impl SwingUp {
     /// Eq. 43 voltage of the energy law, saturated.
     pub fn swing_voltage(&self, x: &State) -> f64 {
         (self.volts_per_accel * self.acceleration(x) + self.back_emf * x[2])
-            .clamp(-self.config.v_max, self.config.v_max)
+            .clamp(-self.v_max, self.v_max)
     }
 
     /// Updates the mode (the switch of Eq. 44 with the energy gate and hysteresis).
     pub fn update_mode(&mut self, x: &State) -> Mode {
         let alpha = wrap_angle(x[1]).abs();
-        let c = &self.config;
         self.mode = match self.mode {
             Mode::SwingUp => {
                 let energy_ok =
-                    ((self.energy(x) - self.e_ref) / self.e_ref).abs() < c.catch_energy_tol;
-                if alpha < c.catch_angle && energy_ok && x[2].abs() < c.catch_max_arm_speed {
+                    ((self.energy(x) - self.e_ref) / self.e_ref).abs() < self.energy_tol;
+                if alpha < self.config.catch_angle && energy_ok && x[2].abs() < self.arm_speed {
                     Mode::Balance
                 } else {
                     Mode::SwingUp
                 }
             }
-            Mode::Balance if alpha > c.release_angle => Mode::SwingUp,
+            Mode::Balance if alpha > self.release => Mode::SwingUp,
             Mode::Balance => Mode::Balance,
         };
         self.mode
@@ -197,7 +190,7 @@ impl SwingUp {
     pub fn output(&self, x: &State, balance_voltage: f64) -> f64 {
         match self.mode {
             Mode::SwingUp => self.swing_voltage(x),
-            Mode::Balance => balance_voltage.clamp(-self.config.v_max, self.config.v_max),
+            Mode::Balance => balance_voltage.clamp(-self.v_max, self.v_max),
         }
     }
 
@@ -222,6 +215,7 @@ mod tests {
                 u_max: 2.0,
                 ..Default::default()
             },
+            6.0,
         )
         .unwrap();
         let dt = 1e-3;
@@ -242,7 +236,7 @@ mod tests {
     #[test]
     fn switch_gates_on_energy_and_has_hysteresis() {
         let m = Pendulum::paper();
-        let mut s = SwingUp::new(&m, SwingUpConfig::default()).unwrap();
+        let mut s = SwingUp::new(&m, SwingUpConfig::default(), 6.0).unwrap();
         // Near upright but far too fast: stays in swing-up.
         assert_eq!(
             s.step(&State::new(0.0, 0.1, 0.0, 20.0), 1.0).1,
@@ -263,7 +257,11 @@ mod tests {
             Mode::SwingUp
         );
         // The paper's switch releases at the catch angle.
-        let mut p = SwingUp::new(&m, SwingUpConfig::default().paper_switch()).unwrap();
+        let paper = SwingUpConfig {
+            paper_switch: true,
+            ..Default::default()
+        };
+        let mut p = SwingUp::new(&m, paper, 6.0).unwrap();
         assert_eq!(
             p.step(&State::new(0.0, 0.1, 0.0, 20.0), 0.0).1,
             Mode::Balance

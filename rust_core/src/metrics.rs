@@ -1,0 +1,665 @@
+//! The one definition of a run's score: the numbers a control engineer reads off a closed-loop
+//! record, the paper's requirements (Sec. V-A) judged on them, and whether the run succeeded.
+//!
+//! A [`Summarizer`] reads record rows one at a time (no recording is needed), so the same code
+//! scores a single run, every case of a batch while it runs, and any other record with the
+//! loop's columns (a co-simulation of the FMUs, a loop composed in Python). Each waypoint is
+//! judged against the target the loop actually tracked (`waypoint_theta`, which after a
+//! swing-up includes the whole turns the reference was moved by).
+
+use crate::closed_loop::{col, LoopConfig, LoopResult, NCOL};
+use crate::model::wrap_angle;
+
+/// The paper's requirements: |alpha| < 15 deg, |V| < 6 V, 5 % overshoot, 2 s settling.
+pub const MAX_ALPHA_DEG: f64 = 15.0;
+pub const MAX_VOLTAGE: f64 = 6.0;
+pub const MAX_OVERSHOOT: f64 = 0.05;
+pub const MAX_SETTLING_TIME: f64 = 2.0;
+/// |alpha| beyond which a caught pendulum counts as lost.
+pub const LOST_ANGLE_DEG: f64 = 90.0;
+/// The settling band, a fraction of the waypoint step.
+pub const SETTLING_BAND: f64 = 0.02;
+/// The estimator has converged once the angle errors stay below this, rad.
+pub const CONVERGED_TOL: f64 = 1e-3;
+/// The estimator RMS is taken over t >= this, s.
+pub const RMS_FROM: f64 = 1.0;
+
+/// Per waypoint.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct WaypointSummary {
+    /// The configured waypoint, deg.
+    pub waypoint_deg: f64,
+    /// When it became active; None if never.
+    pub started: Option<f64>,
+    /// Left for the next waypoint (the last: held for the hold time).
+    pub reached: bool,
+    /// The step from the previous target (the first: from the arm angle at its start), deg.
+    pub step_deg: Option<f64>,
+    /// Overshoot beyond the target, a fraction of the step.
+    pub overshoot: Option<f64>,
+    /// 2 % settling time from its start; None if it never settled within the band.
+    pub settling_time: Option<f64>,
+}
+
+/// The paper's requirements, each None where it does not apply to the run.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Requirements {
+    /// |alpha| < 15 deg while balancing.
+    pub alpha_below_15deg: Option<bool>,
+    /// |V| < 6 V (<= 6 V with a swing-up, which saturates at the limit by design).
+    pub voltage_within_6v: Option<bool>,
+    /// Every started waypoint's overshoot <= 5 %.
+    pub overshoot_below_5pct: Option<bool>,
+    /// Every started waypoint settled within 2 s.
+    pub settling_below_2s: Option<bool>,
+}
+
+/// What the score of a run is based on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Basis {
+    /// The recorded state is the plant's true state.
+    #[default]
+    TrueState,
+    /// Only the measured angles are known (a plant that reports no rates): the angles are
+    /// measured ones, and nothing is judged on the true state.
+    MeasuredAngles,
+}
+
+/// What a run's score holds.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Summary {
+    /// Why the case never ran (bad parameters or configuration); nothing else is set.
+    pub invalid: Option<String>,
+    pub steps: usize,
+    /// Why the run stopped early, if it did.
+    pub error: Option<String>,
+    pub estimator_warnings: u64,
+    pub reference_finished: bool,
+    pub basis: Basis,
+    /// Largest |u| of the run; None if no row was recorded.
+    pub max_abs_u: Option<f64>,
+    /// Swing-up runs only.
+    pub caught: Option<bool>,
+    pub catch_time: Option<f64>,
+    pub lost_after_catch: Option<bool>,
+    /// Hand-overs to the balance controller.
+    pub catches: Option<u64>,
+    /// Over the balancing phase (from the first catch with a swing-up); None if it never began.
+    pub max_abs_alpha_deg: Option<f64>,
+    pub max_abs_u_balance: Option<f64>,
+    pub upright_throughout: Option<bool>,
+    /// With a controller: every waypoint.
+    pub waypoints: Vec<WaypointSummary>,
+    pub waypoints_reached: Option<usize>,
+    pub max_overshoot: Option<f64>,
+    /// Infinite if a started waypoint never settled.
+    pub max_settling_time: Option<f64>,
+    /// With an estimator: RMS of x - x_hat over t >= 1 s (alpha wrapped).
+    pub estimator_rms_after_1s: Option<[f64; 4]>,
+    /// From when the angle errors stay below 1e-3 rad; None if never.
+    pub estimator_converged_at: Option<f64>,
+    pub requirements: Requirements,
+    /// Ran to the end, balanced throughout its balancing phase, and (with a swing-up) caught
+    /// the pendulum and never lost it. None for an open-loop run.
+    pub success: Option<bool>,
+    /// The catch time of a successful swing-up.
+    pub held_catch_time: Option<f64>,
+    /// Successful and every waypoint reached.
+    pub all_waypoints: Option<bool>,
+    /// The state of the last recorded row.
+    pub final_state: [f64; 4],
+}
+
+impl Summary {
+    pub fn invalid(reason: impl Into<String>) -> Self {
+        Self {
+            invalid: Some(reason.into()),
+            final_state: [f64::NAN; 4],
+            ..Self::default()
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct WaypointAcc {
+    k0: Option<usize>,
+    t0: f64,
+    step: f64,
+    sign: f64,
+    max_signed_err: f64,
+    any_outside: bool,
+    last_was_outside: bool,
+    t_after_outside: f64,
+}
+
+impl Default for WaypointAcc {
+    fn default() -> Self {
+        Self {
+            k0: None,
+            t0: f64::NAN,
+            step: 0.0,
+            sign: 0.0,
+            max_signed_err: f64::NEG_INFINITY,
+            any_outside: false,
+            last_was_outside: false,
+            t_after_outside: f64::NAN,
+        }
+    }
+}
+
+fn max_nan(acc: f64, v: f64) -> f64 {
+    // NaN propagates: a non-finite record must not look good.
+    if acc.is_nan() || v.is_nan() {
+        f64::NAN
+    } else {
+        acc.max(v)
+    }
+}
+
+/// Reduces a stream of record rows to a [`Summary`]; reuse it across cases (`reset`), its
+/// buffers keep their capacity.
+#[derive(Debug, Clone, Default)]
+pub struct Summarizer {
+    swing: bool,
+    controller: bool,
+    estimator: bool,
+    basis: Basis,
+    waypoints_deg: Vec<f64>,
+    k: usize,
+    max_abs_u: f64,
+    prev_mode: f64,
+    catch_time: Option<f64>,
+    catches: u64,
+    lost: bool,
+    balancing: bool,
+    balance_rows: usize,
+    max_abs_alpha: f64,
+    max_abs_u_balance: f64,
+    upright: bool,
+    acc: Vec<WaypointAcc>,
+    /// The waypoint whose segment is open, and the target of the previous one.
+    current: Option<usize>,
+    prev_target: f64,
+    err_sq: [f64; 4],
+    err_n: usize,
+    conv_any_above: bool,
+    conv_last_above: bool,
+    conv_t_after: f64,
+    last_state: [f64; 4],
+}
+
+impl Summarizer {
+    pub fn new(config: &LoopConfig, basis: Basis) -> Self {
+        let mut s = Self::default();
+        s.reset(config, basis);
+        s
+    }
+
+    /// Ready for a new run with this configuration (buffers keep their capacity).
+    pub fn reset(&mut self, config: &LoopConfig, basis: Basis) {
+        let mut acc = std::mem::take(&mut self.acc);
+        let mut wps = std::mem::take(&mut self.waypoints_deg);
+        acc.clear();
+        wps.clear();
+        let controller = config.controller.enabled;
+        if controller {
+            wps.extend(config.reference.waypoints.iter().map(|w| w.to_degrees()));
+            acc.resize(wps.len(), WaypointAcc::default());
+        }
+        let estimator = config.estimator.kind != crate::blocks::estimator::EstimatorKind::None;
+        *self = Self {
+            swing: config.swing_up.enabled && controller,
+            controller,
+            estimator: estimator && basis == Basis::TrueState,
+            basis,
+            waypoints_deg: wps,
+            max_abs_u: f64::NEG_INFINITY,
+            balancing: controller && !config.swing_up.enabled,
+            max_abs_alpha: f64::NEG_INFINITY,
+            max_abs_u_balance: f64::NEG_INFINITY,
+            upright: true,
+            acc,
+            prev_target: f64::NAN,
+            conv_t_after: f64::NAN,
+            last_state: [f64::NAN; 4],
+            ..Self::default()
+        };
+    }
+
+    pub fn push(&mut self, row: &[f64; NCOL]) {
+        let k = self.k;
+        let t = row[col::T];
+        let u_abs = row[col::U].abs();
+        self.max_abs_u = max_nan(self.max_abs_u, u_abs);
+        let alpha_abs = wrap_angle(row[col::X + 1]).abs();
+        let alpha_abs = if row[col::X + 1].is_finite() {
+            alpha_abs
+        } else {
+            f64::NAN
+        };
+        if self.swing {
+            let mode = row[col::MODE];
+            if mode == 1.0 {
+                if self.catch_time.is_none() {
+                    self.catch_time = Some(t);
+                    self.balancing = true;
+                }
+                if k == 0 || mode > self.prev_mode {
+                    self.catches += 1;
+                }
+            }
+            if self.catch_time.is_some()
+                && (mode == 0.0 || !(alpha_abs <= LOST_ANGLE_DEG.to_radians()))
+            {
+                self.lost = true;
+            }
+            self.prev_mode = mode;
+        }
+        if self.balancing {
+            self.balance_rows += 1;
+            self.max_abs_alpha = max_nan(self.max_abs_alpha, alpha_abs);
+            self.max_abs_u_balance = max_nan(self.max_abs_u_balance, u_abs);
+            if !(alpha_abs < MAX_ALPHA_DEG.to_radians()) {
+                self.upright = false;
+            }
+        }
+        if self.controller {
+            self.push_waypoint(k, t, row);
+        }
+        if self.estimator {
+            let mut e = [0.0; 4];
+            for (j, ej) in e.iter_mut().enumerate() {
+                *ej = row[col::X + j] - row[col::X_HAT + j];
+            }
+            e[1] = wrap_angle(e[1]);
+            if t >= RMS_FROM {
+                for (acc, ej) in self.err_sq.iter_mut().zip(e) {
+                    *acc += ej * ej;
+                }
+                self.err_n += 1;
+            }
+            let angle_err = max_nan(e[0].abs(), e[1].abs());
+            if !(angle_err < CONVERGED_TOL) {
+                self.conv_any_above = true;
+                self.conv_last_above = true;
+            } else if self.conv_last_above {
+                self.conv_last_above = false;
+                self.conv_t_after = t;
+            }
+        }
+        self.last_state = [
+            row[col::X],
+            row[col::X + 1],
+            row[col::X + 2],
+            row[col::X + 3],
+        ];
+        self.k += 1;
+    }
+
+    fn push_waypoint(&mut self, k: usize, t: f64, row: &[f64; NCOL]) {
+        let idx = row[col::WAYPOINT];
+        let target = row[col::WAYPOINT_THETA];
+        if !(idx.is_finite() && idx >= 0.0) || idx.fract() != 0.0 {
+            return;
+        }
+        let i = idx as usize;
+        if i >= self.acc.len() {
+            return;
+        }
+        let theta = row[col::X];
+        if self.current != Some(i) {
+            // A new segment: its step is from the previous target (or the arm's angle).
+            let prev = if self.current.is_some() {
+                self.prev_target
+            } else {
+                theta
+            };
+            self.current = Some(i);
+            let w = &mut self.acc[i];
+            if w.k0.is_none() {
+                w.k0 = Some(k);
+                w.t0 = t;
+                w.step = target - prev;
+                w.sign = w.step.signum();
+            }
+        }
+        self.prev_target = target;
+        let w = &mut self.acc[i];
+        let err = theta - target;
+        w.max_signed_err = max_nan(w.max_signed_err, w.sign * err);
+        if !(err.abs() <= SETTLING_BAND * w.step.abs()) {
+            w.any_outside = true;
+            w.last_was_outside = true;
+        } else if w.last_was_outside {
+            w.last_was_outside = false;
+            w.t_after_outside = t;
+        }
+    }
+
+    /// The summary of the rows pushed so far, with the run's own report.
+    pub fn finish(&self, result: &LoopResult) -> Summary {
+        let mut s = Summary {
+            steps: result.steps,
+            error: result.error.clone(),
+            estimator_warnings: result.estimator_warnings,
+            reference_finished: result.reference_finished,
+            basis: self.basis,
+            max_abs_u: (self.k > 0).then_some(self.max_abs_u),
+            final_state: self.last_state,
+            ..Summary::default()
+        };
+        if self.swing {
+            s.caught = Some(self.catch_time.is_some());
+            s.catch_time = self.catch_time;
+            s.lost_after_catch = self.catch_time.map(|_| self.lost);
+            s.catches = self.catch_time.map(|_| self.catches);
+        }
+        let began = self.balancing && self.balance_rows > 0;
+        if began {
+            s.max_abs_alpha_deg = Some(self.max_abs_alpha.to_degrees());
+            s.max_abs_u_balance = Some(self.max_abs_u_balance);
+            s.upright_throughout = Some(self.upright);
+        }
+        if self.controller {
+            self.finish_waypoints(&mut s, result.reference_finished);
+        }
+        if self.estimator {
+            let n = self.err_n.max(1) as f64;
+            s.estimator_rms_after_1s = Some(self.err_sq.map(|e| {
+                if self.err_n == 0 {
+                    f64::NAN
+                } else {
+                    (e / n).sqrt()
+                }
+            }));
+            s.estimator_converged_at = if !self.conv_any_above {
+                Some(0.0)
+            } else if self.conv_last_above {
+                None
+            } else {
+                Some(self.conv_t_after)
+            };
+        }
+        s.requirements = Requirements {
+            alpha_below_15deg: s.max_abs_alpha_deg.map(|a| a < MAX_ALPHA_DEG),
+            voltage_within_6v: s.max_abs_u_balance.and(s.max_abs_u).map(|u| {
+                if self.swing {
+                    u <= MAX_VOLTAGE + 1e-12
+                } else {
+                    u < MAX_VOLTAGE
+                }
+            }),
+            overshoot_below_5pct: s.max_overshoot.map(|o| o <= MAX_OVERSHOOT),
+            settling_below_2s: s.max_settling_time.map(|t| t <= MAX_SETTLING_TIME),
+        };
+        if self.controller {
+            let mut ok = s.error.is_none() && s.upright_throughout == Some(true);
+            if self.swing {
+                ok = ok && s.caught == Some(true) && s.lost_after_catch == Some(false);
+            }
+            s.success = Some(ok);
+            s.held_catch_time = if ok { s.catch_time } else { None };
+            s.all_waypoints = Some(
+                ok && !s.waypoints.is_empty() && s.waypoints_reached == Some(s.waypoints.len()),
+            );
+        }
+        s
+    }
+
+    fn finish_waypoints(&self, s: &mut Summary, finished: bool) {
+        let n = self.acc.len();
+        s.waypoints = self
+            .acc
+            .iter()
+            .zip(&self.waypoints_deg)
+            .enumerate()
+            .map(|(i, (w, &deg))| {
+                let mut ws = WaypointSummary {
+                    waypoint_deg: deg,
+                    ..WaypointSummary::default()
+                };
+                if w.k0.is_some() {
+                    ws.started = Some(w.t0);
+                    ws.reached = if i + 1 < n {
+                        self.acc[i + 1].k0.is_some()
+                    } else {
+                        finished
+                    };
+                    ws.step_deg = Some(w.step.to_degrees());
+                    ws.overshoot = Some(if w.step != 0.0 {
+                        w.max_signed_err.max(0.0) / w.step.abs()
+                    } else {
+                        0.0
+                    });
+                    ws.settling_time = if !w.any_outside {
+                        Some(0.0)
+                    } else if w.last_was_outside {
+                        None
+                    } else {
+                        Some(w.t_after_outside - w.t0)
+                    };
+                }
+                ws
+            })
+            .collect();
+        s.waypoints_reached = Some(s.waypoints.iter().filter(|w| w.reached).count());
+        let started: Vec<&WaypointSummary> =
+            s.waypoints.iter().filter(|w| w.started.is_some()).collect();
+        if !started.is_empty() {
+            s.max_overshoot = started.iter().filter_map(|w| w.overshoot).reduce(max_nan);
+            s.max_settling_time = Some(
+                started
+                    .iter()
+                    .map(|w| w.settling_time.unwrap_or(f64::INFINITY))
+                    .fold(0.0, max_nan),
+            );
+        }
+    }
+}
+
+/// The summary computed from a recorded run.
+pub fn summarize_rows(config: &LoopConfig, basis: Basis, result: &LoopResult) -> Summary {
+    let mut s = Summarizer::new(config, basis);
+    for row in result.rows.chunks_exact(NCOL) {
+        if let Ok(r) = row.try_into() {
+            s.push(r);
+        }
+    }
+    s.finish(result)
+}
+
+/// A summary as a tree of named values (what the bindings turn into dicts and flat rows).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Node {
+    None,
+    Number(f64),
+    Count(u64),
+    Flag(bool),
+    Text(String),
+    List(Vec<Node>),
+    Map(Vec<(&'static str, Node)>),
+}
+
+impl From<Option<f64>> for Node {
+    fn from(v: Option<f64>) -> Self {
+        v.map_or(Node::None, Node::Number)
+    }
+}
+
+impl From<Option<bool>> for Node {
+    fn from(v: Option<bool>) -> Self {
+        v.map_or(Node::None, Node::Flag)
+    }
+}
+
+fn state_map(x: &[f64; 4]) -> Node {
+    let names = crate::model::STATE_NAMES;
+    Node::Map(
+        names
+            .iter()
+            .zip(x)
+            .map(|(n, v)| (*n, Node::Number(*v)))
+            .collect(),
+    )
+}
+
+impl Summary {
+    /// Every metric by name, in a fixed order (`invalid` first; an invalid case has only it).
+    pub fn to_node(&self) -> Node {
+        let text = |s: &Option<String>| s.clone().map_or(Node::None, Node::Text);
+        let mut m: Vec<(&'static str, Node)> = vec![("invalid", text(&self.invalid))];
+        if self.invalid.is_some() {
+            return Node::Map(m);
+        }
+        let r = &self.requirements;
+        m.extend([
+            ("success", self.success.into()),
+            ("error", text(&self.error)),
+            ("steps", Node::Count(self.steps as u64)),
+            (
+                "basis",
+                Node::Text(
+                    match self.basis {
+                        Basis::TrueState => "true state",
+                        Basis::MeasuredAngles => "measured angles",
+                    }
+                    .into(),
+                ),
+            ),
+            ("reference_finished", Node::Flag(self.reference_finished)),
+            ("max_abs_u", self.max_abs_u.into()),
+            ("caught", self.caught.into()),
+            ("catch_time", self.catch_time.into()),
+            ("held_catch_time", self.held_catch_time.into()),
+            ("lost_after_catch", self.lost_after_catch.into()),
+            ("catches", self.catches.map_or(Node::None, Node::Count)),
+            ("max_abs_alpha_deg", self.max_abs_alpha_deg.into()),
+            ("max_abs_u_balance", self.max_abs_u_balance.into()),
+            ("upright_throughout", self.upright_throughout.into()),
+            (
+                "waypoints_reached",
+                self.waypoints_reached
+                    .map_or(Node::None, |n| Node::Count(n as u64)),
+            ),
+            ("all_waypoints", self.all_waypoints.into()),
+            ("max_overshoot", self.max_overshoot.into()),
+            ("max_settling_time", self.max_settling_time.into()),
+            (
+                "waypoints",
+                Node::List(
+                    self.waypoints
+                        .iter()
+                        .map(|w| {
+                            Node::Map(vec![
+                                ("waypoint_deg", Node::Number(w.waypoint_deg)),
+                                ("started", w.started.into()),
+                                ("reached", Node::Flag(w.reached)),
+                                ("step_deg", w.step_deg.into()),
+                                ("overshoot", w.overshoot.into()),
+                                ("settling_time", w.settling_time.into()),
+                            ])
+                        })
+                        .collect(),
+                ),
+            ),
+            (
+                "estimator_rms_after_1s",
+                self.estimator_rms_after_1s
+                    .as_ref()
+                    .map_or(Node::None, state_map),
+            ),
+            ("estimator_converged_at", self.estimator_converged_at.into()),
+            ("estimator_warnings", Node::Count(self.estimator_warnings)),
+            (
+                "requirements",
+                Node::Map(vec![
+                    ("alpha_below_15deg", r.alpha_below_15deg.into()),
+                    ("voltage_within_6V", r.voltage_within_6v.into()),
+                    ("overshoot_below_5pct", r.overshoot_below_5pct.into()),
+                    ("settling_below_2s", r.settling_below_2s.into()),
+                ]),
+            ),
+            ("final_state", state_map(&self.final_state)),
+        ]);
+        Node::Map(m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::closed_loop::{ClosedLoop, LoopConfig};
+    use crate::model::{Pendulum, State};
+    use std::f64::consts::PI;
+
+    fn swing(seconds: f64) -> LoopConfig {
+        let mut c = LoopConfig {
+            duration: seconds,
+            ..LoopConfig::default()
+        };
+        c.plant.x0 = State::new(0.0, PI + 0.5, 0.0, 0.0);
+        c.swing_up.enabled = true;
+        c
+    }
+
+    fn run(c: &LoopConfig) -> (LoopResult, Summary) {
+        let m = Pendulum::paper();
+        let r = ClosedLoop::new(m, m, c.clone()).unwrap().run();
+        let s = summarize_rows(c, Basis::TrueState, &r);
+        (r, s)
+    }
+
+    #[test]
+    fn swing_up_waypoints_are_judged_against_the_tracked_targets() {
+        let (r, s) = run(&swing(25.0));
+        assert!(r.error.is_none());
+        assert_eq!(s.caught, Some(true));
+        assert_eq!(s.success, Some(true));
+        assert_eq!(s.waypoints_reached, Some(4));
+        assert!(s.waypoints.iter().all(|w| w.reached), "{:?}", s.waypoints);
+        for w in &s.waypoints {
+            let o = w.overshoot.unwrap();
+            assert!(o < 0.2, "overshoot {o} of {w:?}");
+            assert!(w.settling_time.is_some(), "{w:?}");
+        }
+        // The targets were moved by whole turns: the steps are the waypoints' differences.
+        let steps: Vec<f64> = s.waypoints[1..]
+            .iter()
+            .map(|w| w.step_deg.unwrap())
+            .collect();
+        for (got, want) in steps.iter().zip([-90.0, 105.0, -75.0]) {
+            assert!((got - want).abs() < 1e-9, "{steps:?}");
+        }
+    }
+
+    #[test]
+    fn open_loop_runs_have_no_balance_requirements() {
+        let mut c = LoopConfig {
+            duration: 1.0,
+            ..LoopConfig::default()
+        };
+        c.controller.enabled = false;
+        c.plant.x0 = State::new(0.0, 0.3, 0.0, 0.0);
+        let (_, s) = run(&c);
+        assert_eq!(s.success, None);
+        assert_eq!(s.requirements, Requirements::default());
+        assert!(s.max_abs_alpha_deg.is_none() && s.waypoints.is_empty());
+    }
+
+    #[test]
+    fn summary_matches_a_direct_reading_of_the_rows() {
+        let c = swing(6.0);
+        let (r, s) = run(&c);
+        let rows: Vec<&[f64]> = r.rows.chunks(NCOL).collect();
+        let first = rows.iter().position(|row| row[col::MODE] == 1.0).unwrap();
+        assert_eq!(s.catch_time, Some(rows[first][col::T]));
+        let max_u = rows.iter().map(|row| row[col::U].abs()).fold(0.0, f64::max);
+        assert_eq!(s.max_abs_u, Some(max_u));
+        let max_a = rows[first..]
+            .iter()
+            .map(|row| wrap_angle(row[col::X + 1]).abs())
+            .fold(0.0, f64::max);
+        assert_eq!(s.max_abs_alpha_deg, Some(max_a.to_degrees()));
+        assert_eq!(s.final_state[0], rows.last().unwrap()[col::X]);
+    }
+}
