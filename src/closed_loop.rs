@@ -1,97 +1,479 @@
-//! The closed loop from a plain dict (what `rotpen.scenario` builds from a TOML file), and the
-//! Rust pole placement.
+//! The closed loop from a scenario's configuration dict (read through the core schema), with
+//! any of its controller, estimator or plant replaced by Python objects; the core's metrics of
+//! a run or of any record with the loop's columns; the schema itself; pole placement.
 
-use crate::{fixed, pendulum, value_error};
+use crate::config::{config_error, from_dict, schema_list, to_dict};
+use crate::{pendulum, value_error};
 use nalgebra::{Complex, SMatrix};
-use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
-use rotpen_core::blocks::{EkfConfig, SensorConfig, StateFeedback, SwingUpConfig};
-use rotpen_core::closed_loop::{EstimatorConfig, Feedback, LoopConfig, Pulse, COLUMNS, NCOL};
+use rotpen_core::blocks::{
+    EstimatorConfig, ReferenceConfig, SensorConfig, StateFeedbackConfig, SwingUpConfig,
+};
+use rotpen_core::closed_loop::{
+    External, LoopConfig, LoopResult, PlantConfig, Replaced, COLUMNS, NCOL,
+};
+use rotpen_core::metrics::{summarize_rows, Basis, Node, Summarizer};
 use rotpen_core::place::place;
-use rotpen_core::{ClosedLoop, Mat4, State};
+use rotpen_core::{ClosedLoop, Mat4, Pendulum, State};
 
-const KEYS: &[&str] = &[
-    "dt",
-    "steps",
-    "plant_substeps",
-    "x0",
-    "noise_std",
-    "quantization",
-    "seed",
-    "estimator",
-    "estimator_x0",
-    "estimator_substeps",
-    "A",
-    "B",
-    "L",
-    "observer_poles",
-    "ekf_q",
-    "ekf_r",
-    "ekf_p0",
-    "feedback",
-    "K",
-    "v_max",
-    "swing_up",
-    "reference",
-    "pulses",
-];
-
-struct Cfg<'py> {
-    d: Bound<'py, PyDict>,
-    prefix: &'static str,
+/// A metrics tree as nested dicts and lists of plain Python values (None where missing).
+pub(crate) fn node_to_py<'py>(py: Python<'py>, n: &Node) -> PyResult<Bound<'py, PyAny>> {
+    let none = || py.None().into_bound(py);
+    Ok(match n {
+        Node::Number(x) => x.map_or(Ok(none()), |x| x.into_pyobject(py).map(|o| o.into_any()))?,
+        Node::Count(x) => x.map_or(Ok(none()), |x| x.into_pyobject(py).map(|o| o.into_any()))?,
+        Node::Flag(b) => b.map_or(none(), |b| {
+            pyo3::types::PyBool::new(py, b).to_owned().into_any()
+        }),
+        Node::Text(s) => s
+            .as_ref()
+            .map_or(Ok(none()), |s| s.into_pyobject(py).map(|o| o.into_any()))?,
+        Node::List(items) => {
+            let l = PyList::empty(py);
+            for it in items {
+                l.append(node_to_py(py, it)?)?;
+            }
+            l.into_any()
+        }
+        Node::Map(entries) => {
+            let d = PyDict::new(py);
+            for (k, v) in entries {
+                d.set_item(*k, node_to_py(py, v)?)?;
+            }
+            d.into_any()
+        }
+    })
 }
 
-impl<'py> Cfg<'py> {
-    fn get(&self, key: &str) -> PyResult<Option<Bound<'py, PyAny>>> {
-        match self.d.get_item(key)? {
-            Some(v) if !v.is_none() => Ok(Some(v)),
-            _ => Ok(None),
+/// The plant model and the design model (the plant's, unless given).
+fn models(
+    params: &Bound<'_, PyAny>,
+    design: Option<&Bound<'_, PyAny>>,
+) -> PyResult<(Pendulum, Pendulum)> {
+    let plant = pendulum(params)?;
+    let design = match design {
+        Some(d) if !d.is_none() => {
+            pendulum(d).map_err(|e| value_error(format!("design_params: {}", e.value(d.py()))))?
+        }
+        _ => plant,
+    };
+    Ok((plant, design))
+}
+
+/// Four numbers (a tuple, list or array) as a state; two numbers: angles only (NaN rates).
+fn state_of(v: &Bound<'_, PyAny>, what: &str) -> Result<(State, bool), String> {
+    if let Ok((a, b, c, d)) = v.extract::<(f64, f64, f64, f64)>() {
+        return Ok((State::new(a, b, c, d), false));
+    }
+    let xs: Vec<f64> =
+        crate::floats(v, what).map_err(|e| Python::attach(|py| e.value(py).to_string()))?;
+    match xs.as_slice() {
+        [a, b, c, d] => Ok((State::new(*a, *b, *c, *d), false)),
+        [a, b] => Ok((State::new(*a, *b, f64::NAN, f64::NAN), true)),
+        _ => Err(format!(
+            "{what} must have 4 entries (or 2: the measured angles), got {}",
+            xs.len()
+        )),
+    }
+}
+
+/// Python objects standing in for loop blocks. An exception they raise is kept (and raised
+/// again, with the tick it happened at, once the run has stopped).
+pub(crate) struct PyBlocks<'py> {
+    py: Python<'py>,
+    controller: Option<Bound<'py, PyAny>>,
+    estimator: Option<Bound<'py, PyAny>>,
+    plant: Option<Bound<'py, PyAny>>,
+    pub(crate) error: Option<PyErr>,
+    /// The plant reported only its angles.
+    pub(crate) angles_only: bool,
+}
+
+impl<'py> PyBlocks<'py> {
+    fn keep(&mut self, e: PyErr) -> String {
+        let msg = e.value(self.py).to_string();
+        self.error.get_or_insert(e);
+        msg
+    }
+
+    fn attr_state(&mut self, obj: &Bound<'py, PyAny>, name: &str) -> Result<State, String> {
+        let v = obj.getattr(name).map_err(|e| self.keep(e))?;
+        let v = if v.is_callable() {
+            v.call0().map_err(|e| self.keep(e))?
+        } else {
+            v
+        };
+        let (x, angles) = state_of(&v, name)?;
+        self.angles_only |= angles;
+        Ok(x)
+    }
+}
+
+impl External for PyBlocks<'_> {
+    fn replaces(&self) -> Replaced {
+        Replaced {
+            controller: self.controller.is_some(),
+            estimator: self.estimator.is_some(),
+            plant: self.plant.is_some(),
         }
     }
 
-    fn name(&self, key: &str) -> String {
-        format!("{}{key}", self.prefix)
-    }
-
-    fn f64_or(&self, key: &str, default: f64) -> PyResult<f64> {
-        match self.get(key)? {
-            Some(v) => {
-                let x: f64 = v
-                    .extract()
-                    .map_err(|_| value_error(format!("{} must be a number", self.name(key))))?;
-                if x.is_nan() {
-                    return Err(value_error(format!("{} must not be NaN", self.name(key))));
-                }
-                Ok(x)
+    fn controller(&mut self, t: f64, seen: &State, r: &State) -> Result<f64, String> {
+        let Some(f) = self.controller.clone() else {
+            return Err("no controller".into());
+        };
+        let args = (
+            t,
+            (seen[0], seen[1], seen[2], seen[3]),
+            (r[0], r[1], r[2], r[3]),
+        );
+        let v = f.call1(args).map_err(|e| self.keep(e))?;
+        if let Ok(x) = v.extract::<f64>() {
+            if !v.is_instance_of::<pyo3::types::PyBool>() {
+                return Ok(x);
             }
-            None => Ok(default),
         }
+        Err(format!(
+            "the controller must return a number of volts, got {}",
+            v.repr().map(|r| r.to_string()).unwrap_or_default()
+        ))
     }
 
-    fn vec_or<const N: usize>(&self, key: &str, default: [f64; N]) -> PyResult<[f64; N]> {
-        match self.get(key)? {
-            Some(v) => fixed::<N>(&v, &self.name(key)),
-            None => Ok(default),
+    fn estimator_reset(&mut self) -> Result<(), String> {
+        if let Some(e) = self.estimator.clone() {
+            e.call_method0("reset").map_err(|err| self.keep(err))?;
         }
+        Ok(())
     }
 
-    fn str_or(&self, key: &str, default: &str) -> PyResult<String> {
-        match self.get(key)? {
-            Some(v) => v
-                .extract()
-                .map_err(|_| value_error(format!("{} must be a string", self.name(key)))),
-            None => Ok(default.to_string()),
-        }
+    fn estimator_update(&mut self, y: &[f64; 2], dt: f64) -> Result<State, String> {
+        let Some(e) = self.estimator.clone() else {
+            return Err("no estimator".into());
+        };
+        e.call_method1("update", ((y[0], y[1]), dt))
+            .map_err(|err| self.keep(err))?;
+        self.attr_state(&e, "estimate")
     }
 
-    /// An R x C matrix from nested sequences or an array (a length-R vector when C == 1).
-    fn matrix<const R: usize, const C: usize>(&self, key: &str) -> PyResult<SMatrix<f64, R, C>> {
-        let name = self.name(key);
-        let v = self
-            .get(key)?
-            .ok_or_else(|| value_error(format!("{name} is required")))?;
-        matrix_arg(&v, &name)
+    fn estimator_input(&mut self, u: f64) -> Result<(), String> {
+        if let Some(e) = self.estimator.clone() {
+            e.call_method1("set_input", (u,))
+                .map_err(|err| self.keep(err))?;
+        }
+        Ok(())
+    }
+
+    fn plant_reset(&mut self) -> Result<State, String> {
+        let Some(p) = self.plant.clone() else {
+            return Err("no plant".into());
+        };
+        p.call_method0("reset").map_err(|e| self.keep(e))?;
+        self.attr_state(&p, "state")
+    }
+
+    fn plant_step(&mut self, u: f64, dt: f64) -> Result<State, String> {
+        let Some(p) = self.plant.clone() else {
+            return Err("no plant".into());
+        };
+        p.call_method1("step", (u, dt)).map_err(|e| self.keep(e))?;
+        self.attr_state(&p, "state")
+    }
+}
+
+/// The gains a loop was built with: K, v_max and the linear observer's L.
+fn loop_info<X: External>(
+    py: Python<'_>,
+    cl: &ClosedLoop<X>,
+    info: &Bound<'_, PyDict>,
+) -> PyResult<()> {
+    info.set_item("K", cl.gain().map(|k| k.to_vec()))?;
+    info.set_item("v_max", cl.v_max())?;
+    let law = &cl.config.controller.law;
+    let poles = match (cl.gain(), law.K) {
+        (Some(_), None) => law.closed_loop_poles().ok().map(|p| p.to_vec()),
+        _ => None,
+    };
+    info.set_item("controller_poles", poles)?;
+    let l = match cl.estimator() {
+        Some(rotpen_core::blocks::Estimator::Linear(o)) => Some(gain_list(py, &o.l)?),
+        _ => None,
+    };
+    info.set_item("L", l)?;
+    Ok(())
+}
+
+fn gain_list<'py>(py: Python<'py>, l: &SMatrix<f64, 4, 2>) -> PyResult<Bound<'py, PyList>> {
+    let rows: Vec<Vec<f64>> = (0..4).map(|r| vec![l[(r, 0)], l[(r, 1)]]).collect();
+    PyList::new(py, rows)
+}
+
+/// Runs a whole closed loop: `config` is a (partial) loop configuration dict (the core's
+/// defaults fill the rest); `controller(t, x_seen, r) -> volts`, `estimator` (an object with
+/// reset(), update(y, dt), set_input(u), estimate) and `plant` (reset(), step(u, dt), state)
+/// replace those blocks. Without them the run releases the GIL. Returns (rows (steps, ncol),
+/// info, metrics).
+#[pyfunction]
+#[pyo3(signature = (params, config, design_params = None, controller = None, estimator = None, plant = None))]
+#[allow(clippy::type_complexity)]
+fn run_loop<'py>(
+    py: Python<'py>,
+    params: &Bound<'py, PyAny>,
+    config: &Bound<'py, PyAny>,
+    design_params: Option<&Bound<'py, PyAny>>,
+    controller: Option<Bound<'py, PyAny>>,
+    estimator: Option<Bound<'py, PyAny>>,
+    plant: Option<Bound<'py, PyAny>>,
+) -> PyResult<(
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyDict>,
+    Bound<'py, PyAny>,
+)> {
+    let (model, design) = models(params, design_params)?;
+    let cfg: LoopConfig = from_dict(config)?;
+    let none_if = |o: Option<Bound<'py, PyAny>>| o.filter(|v| !v.is_none());
+    let blocks = PyBlocks {
+        py,
+        controller: none_if(controller),
+        estimator: none_if(estimator),
+        plant: none_if(plant),
+        error: None,
+        angles_only: false,
+    };
+    if let Some(c) = &blocks.controller {
+        if !c.is_callable() {
+            return Err(value_error(
+                "controller must be callable as controller(t, x, r) -> volts",
+            ));
+        }
+    }
+    let replaced = blocks.replaces();
+    let info = PyDict::new(py);
+    let (result, angles_only) = if replaced == Replaced::default() {
+        // No Python objects inside: the loop runs without the GIL.
+        let mut cl = ClosedLoop::new(model, design, cfg.clone()).map_err(config_error)?;
+        loop_info(py, &cl, &info)?;
+        (py.detach(move || cl.run()), false)
+    } else {
+        let mut cl =
+            ClosedLoop::with_external(model, design, cfg.clone(), blocks).map_err(config_error)?;
+        loop_info(py, &cl, &info)?;
+        let result = cl.run();
+        let blocks = cl.external_mut();
+        if let Some(err) = blocks.error.take() {
+            // The exception of the user's block, as itself, with where it happened.
+            let tick = result.steps;
+            let t = tick as f64 * cfg.dt;
+            let note = format!("raised by a Python block of the loop at tick {tick} (t = {t} s)");
+            let _ = err.value(py).call_method1("add_note", (note,));
+            return Err(err);
+        }
+        (result, blocks.angles_only)
+    };
+    if result.rows.is_empty() && result.error.is_some() {
+        return Err(value_error(format!(
+            "the loop did not run: {}",
+            result.error.clone().unwrap_or_default()
+        )));
+    }
+    let basis = if angles_only {
+        Basis::MeasuredAngles
+    } else {
+        Basis::TrueState
+    };
+    let summary = summarize_rows(&cfg, basis, &result);
+    info.set_item("steps", result.steps)?;
+    info.set_item("error", result.error.clone())?;
+    info.set_item("estimator_warnings", result.estimator_warnings)?;
+    info.set_item("reference_finished", result.reference_finished)?;
+    info.set_item("config", to_dict(py, &cfg)?)?;
+    let n = result.steps;
+    let rows = PyArray1::from_vec(py, result.rows).reshape([n, NCOL])?;
+    Ok((rows, info, node_to_py(py, &summary.to_node())?))
+}
+
+/// The core's metrics of any record with the loop's columns (`rows`, shape (n, ncol)) run
+/// under `config`: a co-simulation, a loop composed from blocks, a recorded run.
+#[pyfunction]
+#[pyo3(signature = (config, rows, reference_finished = false, error = None, estimator_warnings = 0, basis = "true state"))]
+fn summarize<'py>(
+    py: Python<'py>,
+    config: &Bound<'py, PyAny>,
+    rows: PyReadonlyArray2<'py, f64>,
+    reference_finished: bool,
+    error: Option<String>,
+    estimator_warnings: u64,
+    basis: &str,
+) -> PyResult<Bound<'py, PyAny>> {
+    let cfg: LoopConfig = from_dict(config)?;
+    if rows.shape()[1] != NCOL {
+        return Err(value_error(format!(
+            "rows must have shape (n, {NCOL}) (the columns of LOOP_COLUMNS), got {:?}",
+            rows.shape()
+        )));
+    }
+    let basis = match basis {
+        "true state" => Basis::TrueState,
+        "measured angles" => Basis::MeasuredAngles,
+        b => {
+            return Err(value_error(format!(
+                "basis must be 'true state' or 'measured angles', got {b:?}"
+            )))
+        }
+    };
+    let a = rows.as_array();
+    let mut s = Summarizer::new(&cfg, basis);
+    let mut row = [0.0; NCOL];
+    for r in a.rows() {
+        for (o, v) in row.iter_mut().zip(r.iter()) {
+            *o = *v;
+        }
+        s.push(&row);
+    }
+    let result = LoopResult {
+        rows: Vec::new(),
+        steps: a.nrows(),
+        error,
+        estimator_warnings,
+        reference_finished,
+    };
+    node_to_py(py, &s.finish(&result).to_node())
+}
+
+/// The schema of a configuration: "loop" (a whole scenario), or one block's ("plant",
+/// "sensor", "controller", "estimator", "reference", "swing_up").
+#[pyfunction]
+fn schema<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyList>> {
+    match name {
+        "loop" => schema_list::<LoopConfig>(py),
+        "plant" => schema_list::<PlantConfig>(py),
+        "sensor" => schema_list::<SensorConfig>(py),
+        "controller" => schema_list::<StateFeedbackConfig>(py),
+        "estimator" => schema_list::<EstimatorConfig>(py),
+        "reference" => schema_list::<ReferenceConfig>(py),
+        "swing_up" => schema_list::<SwingUpConfig>(py),
+        n => Err(value_error(format!(
+            "no configuration {n:?}; known: loop, plant, sensor, controller, estimator, \
+             reference, swing_up"
+        ))),
+    }
+}
+
+/// The gains a loop configuration is built with on these models, without running it:
+/// {K, controller_poles, v_max, L}.
+#[pyfunction]
+#[pyo3(signature = (params, config, design_params = None))]
+fn design_gains<'py>(
+    py: Python<'py>,
+    params: &Bound<'py, PyAny>,
+    config: &Bound<'py, PyAny>,
+    design_params: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (model, design) = models(params, design_params)?;
+    let cfg: LoopConfig = from_dict(config)?;
+    let cl = ClosedLoop::new(model, design, cfg).map_err(config_error)?;
+    let info = PyDict::new(py);
+    loop_info(py, &cl, &info)?;
+    Ok(info)
+}
+
+/// A configuration as the flat scalar rows of the FMU units and SSP parameter sets: a list
+/// of (name, "Real" | "Integer" | "Boolean", value), names prefixed by `prefix`.
+#[pyfunction]
+#[pyo3(signature = (name, config, prefix = ""))]
+fn flat_config<'py>(
+    py: Python<'py>,
+    name: &str,
+    config: &Bound<'py, PyAny>,
+    prefix: &str,
+) -> PyResult<Bound<'py, PyList>> {
+    use rotpen_core::config::{flat_rows, FlatRow, Scalar};
+    let rows: Vec<FlatRow> = match name {
+        "loop" => flat_rows(&from_dict::<LoopConfig>(config)?, prefix),
+        "plant" => flat_rows(&from_dict::<PlantConfig>(config)?, prefix),
+        "sensor" => flat_rows(&from_dict::<SensorConfig>(config)?, prefix),
+        "controller" => flat_rows(&from_dict::<StateFeedbackConfig>(config)?, prefix),
+        "estimator" => flat_rows(&from_dict::<EstimatorConfig>(config)?, prefix),
+        "reference" => flat_rows(&from_dict::<ReferenceConfig>(config)?, prefix),
+        "swing_up" => flat_rows(&from_dict::<SwingUpConfig>(config)?, prefix),
+        n => return Err(value_error(format!("no configuration {n:?}"))),
+    };
+    let out = PyList::empty(py);
+    for r in rows {
+        let (ty, v): (&str, Bound<'py, PyAny>) = match r.scalar {
+            Scalar::Real => ("Real", r.value.into_pyobject(py)?.into_any()),
+            Scalar::Integer => ("Integer", (r.value as i64).into_pyobject(py)?.into_any()),
+            Scalar::Boolean => (
+                "Boolean",
+                pyo3::types::PyBool::new(py, r.value != 0.0)
+                    .to_owned()
+                    .into_any(),
+            ),
+        };
+        out.append((r.name, ty, v))?;
+    }
+    Ok(out)
+}
+
+/// A (partial) loop configuration completed with the core's defaults and validated.
+#[pyfunction]
+fn loop_config<'py>(py: Python<'py>, config: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyDict>> {
+    let cfg: LoopConfig = from_dict(config)?;
+    to_dict(py, &cfg)
+}
+
+/// K (m x n) with eig(A - B K) = poles, by the Rust KNV placement (n = 4, m = 1 or 2).
+#[pyfunction]
+fn place_poles<'py>(
+    py: Python<'py>,
+    a: &Bound<'py, PyAny>,
+    b: &Bound<'py, PyAny>,
+    poles: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let a: Mat4 = matrix_arg::<4, 4>(a, "a")?;
+    let p = poles4(poles, "poles")?;
+    let shape: Vec<usize> = py.import("numpy")?.call_method1("shape", (b,))?.extract()?;
+    let m = if shape.len() == 1 {
+        1
+    } else {
+        shape.get(1).copied().unwrap_or(0)
+    };
+    let rows: Vec<Vec<f64>> = match m {
+        1 => {
+            let b: SMatrix<f64, 4, 1> = matrix_arg::<4, 1>(b, "b")?;
+            let k = place(&a, &b, &p).map_err(|e| value_error(format!("place: {e}")))?;
+            check_placed(&(a - b * k), &p)?;
+            vec![k.iter().copied().collect()]
+        }
+        2 => {
+            let b: SMatrix<f64, 4, 2> = matrix_arg::<4, 2>(b, "b")?;
+            let k = place(&a, &b, &p).map_err(|e| value_error(format!("place: {e}")))?;
+            check_placed(&(a - b * k), &p)?;
+            (0..2)
+                .map(|i| (0..4).map(|j| k[(i, j)]).collect())
+                .collect()
+        }
+        _ => {
+            return Err(value_error(format!(
+                "b must be 4x1 or 4x2, got shape {shape:?}"
+            )))
+        }
+    };
+    PyArray2::from_vec2(py, &rows).map_err(|e| value_error(e.to_string()))
+}
+
+fn check_placed(closed: &Mat4, poles: &[Complex<f64>; 4]) -> PyResult<()> {
+    use rotpen_core::design::{eigenvalues, pole_error, POLE_TOL};
+    let err = pole_error(&eigenvalues(closed), poles);
+    if err.is_finite() && err <= POLE_TOL {
+        Ok(())
+    } else {
+        Err(value_error(format!(
+            "place: the gain achieves poles {:?} for the requested {poles:?} (relative error \
+             {err:.1e} > {POLE_TOL:e}): the request is numerically out of reach for this model",
+            eigenvalues(closed)
+        )))
     }
 }
 
@@ -102,8 +484,15 @@ fn matrix_arg<const R: usize, const C: usize>(
 ) -> PyResult<SMatrix<f64, R, C>> {
     let np = v.py().import("numpy")?;
     let arr = np
-        .call_method1("asarray", (v, "float64"))
+        .call_method1("asarray", (v,))
         .map_err(|_| value_error(format!("{name} must be a numeric {R}x{C} matrix")))?;
+    let kind: String = arr.getattr("dtype")?.getattr("kind")?.extract()?;
+    if !matches!(kind.as_str(), "f" | "i" | "u") {
+        return Err(value_error(format!(
+            "{name} must be a real {R}x{C} matrix, got dtype kind {kind:?}"
+        )));
+    }
+    let arr = arr.call_method1("astype", ("float64",))?;
     let shape: Vec<usize> = arr.getattr("shape")?.extract()?;
     if shape != [R, C] && !(C == 1 && shape == [R]) {
         return Err(value_error(format!(
@@ -132,237 +521,42 @@ fn poles4(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[Complex<f64>; 4]> {
     Ok(arr)
 }
 
-fn check_keys(d: &Bound<'_, PyDict>, allowed: &[&str], what: &str) -> PyResult<()> {
-    for k in d.keys() {
-        let k: String = k.extract()?;
-        if !allowed.contains(&k.as_str()) {
-            return Err(value_error(format!(
-                "unknown {what} key {k:?}; known: {allowed:?}"
-            )));
-        }
-    }
-    Ok(())
-}
-
-fn sub<'py>(
-    c: &Cfg<'py>,
-    key: &str,
-    prefix: &'static str,
-    allowed: &[&str],
-) -> PyResult<Option<Cfg<'py>>> {
-    match c.get(key)? {
-        None => Ok(None),
-        Some(v) => {
-            let d = v
-                .cast::<PyDict>()
-                .map_err(|_| value_error(format!("{key} must be a table/dict")))?
-                .clone();
-            check_keys(&d, allowed, key)?;
-            Ok(Some(Cfg { d, prefix }))
-        }
-    }
-}
-
-pub(crate) fn loop_config(d: &Bound<'_, PyDict>) -> PyResult<LoopConfig> {
-    check_keys(d, KEYS, "loop")?;
-    let c = Cfg {
-        d: d.clone(),
-        prefix: "",
-    };
-    let dt = c.f64_or("dt", 1e-3)?;
-    let steps = c.f64_or("steps", 1000.0)?;
-    if !((1.0..=1e9).contains(&steps) && steps.fract() == 0.0) {
-        return Err(value_error(format!(
-            "steps must be a positive integer, got {steps}"
-        )));
-    }
-    let mut cfg = LoopConfig::tracking([0.0; 4], 0.0);
-    cfg.dt = dt;
-    cfg.steps = steps as usize;
-    cfg.plant_substeps = c.f64_or("plant_substeps", 2.0)? as u32;
-    cfg.estimator_substeps = c.f64_or("estimator_substeps", 1.0)? as u32;
-    cfg.x0 = State::from(c.vec_or::<4>("x0", [0.0; 4])?);
-    cfg.estimator_x0 = State::from(c.vec_or::<4>("estimator_x0", [0.0; 4])?);
-    let seed = c.f64_or("seed", 0.0)?;
-    if !(seed >= 0.0 && seed.fract() == 0.0 && seed < 1.8e19) {
-        return Err(value_error(format!(
-            "seed must be a non-negative integer, got {seed}"
-        )));
-    }
-    cfg.sensor = SensorConfig {
-        noise_std: c.vec_or::<2>("noise_std", [0.0; 2])?,
-        quantization: c.f64_or("quantization", 0.0)?,
-        seed: seed as u64,
-    };
-    let v_max = c.f64_or("v_max", 6.0)?;
-    cfg.controller = match c.get("K")? {
-        Some(k) => Some(StateFeedback::new(fixed::<4>(&k, "K")?, v_max).map_err(value_error)?),
-        None => None,
-    };
-    cfg.feedback = match c.str_or("feedback", "true")?.as_str() {
-        "true" | "state" => Feedback::TrueState,
-        "measured" => Feedback::Measured,
-        "estimate" => Feedback::Estimate,
-        other => {
-            return Err(value_error(format!(
-                "feedback must be 'true', 'measured' or 'estimate', got {other:?}"
-            )))
-        }
-    };
-    cfg.estimator = match c.str_or("estimator", "none")?.as_str() {
-        "none" => None,
-        "linear" => Some(EstimatorConfig::Linear {
-            a: c.matrix::<4, 4>("A")?,
-            b: State::from(c.vec_or::<4>("B", [f64::NAN; 4])?),
-            l: c.matrix::<4, 2>("L")?,
-        }),
-        "nonlinear" => {
-            let p = c
-                .get("observer_poles")?
-                .ok_or_else(|| value_error("observer_poles is required"))?;
-            Some(EstimatorConfig::Nonlinear {
-                poles: poles4(&p, "observer_poles")?,
-            })
-        }
-        "ekf" => {
-            let dflt = EkfConfig::default();
-            Some(EstimatorConfig::Ekf(EkfConfig {
-                q: c.vec_or::<4>("ekf_q", dflt.q)?,
-                r: c.vec_or::<2>("ekf_r", dflt.r)?,
-                p0: c.vec_or::<4>("ekf_p0", dflt.p0)?,
-            }))
-        }
-        other => {
-            return Err(value_error(format!(
-                "estimator must be none, linear, nonlinear or ekf, got {other:?}"
-            )))
-        }
-    };
-    if let Some(EstimatorConfig::Linear { b, .. }) = &cfg.estimator {
-        if b.iter().any(|v| !v.is_finite()) {
-            return Err(value_error(
-                "B is required (4 finite values) for the linear observer",
-            ));
-        }
-    }
-    const SW: &[&str] = &[
-        "mu",
-        "u_max",
-        "v_max",
-        "catch_angle",
-        "catch_energy_tol",
-        "catch_max_arm_speed",
-        "release_angle",
-    ];
-    if let Some(s) = sub(&c, "swing_up", "swing_up.", SW)? {
-        let d = SwingUpConfig::default();
-        let cfg_s = SwingUpConfig {
-            mu: s.f64_or("mu", d.mu)?,
-            u_max: s.f64_or("u_max", d.u_max)?,
-            v_max: s.f64_or("v_max", v_max)?,
-            catch_angle: s.f64_or("catch_angle", d.catch_angle)?,
-            catch_energy_tol: s.f64_or("catch_energy_tol", d.catch_energy_tol)?,
-            catch_max_arm_speed: s.f64_or("catch_max_arm_speed", d.catch_max_arm_speed)?,
-            release_angle: s.f64_or("release_angle", d.release_angle)?,
-        };
-        cfg_s.validate().map_err(value_error)?;
-        cfg.swing_up = Some(cfg_s);
-    }
-    const RF: &[&str] = &[
-        "waypoints",
-        "position_tol",
-        "alpha_tol",
-        "speed_tol",
-        "hold_time",
-        "filter_bandwidth",
-    ];
-    if let Some(r) = sub(&c, "reference", "reference.", RF)? {
-        let d = &mut cfg.reference;
-        if let Some(w) = r.get("waypoints")? {
-            d.waypoints = crate::floats(&w, "reference.waypoints")?;
-        }
-        d.position_tol = r.f64_or("position_tol", d.position_tol)?;
-        d.alpha_tol = r.f64_or("alpha_tol", d.alpha_tol)?;
-        d.speed_tol = r.f64_or("speed_tol", d.speed_tol)?;
-        d.hold_time = r.f64_or("hold_time", d.hold_time)?;
-        d.filter_bandwidth = r.f64_or("filter_bandwidth", d.filter_bandwidth)?;
-        d.validate().map_err(value_error)?;
-    }
-    if let Some(p) = c.get("pulses")? {
-        for (i, item) in p.try_iter()?.enumerate() {
-            let v = fixed::<3>(&item?, &format!("pulses[{i}]"))?;
-            cfg.pulses.push(Pulse {
-                start: v[0],
-                duration: v[1],
-                amplitude: v[2],
-            });
-        }
-    }
-    Ok(cfg)
-}
-
-/// Runs a whole closed loop in Rust (GIL released). Returns (rows (steps, ncol), info dict).
+/// Poles from time-domain specs (Eq. 28-30): the dominant pair, then the two extra poles.
 #[pyfunction]
-fn run_loop<'py>(
-    py: Python<'py>,
-    params: &Bound<'py, PyAny>,
-    config: &Bound<'py, PyDict>,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyDict>)> {
-    let model = pendulum(params)?;
-    let cfg = loop_config(config)?;
-    let mut cl = ClosedLoop::new(model, cfg).map_err(value_error)?;
-    let result = py.detach(move || cl.run());
-    let info = PyDict::new(py);
-    info.set_item("steps", result.steps)?;
-    info.set_item("error", result.error.clone())?;
-    info.set_item("estimator_warnings", result.estimator_warnings)?;
-    info.set_item("reference_finished", result.reference_finished)?;
-    let n = result.steps;
-    let rows = PyArray1::from_vec(py, result.rows).reshape([n, NCOL])?;
-    Ok((rows, info))
-}
-
-/// K (m x n) with eig(A - B K) = poles, by the Rust KNV placement (n = 4, m = 1 or 2).
-#[pyfunction]
-fn place_poles<'py>(
-    py: Python<'py>,
-    a: &Bound<'py, PyAny>,
-    b: &Bound<'py, PyAny>,
-    poles: &Bound<'py, PyAny>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let a: Mat4 = matrix_arg::<4, 4>(a, "a")?;
-    let p = poles4(poles, "poles")?;
-    let shape: Vec<usize> = py.import("numpy")?.call_method1("shape", (b,))?.extract()?;
-    let m = if shape.len() == 1 {
-        1
-    } else {
-        shape.get(1).copied().unwrap_or(0)
-    };
-    let rows: Vec<Vec<f64>> = match m {
-        1 => {
-            let b: SMatrix<f64, 4, 1> = matrix_arg::<4, 1>(b, "b")?;
-            let k = place(&a, &b, &p).map_err(|e| value_error(format!("place: {e}")))?;
-            vec![k.iter().copied().collect()]
-        }
-        2 => {
-            let b: SMatrix<f64, 4, 2> = matrix_arg::<4, 2>(b, "b")?;
-            let k = place(&a, &b, &p).map_err(|e| value_error(format!("place: {e}")))?;
-            (0..2)
-                .map(|i| (0..4).map(|j| k[(i, j)]).collect())
-                .collect()
-        }
-        _ => {
-            return Err(value_error(format!(
-                "b must be 4x1 or 4x2, got shape {shape:?}"
-            )))
-        }
-    };
-    PyArray2::from_vec2(py, &rows).map_err(|e| value_error(e.to_string()))
+#[pyo3(signature = (overshoot, settling_time, extra, zeta_step))]
+fn poles_from_specs(
+    overshoot: f64,
+    settling_time: f64,
+    extra: &Bound<'_, PyAny>,
+    zeta_step: f64,
+) -> PyResult<Vec<Complex<f64>>> {
+    let e: Vec<Complex<f64>> = extra
+        .try_iter()?
+        .map(|p| p.and_then(|p| p.extract::<Complex<f64>>()))
+        .collect::<PyResult<_>>()
+        .map_err(|_| value_error("extra must be a sequence of 2 numbers"))?;
+    let e: [Complex<f64>; 2] = e
+        .try_into()
+        .map_err(|_| value_error("extra must have 2 entries (4 poles in all)"))?;
+    rotpen_core::design::poles_from_specs(overshoot, settling_time, e, zeta_step)
+        .map(|p| p.to_vec())
+        .map_err(|e| value_error(e.0))
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run_loop, m)?)?;
+    m.add_function(wrap_pyfunction!(summarize, m)?)?;
+    m.add_function(wrap_pyfunction!(schema, m)?)?;
+    m.add_function(wrap_pyfunction!(loop_config, m)?)?;
+    m.add_function(wrap_pyfunction!(design_gains, m)?)?;
+    m.add_function(wrap_pyfunction!(flat_config, m)?)?;
     m.add_function(wrap_pyfunction!(place_poles, m)?)?;
+    m.add_function(wrap_pyfunction!(poles_from_specs, m)?)?;
     m.add("LOOP_COLUMNS", PyList::new(m.py(), COLUMNS)?)?;
+    m.add("METRICS", rotpen_core::metrics::METRICS.to_vec())?;
+    m.add(
+        "ConfigError",
+        m.py().get_type::<crate::config::ConfigError>(),
+    )?;
     Ok(())
 }

@@ -144,6 +144,7 @@ fn energy(params: &Bound<'_, PyAny>, x: &Bound<'_, PyAny>) -> PyResult<f64> {
 
 mod batch;
 mod closed_loop;
+mod config;
 mod plant;
 mod sweep;
 

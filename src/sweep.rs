@@ -1,124 +1,356 @@
-//! The batch closed loop of `rotpen.sweep`: many cases in one call, run in parallel with the
-//! GIL released, each returned as a dict shaped like `rotpen.metrics.compute` (without the
-//! requirements, which Python derives).
+//! The batch closed loop of `rotpen.sweep`: many cases in one call, built and run in parallel
+//! with the GIL released, each scored by the core's metrics while it runs. Cases come either
+//! in bulk (one base configuration, a (N, 16) parameter array and per-field arrays of values:
+//! nothing per case crosses from Python) or one configuration dict each. The result is
+//! columnar: one list per metric, the metric names flattened (`waypoints[0].overshoot`).
 
-use crate::closed_loop::loop_config;
-use crate::pendulum;
+use crate::config::{config_error, from_dict};
+use crate::{pendulum, value_error};
+use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyString, PyTuple};
-use rotpen_core::sweep::{run_cases, Case, Summary};
+use rayon::prelude::*;
+use rotpen_core::closed_loop::LoopConfig;
+use rotpen_core::config::{set_path, validate};
+use rotpen_core::metrics::{Node, Summarizer, Summary};
+use rotpen_core::sweep::{run_case, Case};
+use rotpen_core::{Params, Pendulum, NUM_PARAMS};
 
-const STATES: [&str; 4] = ["theta", "alpha", "theta_dot", "alpha_dot"];
+/// A leaf of a flattened summary: its kind and value.
+enum Leaf {
+    Number(Option<f64>),
+    Flag(Option<bool>),
+    Text(Option<String>),
+}
+
+impl Leaf {
+    fn kind(&self) -> &'static str {
+        match self {
+            Leaf::Number(_) => "number",
+            Leaf::Flag(_) => "flag",
+            Leaf::Text(_) => "text",
+        }
+    }
+}
+
+fn flatten(prefix: &str, n: &Node, out: &mut Vec<(String, Leaf)>) {
+    match n {
+        Node::Number(x) => out.push((prefix.to_string(), Leaf::Number(*x))),
+        Node::Count(x) => out.push((prefix.to_string(), Leaf::Number(x.map(|x| x as f64)))),
+        Node::Flag(b) => out.push((prefix.to_string(), Leaf::Flag(*b))),
+        Node::Text(s) => out.push((prefix.to_string(), Leaf::Text(s.clone()))),
+        Node::List(items) => {
+            for (i, it) in items.iter().enumerate() {
+                flatten(&format!("{prefix}[{i}]"), it, out);
+            }
+        }
+        Node::Map(entries) => {
+            for (k, v) in entries {
+                let key = if prefix.is_empty() {
+                    k.to_string()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                flatten(&key, v, out);
+            }
+        }
+    }
+}
+
+/// Summaries as columns: ({name: values}, {name: "number" | "flag" | "text"}), numbers as a
+/// float64 array (NaN where missing), flags and texts as lists (None where missing), in the
+/// order names first appear. A column's kind does not depend on which cases it holds.
+fn columns<'py>(py: Python<'py>, summaries: &[Summary]) -> PyResult<Bound<'py, PyTuple>> {
+    let flat: Vec<Vec<(String, Leaf)>> = summaries
+        .iter()
+        .map(|s| {
+            let mut v = Vec::with_capacity(64);
+            flatten("", &s.to_node(), &mut v);
+            v
+        })
+        .collect();
+    let mut order: Vec<(String, &'static str)> = Vec::new();
+    let mut index = std::collections::HashMap::new();
+    for row in &flat {
+        for (k, leaf) in row {
+            if !index.contains_key(k) {
+                index.insert(k.clone(), order.len());
+                order.push((k.clone(), leaf.kind()));
+            }
+        }
+    }
+    let n = summaries.len();
+    let mut numbers: Vec<Option<Vec<f64>>> = order
+        .iter()
+        .map(|(_, k)| (*k == "number").then(|| vec![f64::NAN; n]))
+        .collect();
+    let objects: Vec<Option<Bound<'py, PyList>>> = order
+        .iter()
+        .map(|(_, k)| {
+            if *k == "number" {
+                Ok(None)
+            } else {
+                PyList::new(py, (0..n).map(|_| py.None())).map(Some)
+            }
+        })
+        .collect::<PyResult<_>>()?;
+    for (i, row) in flat.iter().enumerate() {
+        for (k, leaf) in row {
+            let c = index[k];
+            match leaf {
+                Leaf::Number(Some(x)) => {
+                    if let Some(col) = numbers[c].as_mut() {
+                        col[i] = *x;
+                    }
+                }
+                Leaf::Flag(Some(b)) => {
+                    if let Some(col) = &objects[c] {
+                        col.set_item(i, *b)?;
+                    }
+                }
+                Leaf::Text(Some(s)) => {
+                    if let Some(col) = &objects[c] {
+                        col.set_item(i, PyString::new(py, s))?;
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    let cols = PyDict::new(py);
+    let kinds = PyDict::new(py);
+    for (c, (name, kind)) in order.iter().enumerate() {
+        match numbers[c].take() {
+            Some(v) => cols.set_item(name, numpy::PyArray1::from_vec(py, v))?,
+            None => cols.set_item(name, &objects[c])?,
+        }
+        kinds.set_item(name, *kind)?;
+    }
+    PyTuple::new(py, [cols.into_any(), kinds.into_any()])
+}
+
+fn pool(threads: usize) -> PyResult<Option<rayon::ThreadPool>> {
+    if threads == 0 {
+        return Ok(None);
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map(Some)
+        .map_err(|e| value_error(format!("threads: {e}")))
+}
+
+fn in_pool<T: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> T + Send) -> T {
+    match pool {
+        Some(p) => p.install(f),
+        None => f(),
+    }
+}
+
+/// A model from one row of 16 parameters (the reason why not, as a case's `invalid`).
+fn model_of(row: &[f64], what: &str) -> Result<Pendulum, String> {
+    let arr: [f64; NUM_PARAMS] = row
+        .try_into()
+        .map_err(|_| format!("{what}: needs {NUM_PARAMS} values"))?;
+    Params::from_array(&arr)
+        .and_then(Pendulum::new)
+        .map_err(|e| format!("{what}.{}: {} (got {})", e.name, e.reason, e.value))
+}
+
+fn params_rows<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyArray2<'py, f64>> {
+    let np = obj.py().import("numpy")?;
+    let arr = np
+        .call_method1("ascontiguousarray", (obj, "float64"))
+        .map_err(|e| {
+            value_error(format!(
+                "{name} must be an (N, {NUM_PARAMS}) array of numbers: {e}"
+            ))
+        })?;
+    let arr = if arr.getattr("ndim")?.extract::<usize>()? == 1 {
+        arr.call_method1("reshape", ((1, NUM_PARAMS as i64),))?
+    } else {
+        arr
+    };
+    let a = arr
+        .extract::<PyReadonlyArray2<'py, f64>>()
+        .map_err(|_| value_error(format!("{name} must be an (N, {NUM_PARAMS}) array")))?;
+    if a.shape()[1] != NUM_PARAMS {
+        return Err(value_error(format!(
+            "{name} must have {NUM_PARAMS} columns (table order), got shape {:?}",
+            a.shape()
+        )));
+    }
+    Ok(a)
+}
+
+/// Runs N cases of one base configuration in parallel, built in Rust. `params`: (N, 16)
+/// plant parameters in table order (a row that fails validation makes that case invalid);
+/// `design_params`: None (each case designs on its own plant), one row (every case designs on
+/// it: the nominal design), or (N, 16); `overrides`: {field path: values}, values of shape
+/// (N,) or (N, k) for a vector field (paths as `set_path`: `swing_up.mu`, `plant.x0[1]`).
+/// Returns the metrics as columns.
+#[pyfunction]
+#[pyo3(signature = (base, params, design_params = None, overrides = None, threads = 0))]
+fn run_sweep<'py>(
+    py: Python<'py>,
+    base: &Bound<'py, PyAny>,
+    params: &Bound<'py, PyAny>,
+    design_params: Option<&Bound<'py, PyAny>>,
+    overrides: Option<&Bound<'py, PyDict>>,
+    threads: usize,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let base: LoopConfig = from_dict(base)?;
+    let p = params_rows(params, "params")?;
+    let n = p.shape()[0];
+    let prow = p.as_slice().map_err(|e| value_error(e.to_string()))?;
+    let d = match design_params {
+        Some(d) if !d.is_none() => Some(params_rows(d, "design_params")?),
+        _ => None,
+    };
+    let drows = match &d {
+        Some(a) if a.shape()[0] == 1 || a.shape()[0] == n => Some((
+            a.as_slice().map_err(|e| value_error(e.to_string()))?,
+            a.shape()[0],
+        )),
+        Some(a) => {
+            return Err(value_error(format!(
+                "design_params must have 1 or N = {n} rows, got {}",
+                a.shape()[0]
+            )))
+        }
+        None => None,
+    };
+    // Each override as (path, values row-major, values per case).
+    let mut ov: Vec<(String, Vec<f64>, usize)> = Vec::new();
+    if let Some(o) = overrides {
+        for (k, v) in o.iter() {
+            let path: String = k
+                .extract()
+                .map_err(|_| value_error("overrides keys must be field paths (strings)"))?;
+            let np = py.import("numpy")?;
+            let arr = np
+                .call_method1("ascontiguousarray", (&v, "float64"))
+                .map_err(|e| value_error(format!("overrides[{path:?}] must be numbers: {e}")))?;
+            let shape: Vec<usize> = arr.getattr("shape")?.extract()?;
+            let per = match shape.as_slice() {
+                [m] if *m == n => 1,
+                [m, k] if *m == n => *k,
+                s => {
+                    return Err(value_error(format!(
+                        "overrides[{path:?}] must have shape ({n},) or ({n}, k), got {s:?}"
+                    )))
+                }
+            };
+            let flat: Vec<f64> = arr.call_method0("ravel")?.extract()?;
+            // Refuse a path the base cannot take before anything runs.
+            let mut probe = base.clone();
+            set_path(&mut probe, &path, &flat[..per.min(flat.len())]).map_err(config_error)?;
+            ov.push((path, flat, per));
+        }
+    }
+    let pool = pool(threads)?;
+    let summaries: Vec<Summary> = py.detach(|| {
+        in_pool(&pool, || {
+            (0..n)
+                .into_par_iter()
+                .with_max_len(1)
+                .map_init(Summarizer::default, |s, i| {
+                    let case = build_case(&base, prow, drows, &ov, i);
+                    run_case(&case, s)
+                })
+                .collect()
+        })
+    });
+    columns(py, &summaries)
+}
+
+fn build_case(
+    base: &LoopConfig,
+    prow: &[f64],
+    drows: Option<(&[f64], usize)>,
+    ov: &[(String, Vec<f64>, usize)],
+    i: usize,
+) -> Case {
+    let plant = model_of(&prow[i * NUM_PARAMS..(i + 1) * NUM_PARAMS], "params")?;
+    let design = match drows {
+        None => plant,
+        Some((rows, m)) => {
+            let j = if m == 1 { 0 } else { i };
+            model_of(&rows[j * NUM_PARAMS..(j + 1) * NUM_PARAMS], "design_params")?
+        }
+    };
+    let mut cfg = base.clone();
+    for (path, vals, per) in ov {
+        set_path(&mut cfg, path, &vals[i * per..(i + 1) * per]).map_err(|e| e.to_string())?;
+    }
+    validate(&cfg).map_err(|e| e.to_string())?;
+    Ok((plant, design, cfg))
+}
 
 fn case_of(item: &Bound<'_, PyAny>) -> PyResult<Case> {
     if let Ok(s) = item.cast::<PyString>() {
         return Ok(Err(s.to_str()?.to_string()));
     }
     let t = item.cast::<PyTuple>().map_err(|_| {
-        crate::value_error(
-            "each case must be a (params, loop config dict) tuple or a reason string",
+        value_error(
+            "each case must be a (params, design_params, config dict) tuple or a reason string",
         )
     })?;
-    if t.len() != 2 {
-        return Err(crate::value_error(
-            "each case must be a (params, loop config dict) tuple",
+    if t.len() != 3 {
+        return Err(value_error(
+            "each case must be a (params, design_params, config dict) tuple",
         ));
     }
-    let model = match pendulum(&t.get_item(0)?) {
+    let py = item.py();
+    let plant = match pendulum(&t.get_item(0)?) {
         Ok(m) => m,
-        Err(e) => return Ok(Err(format!("params: {}", e.value(item.py())))),
+        Err(e) => return Ok(Err(format!("params: {}", e.value(py)))),
     };
     let d = t.get_item(1)?;
-    let d = d
-        .cast::<PyDict>()
-        .map_err(|_| crate::value_error("a case's loop config must be a dict"))?;
-    Ok(match loop_config(d) {
-        Ok(cfg) => Ok((model, cfg)),
-        Err(e) => Err(e.value(item.py()).to_string()),
+    let design = if d.is_none() {
+        plant
+    } else {
+        match pendulum(&d) {
+            Ok(m) => m,
+            Err(e) => return Ok(Err(format!("design_params: {}", e.value(py)))),
+        }
+    };
+    Ok(match from_dict::<LoopConfig>(&t.get_item(2)?) {
+        Ok(cfg) => Ok((plant, design, cfg)),
+        Err(e) => Err(e.value(py).to_string()),
     })
 }
 
-fn summary_dict<'py>(py: Python<'py>, s: &Summary) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("invalid", s.invalid.clone())?;
-    if s.invalid.is_some() {
-        return Ok(d);
-    }
-    d.set_item("steps", s.steps)?;
-    d.set_item("error", s.error.clone())?;
-    d.set_item("reference_finished", s.reference_finished)?;
-    d.set_item("max_abs_u", s.max_abs_u)?;
-    if let Some(caught) = s.caught {
-        d.set_item("caught", caught)?;
-        d.set_item("catch_time", s.catch_time)?;
-        d.set_item("lost_after_catch", s.lost_after_catch)?;
-        if let Some(c) = s.catches {
-            d.set_item("catches", c)?;
-        }
-    }
-    d.set_item("max_abs_alpha_deg", s.max_abs_alpha_deg)?;
-    d.set_item("max_abs_u_balance", s.max_abs_u_balance)?;
-    d.set_item("upright_throughout", s.upright_throughout)?;
-    if s.has_controller {
-        let wps = PyList::empty(py);
-        for (i, w) in s.waypoints.iter().enumerate() {
-            let wd = PyDict::new(py);
-            wd.set_item("index", i)?;
-            wd.set_item("waypoint_deg", w.waypoint_deg)?;
-            wd.set_item("started", w.started)?;
-            wd.set_item("reached", w.reached)?;
-            if w.started.is_some() {
-                wd.set_item("step_deg", w.step_deg)?;
-                wd.set_item("overshoot", w.overshoot)?;
-                wd.set_item("settling_time", w.settling_time)?;
-            }
-            wps.append(wd)?;
-        }
-        let reached =
-            s.waypoints.iter().filter(|w| w.reached).count() + usize::from(s.reference_finished);
-        d.set_item("waypoints", wps)?;
-        d.set_item("waypoints_reached", reached)?;
-    }
-    if let Some(rms) = s.estimator_rms_after_1s {
-        let r = PyDict::new(py);
-        for (n, v) in STATES.iter().zip(rms) {
-            r.set_item(*n, v)?;
-        }
-        d.set_item("estimator_rms_after_1s", r)?;
-        d.set_item("estimator_converged_1e-3_at", s.estimator_converged_at)?;
-        d.set_item("estimator_warnings", s.estimator_warnings)?;
-    }
-    d.set_item("final_state", s.final_state.to_vec())?;
-    Ok(d)
-}
-
-/// Runs many closed-loop cases in parallel in Rust (GIL released), each reduced to its
-/// metrics while it runs. `cases`: a list of (params, loop config dict) tuples, or of strings
-/// (a case already known to be invalid, with its reason). A case whose parameters or
-/// configuration are rejected becomes {"invalid": reason}; the others never fail the call.
-/// `threads`: 0 = all cores.
+/// Runs cases given one configuration each: a list of (params, design_params or None,
+/// config dict) tuples, or of strings (a case already known to be invalid, with its reason).
+/// A case whose parameters or configuration are refused has only its `invalid` reason; the
+/// others never fail the call. Returns the metrics as columns. `threads`: 0 = all cores.
 #[pyfunction]
 #[pyo3(signature = (cases, threads = 0))]
-fn run_sweep_batch<'py>(
+fn run_cases<'py>(
     py: Python<'py>,
     cases: &Bound<'py, PyAny>,
     threads: usize,
-) -> PyResult<Bound<'py, PyList>> {
+) -> PyResult<Bound<'py, PyTuple>> {
     let cases: Vec<Case> = cases
         .try_iter()?
         .map(|item| case_of(&item?))
         .collect::<PyResult<_>>()?;
-    let summaries = py
-        .detach(move || run_cases(&cases, threads))
-        .map_err(crate::value_error)?;
-    let out = PyList::empty(py);
-    for s in &summaries {
-        out.append(summary_dict(py, s)?)?;
-    }
-    Ok(out)
+    let pool = pool(threads)?;
+    let summaries: Vec<Summary> = py.detach(|| {
+        in_pool(&pool, || {
+            cases
+                .par_iter()
+                .with_max_len(1)
+                .map_init(Summarizer::default, |s, case| run_case(case, s))
+                .collect()
+        })
+    });
+    columns(py, &summaries)
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add_function(wrap_pyfunction!(run_sweep_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(run_sweep, m)?)?;
+    m.add_function(wrap_pyfunction!(run_cases, m)?)?;
     Ok(())
 }

@@ -101,7 +101,7 @@ def test_diagrams_wire_as_the_paper():
     fig17 = cosim.system("swing-up-nl-observer")
     assert ("observer", "xhat.alpha_dot", "swing_up", "x.alpha_dot") in fig17.connections
     obs = next(c for c in fig17.components if c.name == "observer")
-    assert obs.parameters["kind"] == 1 and obs.parameters["x0.theta"] == 0.5
+    assert obs.parameters["kind"] == 2 and obs.parameters["x0.theta"] == 0.5
 
 
 def test_bare_ssd_and_cli(fmus, tmp_path):
@@ -130,39 +130,12 @@ def test_algebraic_loops_are_reported(fmus, tmp_path):
 
 
 def _closed_loop_start(name: str) -> tuple[dict, dict]:
-    """Start values of RotpenClosedLoop for a shipped scenario (from rotpen.scenario.build)."""
+    """Start values of RotpenClosedLoop for a shipped scenario: its loop configuration's flat
+    rows (the core's schema) and its parameters."""
     sc = scenario.load(name)
-    params, g, cfg = scenario.build(sc)
+    params, _ = scenario.models(sc)
     sv: dict = dict(zip(rotpen.params.PARAM_NAMES, params.values))
-    sv.update({"dt": cfg["dt"], "plant_substeps": cfg["plant_substeps"], "sensor.quantization": cfg["quantization"],
-               "sensor.seed": cfg["seed"], "feedback": {"true": 0, "measured": 1, "estimate": 2}[cfg["feedback"]],
-               "v_max": cfg["v_max"], "controller": g.K is not None})
-    sv.update({f"x0.{s}": v for s, v in zip(cosim.STATE, cfg["x0"])})
-    sv.update({f"sensor.noise_std[{i + 1}]": v for i, v in enumerate(cfg["noise_std"])})
-    if g.K is not None:
-        sv.update({f"K[{i + 1}]": k for i, k in enumerate(cfg["K"])})
-    est = cfg["estimator"]
-    sv["estimator"] = {"none": 0, "linear": 1, "nonlinear": 2, "ekf": 3}[est]
-    sv.update({f"estimator.x0.{s}": v for s, v in zip(cosim.STATE, cfg["estimator_x0"])})
-    sv["estimator.substeps"] = cfg["estimator_substeps"]
-    poles = np.asarray(g.observer_poles, dtype=complex)
-    sv.update({f"estimator.pole_re[{i + 1}]": p.real for i, p in enumerate(poles)})
-    sv.update({f"estimator.pole_im[{i + 1}]": p.imag for i, p in enumerate(poles)})
-    if est == "linear":
-        sv["estimator.gain_from_poles"] = False
-        sv.update({f"estimator.L[{r + 1},{c + 1}]": g.L[r, c] for r in range(4) for c in range(2)})
-    ref = cfg["reference"]
-    sv["reference.n_waypoints"] = len(ref["waypoints"])
-    sv.update({f"reference.waypoint[{i + 1}]": w for i, w in enumerate(ref["waypoints"])})
-    sv.update({f"reference.{k}": ref[k] for k in ("position_tol", "alpha_tol", "speed_tol", "hold_time",
-                                                  "filter_bandwidth")})
-    if cfg.get("swing_up"):
-        sv["swing_up"] = True
-        sv.update({f"swing_up.{k}": cosim._fin(v) for k, v in cfg["swing_up"].items()})
-    sv["n_pulses"] = len(cfg["pulses"])
-    for i, (start, dur, amp) in enumerate(cfg["pulses"]):
-        sv.update({f"pulse[{i + 1}].start": start, f"pulse[{i + 1}].duration": dur,
-                   f"pulse[{i + 1}].amplitude": amp})
+    sv.update({n: v for n, _, v in rotpen._core.flat_config("loop", scenario.loop_part(sc)) if n != "duration"})
     return sc, sv
 
 

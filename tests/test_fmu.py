@@ -156,7 +156,7 @@ def test_cosimulation_matches_plant_exactly(fmus, unzipped, version):
         unzipped,
         version,
         substeps=sub,
-        **dict(zip(["theta_0", "alpha_0", "theta_dot_0", "alpha_dot_0"], X0)),
+        **dict(zip(["x0.theta", "x0.alpha", "x0.theta_dot", "x0.alpha_dot"], X0)),
     )
     out = s.run(u, dt, STATE + ["theta", "alpha"])
     s.free()
@@ -172,7 +172,7 @@ def test_cosimulation_with_other_parameters_and_fmpy_driver(fmus, version):
     u = 1.5 * np.cos(2.0 * t)
     ref = rotpen.Plant(params, X0, 5).run(u, dt)
     start = dict(zip(rotpen.PARAM_NAMES, params.values))
-    start.update(substeps=5, **dict(zip(["theta_0", "alpha_0", "theta_dot_0", "alpha_dot_0"], X0)))
+    start.update(substeps=5, **dict(zip(["x0.theta", "x0.alpha", "x0.theta_dot", "x0.alpha_dot"], X0)))
     sig = np.array(list(zip(t, u)), dtype=[("time", float), ("V_m", float)])
     r = simulate_fmu(
         plant_fmu(fmus, version),
@@ -194,7 +194,7 @@ def test_cosimulation_with_other_parameters_and_fmpy_driver(fmus, version):
 def test_model_exchange_matches_the_adaptive_reference(fmus, version):
     dt, n, u = 0.002, 1000, 1.5
     ref = rotpen.integrate_adaptive(rotpen.Params.paper(), X0, np.arange(n + 1) * dt, u)
-    start = {"V_m": u, **dict(zip(["theta_0", "alpha_0", "theta_dot_0", "alpha_dot_0"], X0))}
+    start = {"V_m": u, **dict(zip(["x0.theta", "x0.alpha", "x0.theta_dot", "x0.alpha_dot"], X0))}
     r = simulate_fmu(
         plant_fmu(fmus, version),
         fmi_type="ModelExchange",
@@ -231,7 +231,7 @@ def test_measurement_noise_is_seeded(fmus, unzipped, version):
     u = np.zeros(2000)
 
     def noise(seed):
-        s = Slave(fmus, unzipped, version, noise_theta=0.01, noise_seed=seed, alpha_0=np.pi)
+        s = Slave(fmus, unzipped, version, **{"sensor.noise_std[1]": 0.01, "sensor.seed": seed, "x0.alpha": np.pi})
         out = s.run(u, 0.002, ["theta", "alpha", "state.theta", "state.alpha"])
         s.free()
         return out[:, 0] - out[:, 2], out[:, 1] - out[:, 3]
@@ -247,7 +247,7 @@ def test_measurement_noise_is_seeded(fmus, unzipped, version):
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_model_exchange_noise_uses_time_events(fmus, version):
-    start = {"noise_alpha": 0.02, "noise_period": 0.01, "alpha_0": np.pi}
+    start = {"sensor.noise_std[2]": 0.02, "noise_period": 0.01, "x0.alpha": np.pi}
     r = simulate_fmu(
         plant_fmu(fmus, version),
         fmi_type="ModelExchange",
@@ -268,7 +268,8 @@ def test_model_exchange_noise_uses_time_events(fmus, version):
 @pytest.mark.parametrize("version", VERSIONS)
 def test_fmu_state_round_trips_bit_exactly(fmus, unzipped, version):
     u = np.sin(np.arange(600) * 0.05)
-    s = Slave(fmus, unzipped, version, noise_theta=0.003, noise_alpha=0.002, substeps=2, alpha_0=0.2)
+    noise = {"sensor.noise_std[1]": 0.003, "sensor.noise_std[2]": 0.002}
+    s = Slave(fmus, unzipped, version, **noise, substeps=2, **{"x0.alpha": 0.2})
     s.run(u[:200], 0.002)
     saved = s.fmu.getFMUState() if version == "3" else s.fmu.getFMUstate()
     blob = s.fmu.serializeFMUState(saved)
@@ -304,7 +305,8 @@ def test_many_instances_in_threads_match_one_instance(fmus, unzipped, version):
 
     def run(k):
         u = (1.0 + 0.1 * k) * np.sin(np.arange(n) * 0.01 * (k + 1))
-        s = Slave(fmus, unzipped, version, name=f"p{k}", noise_theta=0.001 * k, noise_seed=k, alpha_0=0.05 * k)
+        start = {"sensor.noise_std[1]": 0.001 * k, "sensor.seed": k, "x0.alpha": 0.05 * k}
+        s = Slave(fmus, unzipped, version, name=f"p{k}", **start)
         out = s.run(u, 0.002, STATE + ["theta"])
         s.free()
         return out
@@ -322,7 +324,7 @@ def test_plant_directional_derivatives_are_the_analytic_jacobians(fmus, unzipped
     assert all(_dd_flags(plant_fmu(fmus, version)).values())
     rng = np.random.default_rng(int(version))
     x0 = rng.uniform([-1, -3, -5, -8], [1, 3, 5, 8])
-    s = Slave(fmus, unzipped, version, **dict(zip(["theta_0", "alpha_0", "theta_dot_0", "alpha_dot_0"], x0)))
+    s = Slave(fmus, unzipped, version, **dict(zip(["x0.theta", "x0.alpha", "x0.theta_dot", "x0.alpha_dot"], x0)))
     try:
         s.set(V_m=1.5)
         a, b = rotpen.jacobians(rotpen.Params.paper(), x0, 1.5)

@@ -27,11 +27,12 @@ VERSIONS = ["2", "3"]
 CASES = {
     "RotpenReference": {"hold_time": 0.01, "position_tol": 1.0, "speed_tol": 10.0, "alpha_tol": 1.0},
     "RotpenStateFeedback": {},
-    "RotpenObserver": {"kind": 1},
-    "RotpenObserver-ekf": {"kind": 2},
-    "RotpenObserver-linear": {"kind": 0},
+    "RotpenObserver": {"kind": 2},
+    "RotpenObserver-ekf": {"kind": 3},
+    "RotpenObserver-linear": {"kind": 1},
     "RotpenSwingUp": {"catch_energy_tol": 10.0},
-    "RotpenClosedLoop": {"estimator": 3, "feedback": 2, "sensor.noise_std[1]": 0.003, "x0.alpha": 0.05},
+    "RotpenClosedLoop": {"estimator.kind": 3, "controller.feedback": 2, "sensor.noise_std[1]": 0.003,
+                         "plant.x0.alpha": 0.05},
 }
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -217,7 +218,10 @@ def test_misuse_is_an_error_and_harmless(fmus, unzipped, unit, version):
 def test_bad_parameters_fail_initialization_with_a_message(fmus, unzipped):
     from fmpy.fmi1 import FMICallException
 
-    for unit, start in [("RotpenObserver", {"pole_re[1]": -4.5, "pole_re[2]": -4.5, "pole_re[3]": -4.5}),
+    for unit, start in [("RotpenObserver", {"poles[1].re": -4.5, "poles[2].re": -4.5, "poles[3].re": -4.5}),
+                        ("RotpenObserver", {"kind": 0}),
+                        ("RotpenStateFeedback", {"overshoot": 0.0}),
+                        ("RotpenClosedLoop", {"reference.waypoints.n": 0}),
                         ("RotpenSwingUp", {"release_angle": 0.01}),
                         ("RotpenReference", {"position_tol": 0.0})]:
         with pytest.raises(FMICallException):

@@ -69,7 +69,7 @@ def test_swing_up_is_caught_held_and_then_tracks(runs, name):
 def test_nl_observer_converges_within_2s_while_falling(runs):
     r = runs["nl-observer"]
     m = r.metrics
-    assert m["estimator_converged_1e-3_at"] is not None and m["estimator_converged_1e-3_at"] <= 2.0
+    assert m["estimator_converged_at"] is not None and m["estimator_converged_at"] <= 2.0
     assert np.max(np.abs(np.cos(r["alpha"]) - 1)) > 1.0  # it did fall
     late = r["t"] >= 2.0
     for n in ("theta", "alpha"):
@@ -96,19 +96,21 @@ def test_runs_are_deterministic():
 
 # --- files: CSV replay, JSON, figures --------------------------------------------------------
 
-REQUIRED = ["t", "theta", "alpha", "theta_dot", "alpha_dot", "u", "theta_ref"]
+REQUIRED = ["t", "theta", "alpha", "theta_dot", "alpha_dot", "u"]
 
 
 @pytest.mark.parametrize("name", ["tracking", "observer", "swing-up", "swing-up-nl-observer", "nl-observer"])
 def test_csv_replays_with_an_independent_integrator(runs, name, tmp_path):
     r = runs[name]
-    r.write(tmp_path, figures=False)
+    r.write(tmp_path)
     with open(tmp_path / f"{name}.csv") as f:
         rows = list(csv.reader(f))
     header, data = rows[0], np.array(rows[1:], dtype=float)
     for c in REQUIRED:
         assert c in header
-    if r.scenario["estimator"]["type"] != "none":
+    if r.scenario["controller"]["enabled"]:
+        assert {"theta_ref", "waypoint", "waypoint_theta"} <= set(header)
+    if r.scenario["estimator"]["kind"] != "none":
         for c in ["theta_hat", "alpha_hat", "theta_dot_hat", "alpha_dot_hat", "y_theta", "y_alpha"]:
             assert c in header
     if r.scenario["swing_up"]["enabled"]:
@@ -134,7 +136,7 @@ def test_csv_replays_with_an_independent_integrator(runs, name, tmp_path):
 def test_json_has_the_metrics(runs, tmp_path):
     import json
 
-    runs["tracking"].write(tmp_path, figures=False)
+    runs["tracking"].write(tmp_path)
     d = json.load(open(tmp_path / "tracking.json"))
     m = d["metrics"]
     for key in ["max_abs_u", "max_abs_alpha_deg", "waypoints", "requirements"]:
@@ -148,7 +150,7 @@ def test_figures_are_non_empty_images(runs, tmp_path):
 
     n = 0
     for name in ["linear-vs-nonlinear", "tracking", "observer", "swing-up", "nl-observer", "swing-up-nl-observer"]:
-        paths = runs[name].write(tmp_path / name)
+        paths = rotpen.report.save(runs[name], tmp_path / name)
         pngs = [p for p in paths if p.suffix == ".png"]
         assert pngs and len(pngs) == len(runs[name].scenario["figures"])
         for p in pngs:
@@ -179,10 +181,10 @@ def test_run_accepts_name_path_and_dict(tmp_path):
         ({"params": {"m_p": -1.0}}, "m_p"),
         ({"params": {"mass": 1.0}}, "mass"),
         ({"dt": 0.0}, "dt"),
-        ({"x0": [0, 0, 0]}, "x0"),
+        ({"plant": {"x0": [0, 0, 0]}}, "plant.x0"),
         ({"sensor": {"noise_std": [-0.1, 0.0]}}, "noise_std"),
         ({"reference": {"waypoints_deg": []}}, "waypoints"),
-        ({"estimator": {"type": "magic"}}, "estimator"),
+        ({"estimator": {"kind": "magic"}}, "estimator.kind"),
         ({"swing_up": {"enabled": True, "mu": -1.0}}, "mu"),
         ({"controller": {"K": [1.0, float("nan"), 0, 0]}}, "K"),
     ],

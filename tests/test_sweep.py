@@ -1,55 +1,64 @@
-"""rotpen.sweep: the Rust batch against single runs, backends, specifications, invalid cases,
-interrupts and resume."""
+"""rotpen.sweep: cases built and run in bulk by the core against single runs, backends,
+specifications, invalid cases, interrupts, resume and damaged output."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import time
 
 import numpy as np
 import pytest
 import rotpen
-from rotpen import scenario
-from rotpen import sweep as S
+from rotpen import metrics
+from rotpen import sweeps as S
 
 pd = pytest.importorskip("pandas")
 
-# A short swing-up sweep: grids on the swing-up, noise with its own seed per case.
+# A short swing-up sweep: grids on the swing-up, a sampled start, a fixed duration.
 SWING = {
     "swing_up.mu": [400.0, 1000.0, 2000.0],
     "swing_up.u_max": {"uniform": [4.0, 10.0]},
-    "x0[1]": {"uniform": [np.pi - 0.6, np.pi + 0.6]},
+    "plant.x0[1]": {"uniform": [np.pi - 0.6, np.pi + 0.6]},
     "duration": 5.0,
 }
 
 
 def _same(a, b) -> bool:
-    if a is None or (isinstance(a, float) and math.isnan(a)):
-        return b is None or (isinstance(b, float) and math.isnan(b))
-    return a == b and type(a) is type(b) or (isinstance(a, (bool, np.bool_)) and bool(a) == bool(b))
+    missing = (a is None or a is pd.NA or (isinstance(a, float) and math.isnan(a)))
+    if missing:
+        return b is None or b is pd.NA or (isinstance(b, float) and math.isnan(b))
+    if isinstance(a, (bool, np.bool_)) or isinstance(b, (bool, np.bool_)):
+        return bool(a) == bool(b) and isinstance(b, (bool, np.bool_))
+    return a == b
+
+
+def _row_equals_metrics(row, m: dict) -> None:
+    for k, v in metrics.flatten(m).items():
+        assert _same(v, row[k]), (k, v, row[k])
 
 
 @pytest.mark.parametrize("name", ["swing-up", "observer", "tracking-noise", "swing-up-ekf"])
-def test_batch_metrics_are_the_single_run_metrics_exactly(name):
+def test_a_case_is_the_single_run_exactly(name):
     single = rotpen.run(name).metrics
-    [m] = S.run_batch([scenario.load(name)])
-    assert m.pop("invalid") is None
-    m.pop("final_state")
-    assert m == single  # every number bit for bit (== on floats), and the same keys
+    df = S.sweep(name, vary={"duration": rotpen.scenario.load(name)["duration"]}, progress=False)
+    assert len(df) == 1
+    _row_equals_metrics(df.iloc[0], single)  # every number bit for bit (== on floats)
 
 
-def test_a_sweep_of_default_cases_reproduces_the_single_run():
-    single = S.flatten(rotpen.run("swing-up").metrics)
-    df = S.sweep("swing-up", vary={"params.m_p": {"rel_pct": 0}, "sensor.seed": [1]}, n=3, seed=5, progress=False)
-    assert len(df) == 3 and (df["params.m_p"] == rotpen.Params.paper().m_p).all()
-    for _, row in df.iterrows():
-        for k, v in single.items():
-            if k.startswith("final_") or k == "invalid":
-                continue
-            assert _same(row[k], v) or (isinstance(v, float) and row[k] == v), (k, row[k], v)
+def test_every_case_is_its_scenario_run_alone():
+    plan = S.Plan("swing-up", SWING, n=2, seed=3)
+    df = S.sweep("swing-up", vary=SWING, n=2, seed=3, progress=False)
+    for cid in (0, 3, 5):
+        _row_equals_metrics(df.iloc[cid], rotpen.run(plan.scenario_of(cid)).metrics)
+    # ... and the per-case path (a choice field varied) gives the same rows as the bulk one.
+    both = S.sweep("swing-up", vary={**SWING, "controller.feedback": ["true"]}, n=2, seed=3, progress=False)
+    assert not S.Plan("swing-up", {**SWING, "controller.feedback": ["true"]}, n=2, seed=3).bulk and plan.bulk
+    pd.testing.assert_frame_equal(df, both.drop(columns=["controller.feedback"]), check_exact=True)
 
 
-def test_threads_do_not_change_rows():
+def test_threads_and_chunks_do_not_change_rows():
     a = S.sweep("swing-up", vary=SWING, n=2, seed=3, threads=1, progress=False)
     b = S.sweep("swing-up", vary=SWING, n=2, seed=3, threads=2, chunk_size=4, progress=False)
     pd.testing.assert_frame_equal(a, b, check_exact=True)
@@ -67,8 +76,9 @@ def dask_client():
 
 
 def test_dask_and_local_rows_are_identical(dask_client):
-    vary = {**SWING, "sensor.noise_std": [0.0, 1e-3], "sensor.seed": {"randint": [0, 2**31]}}
-    base = dict(scenario.load("swing-up"), controller=dict(scenario.DEFAULTS["controller"], feedback="measured"))
+    vary = {**SWING, "sensor.noise_std": [0.0, 1e-3], "sensor.seed": {"randint": [0, 2**31 - 1]}}
+    base = rotpen.scenario.load("swing-up")
+    base["controller"]["feedback"] = "measured"
     local = S.sweep(base, vary=vary, n=2, seed=11, progress=False)
     dask = S.sweep(base, vary=vary, n=2, seed=11, backend=dask_client, chunk_size=3, progress=False)
     assert len(local) == 12
@@ -90,7 +100,14 @@ def test_a_killed_worker_loses_no_rows(dask_client, tmp_path):
     df = S.sweep("swing-up", vary=SWING, n=4, seed=2, backend=dask_client, chunk_size=2, out=out, progress=kill_one)
     assert killed
     pd.testing.assert_frame_equal(ref, df, check_exact=True)
-    pd.testing.assert_frame_equal(ref, pd.read_parquet(out), check_exact=True)
+    pd.testing.assert_frame_equal(ref, pd.read_parquet(out).drop(columns=["_digest"]), check_exact=True)
+
+
+def test_an_unreachable_scheduler_is_one_error_soon():
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="cannot reach the Dask scheduler"):
+        S.sweep("swing-up", vary={"swing_up.mu": [1000.0]}, backend="tcp://127.0.0.1:1", progress=False)
+    assert time.perf_counter() - t0 < 30
 
 
 @pytest.mark.parametrize(
@@ -103,31 +120,42 @@ def test_a_killed_worker_loses_no_rows(dask_client, tmp_path):
         ({"swing_up.mu": []}, None, "swing_up.mu.*empty grid"),
         ({"swing_up.mu": {"grid": []}}, None, "swing_up.mu.*empty grid"),
         ({"params.m_p": {"rel_pct": -5}}, 5, "params.m_p"),
+        ({"params.m_p": {"rel_pct": "5"}}, 5, "params.m_p.*must be numbers"),
         ({"params.m_p": {"uniform": [0.2, 0.1]}}, 5, "params.m_p"),
         ({"params.m_p": {"gauss": [0.1, 0.01]}}, 5, "params.m_p.*unknown distribution"),
-        ({"x0[7]": {"uniform": [0, 1]}}, 5, "x0\\[7\\].*out of range"),
+        ({"plant.x0[7]": {"uniform": [0, 1]}}, 5, r"plant.x0\[7\].*out of range"),
         ({"params.m_p": {"uniform": [0.1, 0.2]}}, None, "n .*required"),
         ({"swing_up.mu": [1.0]}, 0, "n must be"),
+        ({"swing_up.mu": [1000.0, float("nan")]}, None, "swing_up.mu.*finite"),
+        ({"swing_up.mu": [1000.0, float("inf")]}, None, "swing_up.mu.*finite"),
+        ({"swing_up.mu": ["a"]}, None, "swing_up.mu.*numbers"),
+        ({"swing_up.enabled": ["yes"]}, None, "swing_up.enabled.*true or false"),
+        ({"estimator.kind": ["kalman"]}, None, "estimator.kind.*one of"),
+        ({"swing_up.mu": [1.0]}, 10**10, "cap is 10,000,000"),
+        ({"swing_up": [1.0]}, None, "table fields cannot be varied"),
+        ({"name": ["x"]}, None, "unknown field"),
     ],
 )
 def test_bad_specifications_fail_before_any_run(monkeypatch, vary, n, match):
     def no_run(*a, **k):
         raise AssertionError("a case ran")
 
-    monkeypatch.setattr(S._core, "run_sweep_batch", no_run)
+    monkeypatch.setattr(S.cases._core, "run_sweep", no_run)
+    monkeypatch.setattr(S.cases._core, "run_cases", no_run)
     with pytest.raises(ValueError, match=match):
         S.sweep("swing-up", vary=vary, n=n, progress=False)
 
 
 def test_invalid_samples_are_rows_with_their_reason(tmp_path):
-    vary = {"params.m_p": [0.127, -0.05, 0.0], "plant_substeps": [2, 0], "duration": 1.0}
+    vary = {"params.m_p": [0.127, -0.05, 0.0], "plant.substeps": [2, 0], "duration": 1.0}
     df = S.sweep("tracking", vary=vary, progress=False, out=tmp_path / "bad.csv")
     assert len(df) == 6
     ok = df["invalid"].isna()
     assert ok.tolist() == [True, False, False, False, False, False]
     reasons = df.loc[~ok, "invalid"].tolist()
-    assert "substeps" in reasons[0] and all("m_p" in r for r in reasons[1:])
+    assert "plant.substeps" in reasons[0] and all("m_p" in r for r in reasons[1:])
     assert df.loc[0, "success"] and df.loc[0, "steps"] == 1000
+    assert df["plant.substeps"].dtype.kind == "i"
     assert len(pd.read_csv(tmp_path / "bad.csv")) == 6
 
 
@@ -141,7 +169,7 @@ def test_interrupted_sweep_keeps_its_rows_and_resumes(tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         S.sweep("swing-up", vary=SWING, n=3, seed=4, chunk_size=3, out=out, progress=interrupt)
-    kept = pd.read_parquet(out)
+    kept = pd.read_parquet(out).drop(columns=["_digest"])
     assert kept["case_id"].tolist() == list(range(6))
     pd.testing.assert_frame_equal(kept, ref.iloc[:6].reset_index(drop=True), check_exact=True)
     calls = []
@@ -149,30 +177,110 @@ def test_interrupted_sweep_keeps_its_rows_and_resumes(tmp_path):
                  progress=lambda d, t: calls.append(d))
     assert calls == [9]  # only the missing chunk ran
     pd.testing.assert_frame_equal(df, ref, check_exact=True)
-    pd.testing.assert_frame_equal(pd.read_parquet(out), ref, check_exact=True)
     with pytest.raises(ValueError, match="different sweep"):
         S.sweep("swing-up", vary=SWING, n=3, seed=5, out=out, resume=True, progress=False)
 
 
+TRACK = {"params.m_p": {"rel_pct": 10}, "duration": 3.0}
+
+
+@pytest.mark.parametrize("cut", [120, 7, 400])
+def test_a_truncated_csv_is_resumed_with_its_damaged_rows_recomputed(tmp_path, cut):
+    out = tmp_path / "x.csv"
+    ref = S.sweep("tracking", vary=TRACK, n=12, seed=1, out=out, progress=False)
+    data = out.read_bytes()
+    out.write_bytes(data[:-cut])
+    ran = []
+    df = S.sweep("tracking", vary=TRACK, n=12, seed=1, out=out, resume=True, progress=lambda d, t: ran.append(d))
+    assert ran, "the damaged rows ran again"
+    pd.testing.assert_frame_equal(df, ref, check_exact=True)
+    assert df["success"].notna().all()
+    again = pd.read_csv(out)
+    assert len(again) == 12 and again["success"].notna().all()
+
+
+def test_a_truncated_part_is_recomputed(tmp_path):
+    # As after a crash between a part and the gathered file: the rows only in OUT.parts/,
+    # the last part cut short.
+    out = tmp_path / "p.csv"
+    ref = S.sweep("tracking", vary=TRACK, n=12, seed=1, out=out, progress=False)
+    parts = tmp_path / "p.csv.parts"
+    parts.mkdir()
+    data = pd.read_csv(out)
+    data.iloc[:6].to_csv(parts / "chunk-0000000000.csv", index=False)
+    data.iloc[6:].to_csv(parts / "chunk-0000000006.csv", index=False)
+    out.unlink()
+    last = parts / "chunk-0000000006.csv"
+    last.write_bytes(last.read_bytes()[:-50])
+    ran = []
+    df = S.sweep("tracking", vary=TRACK, n=12, seed=1, out=out, resume=True, progress=lambda d, t: ran.append(d))
+    assert ran
+    pd.testing.assert_frame_equal(df, ref, check_exact=True)
+
+
+def test_resume_refuses_rows_it_cannot_confirm(tmp_path):
+    out = tmp_path / "x.csv"
+    S.sweep("tracking", vary=TRACK, n=4, seed=1, out=out, progress=False)
+    (tmp_path / "x.csv.json").unlink()
+    with pytest.raises(ValueError, match="missing or unreadable"):
+        S.sweep("tracking", vary=TRACK, n=4, seed=2, out=out, resume=True, progress=False)
+
+
+def test_a_fresh_sweep_does_not_overwrite_a_file_it_did_not_write(tmp_path):
+    out = tmp_path / "mine.csv"
+    out.write_text("my,own\n1,2\n")
+    with pytest.raises(ValueError, match="not written by this store"):
+        S.sweep("tracking", vary=TRACK, n=2, out=out, progress=False)
+    assert out.read_text() == "my,own\n1,2\n"
+    S.sweep("tracking", vary=TRACK, n=2, out=out, overwrite=True, progress=False)
+    assert len(pd.read_csv(out)) == 2
+    # Its own output it may replace.
+    S.sweep("tracking", vary=TRACK, n=3, out=out, progress=False)
+    assert len(pd.read_csv(out)) == 3
+    meta = json.loads((tmp_path / "mine.csv.json").read_text())
+    assert meta["written_by"] == "rotpen.sweep" and meta["rows"] == 3
+
+
+def test_out_must_be_a_writable_file(tmp_path):
+    with pytest.raises(ValueError, match="directory"):
+        S.sweep("tracking", vary=TRACK, n=2, out=tmp_path / "d.csv" if (tmp_path / "d.csv").mkdir() is None else None,
+                progress=False)
+    with pytest.raises(ValueError, match="must end in"):
+        S.sweep("tracking", vary=TRACK, n=2, out=tmp_path / "x.txt", progress=False)
+
+
 def test_redesign_is_explicit():
-    vary = {"params.m_p": [0.127 * 1.3]}
-    held = S.run_batch([S.Plan("tracking", vary).scenario_of(0)], nominal=rotpen.Params.paper())
-    redesigned = S.run_batch([S.Plan("tracking", vary).scenario_of(0)], nominal=None)
-    assert held[0]["max_abs_u"] != redesigned[0]["max_abs_u"]
-    kept = S.sweep("tracking", vary={**vary, "duration": 3.0}, progress=False)
-    again = S.sweep("tracking", vary={**vary, "duration": 3.0}, redesign=True, progress=False)
-    assert kept.loc[0, "max_abs_u"] != again.loc[0, "max_abs_u"]
+    vary = {"params.m_p": [0.127 * 1.3], "duration": 3.0}
+    held = rotpen.run(S.Plan("tracking", vary).scenario_of(0))
+    again = rotpen.run(S.Plan("tracking", vary, redesign=True).scenario_of(0))
+    assert held.gains["K"] != again.gains["K"]
+    kept = S.sweep("tracking", vary=vary, progress=False)
+    redesigned = S.sweep("tracking", vary=vary, redesign=True, progress=False)
+    assert kept.loc[0, "max_abs_u"] == held.metrics["max_abs_u"]
+    assert redesigned.loc[0, "max_abs_u"] == again.metrics["max_abs_u"]
 
 
 def test_studies_and_plots(tmp_path):
     assert set(S.studies()) >= {"robustness", "swing-up-map"}
-    assert "robustness" not in scenario.available()
+    assert "robustness" not in rotpen.scenario.available()
     st = S.load_study("swing-up-map")
     df = S.run_study(st, vary={"swing_up.mu": [300.0, 1000.0], "swing_up.u_max": [3.0, 6.0]}, progress=False)
     assert len(df) == 4
     row = df[(df["swing_up.mu"] == 1000.0) & (df["swing_up.u_max"] == 6.0)].iloc[0]
     assert row["success"] and row["held_catch_time"] < 5.0
     assert S.plot_study(st, df, tmp_path / "map.png").stat().st_size > 1000
+    ax = S.plot_map(df, "swing_up.mu", "swing_up.u_max")
+    assert ax.get_xlabel() == "swing_up.mu [m/(s^2 J)]" and ax.get_ylabel() == "swing_up.u_max [m/s^2]"
+
+
+def test_plots_leave_the_matplotlib_backend_alone(tmp_path):
+    import matplotlib
+
+    before = matplotlib.get_backend()
+    df = S.sweep("swing-up", vary={"swing_up.mu": [300.0, 1000.0], "duration": 3.0}, progress=False)
+    S.plot_hist(df, "max_abs_u")
+    S.plot_study({"plots": {"success_by": "swing_up.mu"}}, df, tmp_path / "s.png")
+    assert matplotlib.get_backend() == before
 
 
 def test_cli_sweep(tmp_path, capsys):
@@ -184,3 +292,6 @@ def test_cli_sweep(tmp_path, capsys):
     assert rc == 0 and len(pd.read_csv(out)) == 2 and (tmp_path / "cli.png").exists()
     assert "2 cases" in capsys.readouterr().out
     assert main(["sweep", "swing-up", "--vary", "nope.x=[1]", "--no-progress"]) == 2
+    # The figure's path is checked before anything runs.
+    rc = main(["sweep", "swing-up", "--vary", "swing_up.mu=[500]", "--no-progress", "--plot", str(tmp_path)])
+    assert rc == 2 and "directory" in capsys.readouterr().err

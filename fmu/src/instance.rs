@@ -578,7 +578,7 @@ mod tests {
     #[test]
     fn serialization_round_trips_and_rejects_bad_bytes() {
         let mut a = plant(Interface::CoSimulation);
-        a.set(VarType::Real, &[vr(&a, "noise_theta")], &[0.01])
+        a.set(VarType::Real, &[vr(&a, "sensor.noise_std[1]")], &[0.01])
             .unwrap();
         a.mode = Mode::Initialization;
         a.exit_initialization().unwrap();

@@ -55,6 +55,7 @@ pub fn base_unit(unit: &str) -> Option<&'static [(&'static str, i32)]> {
         "J" => &[("kg", 1), ("m", 2), ("s", -2)],
         "1/s" => &[("s", -1)],
         "1/s^2" => &[("s", -2)],
+        "rad^2" => &[("rad", 2)],
         "m/(s^2 J)" => &[("kg", -1), ("m", -1)],
         _ => return None,
     })

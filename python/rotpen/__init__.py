@@ -6,8 +6,8 @@ control blocks) under a python-control flavoured API.
 
 from __future__ import annotations
 
-from . import design, scenario, sweep
-from ._core import BatchPlant, Plant, integrate_adaptive
+from . import design, distributions, metrics, record, report, scenario, sweeps
+from ._core import BatchPlant, ConfigError, Plant, integrate_adaptive
 from .model import (
     C_MEASURED,
     HANGING,
@@ -20,13 +20,16 @@ from .model import (
     nonlinear_system,
 )
 from .params import PARAM_NAMES, PARAM_TABLE, Params
-from .scenario import Run, run
+from .record import Run
+from .scenario import run
+from .sweeps import sweep
 
 __version__ = "0.1.0"
 
 __all__ = [
     "BatchPlant",
     "C_MEASURED",
+    "ConfigError",
     "HANGING",
     "PARAM_NAMES",
     "PARAM_TABLE",
@@ -37,12 +40,17 @@ __all__ = [
     "Run",
     "derivatives",
     "design",
+    "distributions",
     "energy",
     "integrate_adaptive",
     "jacobians",
     "linearize",
+    "metrics",
     "nonlinear_system",
+    "record",
+    "report",
     "run",
     "scenario",
     "sweep",
+    "sweeps",
 ]

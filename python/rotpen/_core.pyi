@@ -26,12 +26,51 @@ def integrate_adaptive(
 ) -> npt.NDArray[np.float64]: ...
 def place_poles(a: ArrayLike, b: ArrayLike, poles: Sequence[complex]) -> npt.NDArray[np.float64]: ...
 
-LOOP_COLUMNS: list[str]
+def poles_from_specs(
+    overshoot: float, settling_time: float, extra: Sequence[complex], zeta_step: float
+) -> list[complex]: ...
 
-def run_loop(params: Any, config: dict[str, Any]) -> tuple[npt.NDArray[np.float64], dict[str, Any]]: ...
-def run_sweep_batch(
-    cases: Sequence[tuple[Any, dict[str, Any]] | str], threads: int = 0
-) -> list[dict[str, Any]]: ...
+class ConfigError(ValueError):
+    """A configuration field that failed its check."""
+
+    field: str
+    reason: str
+
+#: The loop record's column names, in order.
+LOOP_COLUMNS: list[str]
+#: Every metric: (name, unit, meaning).
+METRICS: list[tuple[str, str, str]]
+
+def schema(name: str) -> list[dict[str, Any]]: ...
+def loop_config(config: dict[str, Any]) -> dict[str, Any]: ...
+def flat_config(name: str, config: dict[str, Any], prefix: str = "") -> list[tuple[str, str, Any]]: ...
+def design_gains(params: Any, config: dict[str, Any], design_params: Any = None) -> dict[str, Any]: ...
+def run_loop(
+    params: Any,
+    config: dict[str, Any],
+    design_params: Any = None,
+    controller: Any = None,
+    estimator: Any = None,
+    plant: Any = None,
+) -> tuple[npt.NDArray[np.float64], dict[str, Any], dict[str, Any]]: ...
+def summarize(
+    config: dict[str, Any],
+    rows: npt.NDArray[np.float64],
+    reference_finished: bool = False,
+    error: str | None = None,
+    estimator_warnings: int = 0,
+    basis: str = "true state",
+) -> dict[str, Any]: ...
+def run_sweep(
+    base: dict[str, Any],
+    params: ArrayLike,
+    design_params: ArrayLike | None = None,
+    overrides: dict[str, ArrayLike] | None = None,
+    threads: int = 0,
+) -> tuple[dict[str, Any], dict[str, str]]: ...
+def run_cases(
+    cases: Sequence[tuple[Any, Any, dict[str, Any]] | str], threads: int = 0
+) -> tuple[dict[str, Any], dict[str, str]]: ...
 
 class Plant:
     def __init__(self, params: Any, x0: ArrayLike | None = None, substeps: int = 1) -> None: ...

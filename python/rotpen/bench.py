@@ -335,10 +335,11 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
             from . import scenario
 
             sc = scenario.load("observer")
-            sc["estimator"]["type"] = est
-            params, _, cfg = scenario.build(sc)
-            cfg["steps"] = steps
-            return lambda: _core.run_loop(params, cfg)
+            sc["estimator"]["kind"] = est
+            sc["duration"] = steps * sc["dt"]
+            params, design = scenario.models(sc)
+            cfg = scenario.loop_part(sc)
+            return lambda: _core.run_loop(params, cfg, design)
 
         record(key, f"scenario 'observer' ({est} observer, noise, tracking), one run_loop call",
                _measure(make_loop, lambda s: s, seconds, 1000))

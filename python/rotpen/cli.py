@@ -1,42 +1,53 @@
-"""The `rotpen` command line: run scenarios, reproduce the paper, build FMUs, benchmark."""
+"""The `rotpen` command line: run scenarios, reproduce the paper, sweep, build and co-simulate
+the FMUs, benchmark. Every subcommand answers --help; a mistake is one line on stderr that says
+what to fix (exit 2)."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 from pathlib import Path
 
+from . import __version__
+
+EPILOG = "Scenarios are names from `rotpen list` or paths to TOML files; see README.md."
+
 
 def _run(args) -> int:
-    from . import scenario
+    from . import report, scenario
 
     r = scenario.run(args.scenario)
-    paths = r.write(args.out, figures=not args.no_figures)
+    paths = report.save(r, args.out, figures=not args.no_figures)
     for p in paths:
         print(p)
-    print(json.dumps(r.metrics, indent=2, default=str) if args.metrics else _summary(r.metrics))
+    print(json.dumps(r.metrics, indent=2, default=str) if args.metrics else report.summary(r))
     return 0 if r.metrics["error"] is None else 1
-
-
-def _summary(m: dict) -> str:
-    keys = ["max_abs_u", "max_abs_alpha_deg", "waypoints_reached", "catch_time", "lost_after_catch",
-            "estimator_converged_1e-3_at", "requirements", "error"]
-    return "\n".join(f"{k}: {m[k]}" for k in keys if k in m)
 
 
 def _reproduce(args) -> int:
     from .reproduce import reproduce
 
     claims = reproduce(args.out, figures=not args.no_figures)
-    return 0 if all(c.holds for c in claims) or not args.strict else 1
+    failed = [c for c in claims if not c.holds]
+    if failed:
+        print(f"\n{len(failed)} of {len(claims)} claims do not hold:", file=sys.stderr)
+        for c in failed:
+            print(f"  - {c.claim}: ours {c.ours}", file=sys.stderr)
+    return 1 if failed and args.strict else 0
 
 
 def _list(args) -> int:
-    from . import scenario
+    from . import scenario, sweeps
 
+    print("scenarios (rotpen run NAME):")
     for name in scenario.available():
-        print(f"{name:24s} {scenario.load(name)['title']}")
+        print(f"  {name:24s} {scenario.load(name)['title']}")
+    print("sweep studies (rotpen sweep NAME):")
+    for name in sweeps.studies():
+        print(f"  {name:24s} {sweeps.load_study(name)['title']}")
     return 0
 
 
@@ -48,31 +59,34 @@ def _params(args) -> int:
 
 
 def _fmu(args) -> int:
-    try:
-        from . import fmu
-    except ImportError as e:  # pragma: no cover
-        print(f"the FMU builder is not available: {e}", file=sys.stderr)
-        return 2
-    return fmu.main(args.fmu_args)
+    from . import fmu
+
+    return fmu.main(args.rest)
 
 
 def _cosim(args) -> int:
     from . import cosim
 
-    return cosim.main(args.cosim_args)
+    return cosim.main(args.rest)
 
 
 def _bench(args) -> int:
-    try:
-        from . import bench
-    except ImportError as e:  # pragma: no cover
-        print(f"the benchmark is not available: {e}", file=sys.stderr)
-        return 2
-    return bench.main(args.bench_args)
+    from . import bench
+
+    return bench.main(args.rest)
+
+
+def _writable(path: Path, what: str) -> None:
+    """Refuses an output path that cannot be written, before any work."""
+    if path.is_dir():
+        raise ValueError(f"{what} {path} is a directory; give a file name")
+    folder = path.parent if str(path.parent) else Path(".")
+    if folder.exists() and not os.access(folder, os.W_OK):
+        raise ValueError(f"{what} {path}: its folder is not writable")
 
 
 def _sweep(args) -> int:
-    from . import sweep as sw
+    from . import sweeps
 
     vary = {}
     for item in args.vary:
@@ -83,94 +97,129 @@ def _sweep(args) -> int:
         try:
             vary[field.strip()] = json.loads(spec)
         except json.JSONDecodeError as e:
-            raise ValueError(f"--vary {field.strip()}: SPEC must be JSON ({e}), got {spec!r}") from None
-    if sw.is_study(args.scenario):
-        st = sw.load_study(args.scenario)
-        base, kw = st["scenario"], {"vary": {**st["vary"], **vary}, "n": st["n"], "seed": st["seed"],
-                                    "redesign": st["redesign"]}
+            raise ValueError(f"--vary {field.strip()}: SPEC must be JSON ({e.msg}), got {spec!r}") from None
+    if args.plot is not None:
+        _writable(args.plot, "--plot")
+        if args.plot.suffix.lower() != ".png":
+            raise ValueError(f"--plot {args.plot}: the figure is a PNG; give a path ending in .png")
+    if args.out is not None:
+        _writable(args.out, "--out")
+    given = {"n": args.n, "seed": args.seed, "redesign": args.redesign or None}
+    if sweeps.is_study(args.scenario):
+        study = sweeps.load_study(args.scenario)
+        base, kw = sweeps.study_args(study, vary=vary, **given)
     else:
-        st, base, kw = None, args.scenario, {"vary": vary, "n": None, "seed": 0, "redesign": False}
-    for k in ("n", "seed"):
-        if getattr(args, k) is not None:
-            kw[k] = getattr(args, k)
-    kw["redesign"] = kw["redesign"] or args.redesign
-    df = sw.sweep(base, **kw, backend=args.dask or "local", chunk_size=args.chunk_size, out=args.out,
-                  resume=args.resume, progress=not args.no_progress, threads=args.threads)
+        study = None
+        base, kw = args.scenario, {"vary": vary, **{k: v for k, v in given.items() if v is not None}}
+    try:
+        df = sweeps.sweep(base, **kw, backend=args.dask or "local", chunk_size=args.chunk_size, out=args.out,
+                          resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress,
+                          threads=args.threads)
+    except KeyboardInterrupt:
+        if args.out is not None:
+            print(f"\ninterrupted: the finished rows are in {args.out}; run the same command with --resume "
+                  "to finish the rest", file=sys.stderr)
+        else:
+            print("\ninterrupted (no --out: nothing was kept)", file=sys.stderr)
+        return 130
     valid = df["invalid"].isna()
-    print(f"{len(df)} cases, {int(valid.sum())} valid, success {100 * df['success'].astype(bool).mean():.1f} %")
+    line = f"{len(df)} cases, {int(valid.sum())} valid"
+    if "success" in df and df["success"].notna().any():
+        line += f", success {100 * df['success'].fillna(False).astype(bool).mean():.1f} %"
+    print(line)
     if "held_catch_time" in df and df["held_catch_time"].notna().any():
         ct = df["held_catch_time"].astype(float)
         print(f"held catches: {int(ct.notna().sum())}, catch time median {ct.median():.2f} s, max {ct.max():.2f} s")
     if args.out:
         print(args.out)
     if args.plot:
-        print(sw.plot_study(st or {"title": str(args.scenario), "plots": _default_plots(df, vary)}, df, args.plot))
+        spec = study or {"title": f"sweep of {args.scenario}", "plots": _default_plots(df, kw["vary"])}
+        print(sweeps.plot_study(spec, df, args.plot))
     return 0
 
 
 def _default_plots(df, vary: dict) -> dict:
     grids = [f for f, v in vary.items() if isinstance(v, list) and len(v) > 1 and f in df]
-    plots: dict = {"hist": {"metric": "held_catch_time"}} if df["held_catch_time"].notna().any() else {
-        "hist": {"metric": "max_abs_alpha_deg", "unit": "deg"}}
+    metric = "held_catch_time" if "held_catch_time" in df and df["held_catch_time"].notna().any() \
+        else "max_abs_alpha_deg"
+    plots: dict = {"hist": {"metric": metric}}
     if len(grids) >= 2:
-        plots["map"] = {"x": grids[0], "y": grids[1], "metric": plots["hist"]["metric"]}
+        plots["map"] = {"x": grids[0], "y": grids[1], "metric": metric}
     elif grids:
         plots["success_by"] = grids[0]
     return plots
 
 
-#: Subcommands with their own argument parsers: everything after the name is theirs.
-PASSTHROUGH = {"fmu": _fmu, "bench": _bench}
+#: Subcommands whose own parsers read everything after the name.
+PASSTHROUGH = {"fmu": (_fmu, "build the FMUs (rotpen fmu build --out DIR; rotpen fmu --help)"),
+               "cosim": (_cosim, "run an SSP system of the FMUs (rotpen cosim FILE.ssp; rotpen cosim --help)"),
+               "bench": (_bench, "benchmark rotpen against the alternatives (rotpen bench --help)")}
+
+
+def parser() -> argparse.ArgumentParser:
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    p = argparse.ArgumentParser(prog="rotpen", description=__doc__, epilog=EPILOG, formatter_class=fmt)
+    p.add_argument("--version", action="version", version=f"rotpen {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    r = sub.add_parser("run", help="run one scenario and write its CSV, JSON and figures", formatter_class=fmt,
+                       description="Run one scenario (a shipped name or a TOML path); write SCENARIO.csv, "
+                                   "SCENARIO.json and its figures into --out, and print a summary.")
+    r.add_argument("scenario", help="shipped scenario name (rotpen list) or TOML path")
+    r.add_argument("--out", default=Path("results"), type=Path, help="output folder")
+    r.add_argument("--no-figures", action="store_true", help="skip the figures")
+    r.add_argument("--metrics", action="store_true", help="print every metric as JSON instead of the summary")
+    r.set_defaults(func=_run)
+    rp = sub.add_parser("reproduce", help="run every scenario and study, write the figures, print the claims",
+                        formatter_class=fmt,
+                        description="Run every shipped scenario and sweep study, write their files and figures, "
+                                    "and print the table of the paper's claims next to ours.")
+    rp.add_argument("--out", default=Path("results"), type=Path, help="output folder")
+    rp.add_argument("--no-figures", action="store_true", help="skip the figures")
+    rp.add_argument("--strict", action="store_true", help="exit 1 if any claim does not hold")
+    rp.set_defaults(func=_reproduce)
+    sub.add_parser("list", help="list the shipped scenarios and sweep studies",
+                   description="List the shipped scenarios and sweep studies.").set_defaults(func=_list)
+    sub.add_parser("params", help="print the parameter table",
+                   description="Print the physical parameters (presets, units, ranges) as Markdown."
+                   ).set_defaults(func=_params)
+    for name, (_, text) in PASSTHROUGH.items():
+        sub.add_parser(name, help=text, add_help=False)
+    sw = sub.add_parser("sweep", help="a Monte Carlo / design sweep of a scenario or a study", formatter_class=fmt,
+                        description="Run many cases of a scenario (or a shipped study) with fields varied; one row "
+                                    "per case. SPEC (JSON): a list (grid), {\"linspace\": [lo, hi, num]}, "
+                                    "{\"uniform\": [lo, hi]}, {\"normal\": [mean, std]}, {\"rel_pct\": p}, ...")
+    sw.add_argument("scenario", help="shipped scenario or study name (rotpen list), or a TOML path")
+    sw.add_argument("--vary", action="append", default=[], metavar="FIELD=SPEC",
+                    help="e.g. 'params.m_p={\"rel_pct\": 10}' or 'swing_up.mu=[500, 1000]'; repeat for more fields")
+    sw.add_argument("--n", type=int, help="cases per grid point (required with distributions; a study sets its own)")
+    sw.add_argument("--seed", type=int, help="seed of the case draws (default 0, or the study's)")
+    sw.add_argument("--redesign", action="store_true", help="design the gains on each case's plant (default: hold "
+                                                            "the nominal design)")
+    sw.add_argument("--dask", metavar="tcp://HOST:PORT", help="run on this Dask scheduler (default: this machine)")
+    sw.add_argument("--chunk-size", type=int, help="cases per core call / Dask task (default: chosen)")
+    sw.add_argument("--threads", type=int, help="Rust threads per call (default: all cores; 1 per Dask task)")
+    sw.add_argument("--out", type=Path, help="write the rows here (.parquet or .csv), per chunk")
+    sw.add_argument("--resume", action="store_true", help="keep the rows already in --out and run the rest")
+    sw.add_argument("--overwrite", action="store_true", help="replace an --out file this sweep did not write")
+    sw.add_argument("--plot", type=Path, metavar="PNG", help="draw the sweep's figure here")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.set_defaults(func=_sweep)
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv is None:
+        argv = sys.argv[1:]
+        # As a command, output piped into `head` ends quietly (no BrokenPipe traceback).
+        if hasattr(signal, "SIGPIPE"):
+            signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    argv = list(argv)
     if argv and argv[0] in PASSTHROUGH:
-        return PASSTHROUGH[argv[0]](argparse.Namespace(fmu_args=argv[1:], bench_args=argv[1:]))
-    p = argparse.ArgumentParser(prog="rotpen", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run one scenario (shipped name or TOML path)")
-    r.add_argument("scenario")
-    r.add_argument("--out", default="results", type=Path)
-    r.add_argument("--no-figures", action="store_true")
-    r.add_argument("--metrics", action="store_true", help="print all metrics as JSON")
-    r.set_defaults(func=_run)
-    rp = sub.add_parser("reproduce", help="run every scenario, write files and figures, print the claims table")
-    rp.add_argument("--out", default="results", type=Path)
-    rp.add_argument("--no-figures", action="store_true")
-    rp.add_argument("--strict", action="store_true", help="exit 1 if any claim does not hold")
-    rp.set_defaults(func=_reproduce)
-    sub.add_parser("list", help="list the shipped scenarios").set_defaults(func=_list)
-    sub.add_parser("params", help="print the parameter table").set_defaults(func=_params)
-    f = sub.add_parser("fmu", help="build the FMUs: rotpen fmu build --out DIR", add_help=False)
-    f.add_argument("fmu_args", nargs=argparse.REMAINDER)
-    f.set_defaults(func=_fmu)
-    c = sub.add_parser("cosim", help="run an SSP system of the FMUs: rotpen cosim FILE.ssp [--stop T]",
-                       add_help=False)
-    c.add_argument("cosim_args", nargs=argparse.REMAINDER)
-    c.set_defaults(func=_cosim)
-    b = sub.add_parser("bench", help="benchmark rotpen against the alternatives", add_help=False)
-    b.add_argument("bench_args", nargs=argparse.REMAINDER)
-    b.set_defaults(func=_bench)
-    sw = sub.add_parser("sweep", help="a Monte Carlo / design sweep of a scenario or a study (scenarios/studies)")
-    sw.add_argument("scenario", help="shipped scenario or study name, or a TOML path")
-    sw.add_argument("--vary", action="append", default=[], metavar="FIELD=SPEC",
-                    help="e.g. 'params.m_p={\"rel_pct\": 10}' or 'swing_up.mu=[500, 1000]' (SPEC in JSON; repeat)")
-    sw.add_argument("--n", type=int, help="cases per grid point (required with distributions)")
-    sw.add_argument("--seed", type=int)
-    sw.add_argument("--redesign", action="store_true", help="design the gains per case (default: nominal gains)")
-    sw.add_argument("--dask", metavar="tcp://HOST:PORT", help="run on this Dask scheduler")
-    sw.add_argument("--chunk-size", type=int)
-    sw.add_argument("--threads", type=int, help="Rust threads per batch call (default: all cores; 1 on Dask)")
-    sw.add_argument("--out", type=Path, help="write the rows here (.parquet or .csv), per chunk")
-    sw.add_argument("--resume", action="store_true", help="skip the cases already in --out")
-    sw.add_argument("--plot", type=Path, metavar="PNG", help="draw the sweep's figure")
-    sw.add_argument("--no-progress", action="store_true")
-    sw.set_defaults(func=_sweep)
-    args = p.parse_args(argv)
+        return PASSTHROUGH[argv[0]][0](argparse.Namespace(rest=argv[1:]))
+    args = parser().parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as e:
+    except (ValueError, ImportError) as e:
         print(f"rotpen: error: {e}", file=sys.stderr)
         return 2
 

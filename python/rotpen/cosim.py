@@ -1,7 +1,8 @@
 """Co-simulation of the rotpen FMUs wired by SSP system structure files, and the files.
 
 The system structure files (``.ssd`` inside ``.ssp``) are generated from the shipped scenarios
-(`rotpen.scenario.build` gives the gains and numbers, so nothing is written twice) and wire the
+(each unit gets its block's configuration through the core's schema, so nothing is written
+twice and every unit designs the gains the loop does) and wire the
 units as the paper's diagrams:
 
 * ``observer`` (Fig. 7): plant, reference, state feedback, linear observer;
@@ -37,8 +38,10 @@ from typing import Any
 
 import numpy as np
 
+from . import _core
 from . import scenario as _scenario
 from .params import PARAM_NAMES
+from .record import loop_part
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -55,8 +58,6 @@ for _p, _u in {**NS, "rotpen": ANNOTATION_NS}.items():
 SYSTEMS: tuple[str, ...] = ("observer", "swing-up", "swing-up-nl-observer", "swing-up-ekf")
 
 STATE = ("theta", "alpha", "theta_dot", "alpha_dot")
-#: Stand-in for an infinite gate (FMI parameters must be finite).
-BIG = 1e300
 
 
 # --------------------------------------------------------------------------------------------
@@ -80,54 +81,36 @@ class System:
     description: str = ""
 
 
-def _fin(x: float) -> float:
-    return BIG if not np.isfinite(x) else float(x)
+def _flat(kind: str, config: dict, prefix: str = "") -> dict[str, float | int | bool]:
+    """A block's configuration as the unit's parameter rows (names and types from the core)."""
+    return {name: value for name, _, value in _core.flat_config(kind, config, prefix)}
 
 
 def system(name: str, duration: float | None = None) -> System:
-    """The wiring and parameters of a shipped scenario's diagram (see `SYSTEMS`)."""
+    """The wiring and parameters of a shipped scenario's diagram (see `SYSTEMS`): each unit
+    gets its block's configuration from the scenario, so it designs the same gains."""
     sc = _scenario.load(name)
-    params, g, cfg = _scenario.build(sc)
-    if cfg["pulses"]:
+    params, design = _scenario.models(sc)
+    gains = _core.design_gains(params, loop_part(sc), design)
+    if sc["pulses"]:
         raise ValueError(f"{name}: input pulses are not part of the wired diagrams")
-    if g.K is None:
+    if not sc["controller"]["enabled"]:
         raise ValueError(f"{name}: the diagrams need a state-feedback controller")
     pvals = dict(zip(PARAM_NAMES, params.values))
-    est = cfg["estimator"]
-    swing = cfg.get("swing_up")
-    feedback = cfg["feedback"]
+    dvals = dict(zip(PARAM_NAMES, design.values))
+    est = sc["estimator"]["kind"]
+    swing = sc["swing_up"]["enabled"]
+    feedback = sc["controller"]["feedback"]
 
-    plant = {**pvals, "substeps": cfg["plant_substeps"], "noise_model": 1,
-             "noise_theta": cfg["noise_std"][0], "noise_alpha": cfg["noise_std"][1],
-             "noise_seed": cfg["seed"], "quantization": cfg["quantization"]}
-    plant.update({f"{s}_0": v for s, v in zip(STATE, cfg["x0"])})
-    ref = cfg["reference"]
-    wp = ref["waypoints"]
-    reference: dict[str, Any] = {"n_waypoints": len(wp), "position_tol": ref["position_tol"],
-                                 "alpha_tol": ref["alpha_tol"], "speed_tol": ref["speed_tol"],
-                                 "hold_time": ref["hold_time"], "filter_bandwidth": ref["filter_bandwidth"],
-                                 "theta_ref_0": 0.0, "start_at_arm": swing is not None}
-    reference.update({f"waypoint[{i + 1}]": w for i, w in enumerate(wp)})
-    fb = {f"K[{i + 1}]": k for i, k in enumerate(cfg["K"])}
-    fb["v_max"] = cfg["v_max"]
+    plant = {**pvals, **_flat("plant", sc["plant"]), **_flat("sensor", sc["sensor"], "sensor.")}
+    reference: dict[str, Any] = {**_flat("reference", sc["reference"]), "theta_ref_0": 0.0, "start_at_arm": swing}
+    law = {k: v for k, v in sc["controller"].items() if k not in ("enabled", "feedback")}
     comps = [Component("plant", "RotpenPlant", plant), Component("reference", "RotpenReference", reference),
-             Component("feedback", "RotpenStateFeedback", fb)]
+             Component("feedback", "RotpenStateFeedback", {**_flat("controller", law), **dvals})]
     conns: list[tuple[str, str, str, str]] = []
 
     if est != "none":
-        kinds = {"linear": 0, "nonlinear": 1, "ekf": 2}
-        obs: dict[str, Any] = {"kind": kinds[est], "substeps": cfg["estimator_substeps"], **pvals}
-        poles = np.asarray(g.observer_poles, dtype=complex)
-        obs.update({f"pole_re[{i + 1}]": float(p.real) for i, p in enumerate(poles)})
-        obs.update({f"pole_im[{i + 1}]": float(p.imag) for i, p in enumerate(poles)})
-        obs.update({f"x0.{s}": float(v) for s, v in zip(STATE, cfg["estimator_x0"])})
-        if est == "linear":
-            obs["gain_from_poles"] = False
-            obs.update({f"L[{r + 1},{c + 1}]": float(g.L[r, c]) for r in range(4) for c in range(2)})
-        if est == "ekf":
-            for key in ("q", "r", "p0"):
-                obs.update({f"ekf_{key}[{i + 1}]": float(v) for i, v in enumerate(cfg[f"ekf_{key}"])})
-        comps.append(Component("observer", "RotpenObserver", obs))
+        comps.append(Component("observer", "RotpenObserver", {**_flat("estimator", sc["estimator"]), **dvals}))
         conns += [("plant", "theta", "observer", "y_theta"), ("plant", "alpha", "observer", "y_alpha")]
 
     if feedback == "estimate":
@@ -141,9 +124,10 @@ def system(name: str, duration: float | None = None) -> System:
         conns += [(src, out, b, f"x.{s}") for b in blocks]
     conns.append(("reference", "theta_ref", "feedback", "theta_ref"))
     if swing:
-        sw = {k: _fin(swing[k]) for k in ("mu", "u_max", "v_max", "catch_angle", "catch_energy_tol",
-                                          "catch_max_arm_speed", "release_angle")}
-        comps.append(Component("swing_up", "RotpenSwingUp", {**sw, **pvals}))
+        sw = {k: v for k, v in sc["swing_up"].items() if k != "enabled"}
+        if sw["v_max"] is None:
+            sw["v_max"] = gains["v_max"]  # the loop's: the balance controller's limit
+        comps.append(Component("swing_up", "RotpenSwingUp", {**_flat("swing_up", sw), **dvals}))
         conns += [("feedback", "V", "swing_up", "V_balance"), ("swing_up", "mode", "reference", "enable")]
         voltage = ("swing_up", "V")
     else:
@@ -152,7 +136,7 @@ def system(name: str, duration: float | None = None) -> System:
     if est != "none":
         conns.append((*voltage, "observer", "u"))
     stop = float(sc["duration"] if duration is None else duration)
-    return System(name, float(cfg["dt"]), stop, comps, conns, sc["title"])
+    return System(name, float(sc["dt"]), stop, comps, conns, sc["title"])
 
 
 # --------------------------------------------------------------------------------------------

@@ -4,7 +4,6 @@ paper's claims next to our numbers."""
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +11,8 @@ import numpy as np
 from . import design, scenario
 from .model import linearize
 from .params import Params
+from .record import Run, write_atomic
+from .report import Claim, claims_table, save
 
 PAPER_A3 = [0.0, 12.27, -8.67, -0.0764]
 PAPER_A4 = [0.0, 51.44, -3.49, -0.32]
@@ -19,17 +20,6 @@ PAPER_B = [15.07, 6.0715]
 PAPER_EIG = [-9.777, -6.040, 0.0, 6.827]
 PAPER_K = [-13.97, 293.83, -8.32, 31.38]
 PAPER_L = [[1.37, -0.134], [-2.72, 8.64], [13.26, 12.51], [-0.296, 68.95]]
-
-
-@dataclass
-class Claim:
-    claim: str
-    paper: str
-    ours: str
-    holds: bool
-
-    def row(self) -> list[str]:
-        return [self.claim, self.paper, self.ours, "yes" if self.holds else "NO"]
 
 
 def _fmt(v, digits=4) -> str:
@@ -53,7 +43,12 @@ def model_claims() -> list[Claim]:
     out.append(Claim("dominant poles from 5 % / 2 s", "-2 +- 2.04j", f"{poles[0].real:.3f} +- {poles[0].imag:.3f}j",
                      bool(abs(poles[0] - (-2 + 2.04j)) < 5e-3)))
     K = design.state_feedback(sys_, poles).ravel()
-    out.append(Claim("K = place(A, B, poles)", _fmt(PAPER_K), _fmt(K), bool(np.allclose(K, PAPER_K, rtol=1.5e-3))))
+    out.append(Claim("K = place(A, B, poles) (python-control)", _fmt(PAPER_K), _fmt(K),
+                     bool(np.allclose(K, PAPER_K, rtol=1.5e-3))))
+    k_core = np.asarray(scenario.run({"duration": 0.001}).gains["K"])
+    out.append(Claim("K the loop runs with (the core's KNV placement)", "= python-control's",
+                     f"{_fmt(k_core, 8)}, max rel. diff {np.max(np.abs(k_core / K - 1)):.1e}",
+                     bool(np.allclose(k_core, K, rtol=1e-9))))
     L = design.observer_gain(sys_, [-4, -4.5, -5, -5.5])
     eig_l = np.sort(np.linalg.eigvals(a - L @ np.asarray(sys_.C)).real)
     eig_pl = np.sort(np.linalg.eigvals(a - np.asarray(PAPER_L) @ np.asarray(sys_.C)).real)
@@ -63,7 +58,19 @@ def model_claims() -> list[Claim]:
     return out
 
 
-def run_claims(runs: dict[str, scenario.Run]) -> list[Claim]:
+def _waypoint_claims(name: str, m: dict) -> list[Claim]:
+    """Per-waypoint overshoot and settling, judged against the target the loop tracked."""
+    wps = [w for w in m["waypoints"] if w["started"] is not None]
+    over = ", ".join(f"{100 * w['overshoot']:.1f}" for w in wps)
+    settle = ", ".join("never" if w["settling_time"] is None else f"{w['settling_time']:.2f}" for w in wps)
+    req = m["requirements"]
+    return [Claim(f"{name}: overshoot per waypoint <= 5 %", "designed", f"[{over}] %",
+                  bool(req["overshoot_below_5pct"])),
+            Claim(f"{name}: 2 % settling per waypoint < 2 s (incl. the 5/(s+5) filter)", "designed", f"[{settle}] s",
+                  bool(req["settling_below_2s"]))]
+
+
+def run_claims(runs: dict[str, Run]) -> list[Claim]:
     out = []
     tr = runs.get("tracking")
     if tr is not None:
@@ -74,13 +81,7 @@ def run_claims(runs: dict[str, scenario.Run]) -> list[Claim]:
                          m["requirements"]["alpha_below_15deg"]))
         out.append(Claim("tracking: |V| < 6 V", "well below (Fig. 5)", f"max {m['max_abs_u']:.2f} V",
                          m["requirements"]["voltage_within_6V"]))
-        ov = max(w["overshoot"] for w in m["waypoints"])
-        out.append(Claim("tracking: overshoot <= 5 %", "designed", f"max {100 * ov:.2f} %",
-                         m["requirements"]["overshoot_below_5pct"]))
-        st = [w["settling_time"] for w in m["waypoints"]]
-        worst = max(s if s is not None else np.inf for s in st)
-        out.append(Claim("tracking: 2 % settling < 2 s (from each waypoint switch, incl. the 5/(s+5) filter)",
-                         "designed", f"max {worst:.2f} s", m["requirements"]["settling_below_2s"]))
+        out += _waypoint_claims("tracking", m)
     for name, what in (("tracking-noise", "noise"), ("observer", "linear observer + noise")):
         r = runs.get(name)
         if r is not None:
@@ -97,6 +98,7 @@ def run_claims(runs: dict[str, scenario.Run]) -> list[Claim]:
             out.append(Claim(f"{name}: caught and held, then tracked", "falls over once after the hand-over (Fig. 12)",
                              f"caught at {m['catch_time']:.2f} s, lost after: {m['lost_after_catch']}, "
                              f"waypoints {m['waypoints_reached']} of 4, max |V| {m['max_abs_u']:.2f}", ok))
+            out += _waypoint_claims(name, m)
     rb = runs.get("_handover_robustness")
     if rb is not None:
         ours, paper = rb["ours"], rb["paper_switch"]
@@ -106,7 +108,7 @@ def run_claims(runs: dict[str, scenario.Run]) -> list[Claim]:
     r = runs.get("nl-observer")
     if r is not None:
         m = r.metrics
-        tc = m["estimator_converged_1e-3_at"]
+        tc = m["estimator_converged_at"]
         out.append(Claim("nl-observer: converges while the pendulum falls", "yes (Fig. 15, 16)",
                          f"angle error < 1e-3 rad from t = {tc:.2f} s" if tc is not None else "never",
                          tc is not None and tc <= 2.0))
@@ -139,7 +141,8 @@ def handover_robustness(n: int = 40, seed: int = 0) -> dict:
         x0 = [rng.uniform(-1, 1), np.pi + rng.uniform(-1, 1), 0.0, 0.0]
         for key in lost:
             sc = scenario.load("swing-up")
-            sc.update(name="handover", x0=x0, duration=12.0)
+            sc.update(name="handover", duration=12.0)
+            sc["plant"]["x0"] = x0
             sc["swing_up"]["paper_switch"] = key == "paper_switch"
             m = scenario.run(sc).metrics
             lost[key] += int(not m["caught"] or bool(m["lost_after_catch"]))
@@ -148,13 +151,13 @@ def handover_robustness(n: int = 40, seed: int = 0) -> dict:
 
 def sweep_studies(out_dir: str | Path, runs: dict, figures: bool = True, quiet: bool = False) -> list[Claim]:
     """The two shipped sweep studies (rotpen.sweep): their rows, figures and claims."""
-    from . import sweep
+    from . import sweeps
 
     try:
         import pandas  # noqa: F401
     except ImportError:
         if not quiet:
-            print("  (sweep studies skipped: they need pandas - pip install 'rotpen[dask]')")
+            print('  (sweep studies skipped: they need pandas - pip install ".[dask]")')
         return []
     try:
         import pyarrow  # noqa: F401
@@ -165,12 +168,12 @@ def sweep_studies(out_dir: str | Path, runs: dict, figures: bool = True, quiet: 
     out = Path(out_dir)
     dfs = {}
     for name in ("robustness", "swing-up-map"):
-        st = sweep.load_study(name)
+        st = sweeps.load_study(name)
         path = out / f"sweep-{name}.{ext}"
-        df = sweep.run_study(st, out=path, progress=False)
+        df = sweeps.run_study(st, out=path, progress=False, overwrite=True)
         dfs[name] = df
         if figures:
-            sweep.plot_study(st, df, out / f"sweep-{name}.png")
+            sweeps.plot_study(st, df, out / f"sweep-{name}.png")
         if not quiet:
             print(f"  {'sweep ' + name:24s} -> {path}" + (", .png" if figures else "") + f" ({len(df)} cases)")
     claims = []
@@ -188,11 +191,15 @@ def sweep_studies(out_dir: str | Path, runs: dict, figures: bool = True, quiet: 
     best = m.loc[m["held_catch_time"].astype(float).idxmin()] if len(ok) else None
     sw = runs.get("swing-up")
     dflt = sw.metrics["catch_time"] if sw is not None and sw.metrics.get("caught") else None
-    ours = (f"{len(ok)} of {len(m)} (mu, u_max) pairs catch and hold within 5 s, all with mu >= "
-            f"{ok['swing_up.mu'].min():.0f} and u_max >= {ok['swing_up.u_max'].min():g}"
-            + (f"; fastest {best['held_catch_time']:.2f} s at ({best['swing_up.mu']:.0f}, "
-               f"{best['swing_up.u_max']:g})" if best is not None else "")
-            + (f"; default (1000, 6): {dflt:.2f} s" if dflt is not None else "")) if len(ok) else "none"
+    law = (sw.scenario if sw is not None else scenario.load("swing-up"))["swing_up"]
+    ours = "none"
+    if len(ok):
+        ours = (f"{len(ok)} of {len(m)} (mu, u_max) pairs catch and hold within 5 s, all with mu >= "
+                f"{ok['swing_up.mu'].min():.0f} and u_max >= {ok['swing_up.u_max'].min():g}"
+                f"; fastest {best['held_catch_time']:.2f} s at ({best['swing_up.mu']:.0f}, "
+                f"{best['swing_up.u_max']:g})")
+        if dflt is not None:
+            ours += f"; the scenario's ({law['mu']:g}, {law['u_max']:g}): {dflt:.2f} s"
     claims.append(Claim("swing-up map: mu = 20..2000 (m/s^2)/J x u_max = 1..12 m/s^2 under +-6 V",
                         "mu = 1, u_max = 0.6 (never swing up)", ours, bool(len(ok)) and dflt is not None and dflt <= 5))
     return claims
@@ -205,24 +212,12 @@ def estimator_comparison(noise: float = 2e-3, seed: int = 3) -> dict:
     for est in ("linear", "nonlinear", "ekf"):
         sc = scenario.load("nl-observer")
         sc["name"] = f"nl-observer-{est}"
-        sc["estimator"]["type"] = est
+        sc["estimator"]["kind"] = est
         sc["sensor"].update(noise_std=[noise, noise], seed=seed)
         m = scenario.run(sc).metrics
         out[est] = {"alpha_rms": m["estimator_rms_after_1s"]["alpha"],
-                    "converged_at": m["estimator_converged_1e-3_at"]}
+                    "converged_at": m["estimator_converged_at"]}
     return {"noise": noise, **out}
-
-
-def table(claims: list[Claim]) -> str:
-    rows = [["claim", "paper", "ours", "holds"]] + [c.row() for c in claims]
-    widths = [max(len(r[i]) for r in rows) for i in range(4)]
-    widths[2] = min(widths[2], 70)
-    lines = []
-    for j, r in enumerate(rows):
-        lines.append(" | ".join(cell.ljust(w) for cell, w in zip(r, widths)))
-        if j == 0:
-            lines.append("-+-".join("-" * w for w in widths))
-    return "\n".join(lines)
 
 
 def reproduce(out_dir: str | Path = "results", figures: bool = True, quiet: bool = False) -> list[Claim]:
@@ -232,16 +227,15 @@ def reproduce(out_dir: str | Path = "results", figures: bool = True, quiet: bool
     names = scenario.available()
     for name in names:
         r = scenario.run(name)
-        r.write(out, figures=figures)
+        save(r, out, figures=figures)
         runs[name] = r
         if not quiet:
             print(f"  {name:24s} -> {out / name}.csv, .json" + (", figures" if figures else ""))
     runs["_handover_robustness"] = handover_robustness()
     runs["_estimator_comparison"] = estimator_comparison()
     claims = model_claims() + run_claims(runs) + sweep_studies(out, runs, figures=figures, quiet=quiet)
-    with open(out / "claims.json", "w") as f:
-        json.dump([c.__dict__ for c in claims], f, indent=2)
+    write_atomic(out / "claims.json", lambda f: json.dump([c.__dict__ for c in claims], f, indent=2))
     if not quiet:
         print()
-        print(table(claims))
+        print(claims_table(claims))
     return claims

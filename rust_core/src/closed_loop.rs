@@ -167,25 +167,53 @@ impl LoopConfig {
     }
 }
 
-/// Column names of a record row, in order.
-pub const COLUMNS: [&str; 16] = [
-    "t",
-    "theta",
-    "alpha",
-    "theta_dot",
-    "alpha_dot",
-    "u",
-    "theta_ref",
-    "theta_hat",
-    "alpha_hat",
-    "theta_dot_hat",
-    "alpha_dot_hat",
-    "y_theta",
-    "y_alpha",
-    "mode",
-    "waypoint",
-    "waypoint_theta",
+/// The columns of a record row, in order: (name, unit, meaning). A value the run does not have
+/// (no estimator, no reference yet) is NaN.
+pub const COLUMN_INFO: [(&str, &str, &str); 16] = [
+    ("t", "s", "Time of the tick"),
+    ("theta", "rad", "Arm angle (plant state)"),
+    ("alpha", "rad", "Pendulum angle, 0 upright (plant state)"),
+    ("theta_dot", "rad/s", "Arm angular velocity (plant state)"),
+    (
+        "alpha_dot",
+        "rad/s",
+        "Pendulum angular velocity (plant state)",
+    ),
+    ("u", "V", "Plant input voltage held over [t, t + dt)"),
+    (
+        "theta_ref",
+        "rad",
+        "Arm reference used by the state feedback",
+    ),
+    ("theta_hat", "rad", "Estimated arm angle"),
+    ("alpha_hat", "rad", "Estimated pendulum angle"),
+    ("theta_dot_hat", "rad/s", "Estimated arm angular velocity"),
+    (
+        "alpha_dot_hat",
+        "rad/s",
+        "Estimated pendulum angular velocity",
+    ),
+    ("y_theta", "rad", "Measured arm angle"),
+    ("y_alpha", "rad", "Measured pendulum angle"),
+    ("mode", "", "0 swing-up, 1 balance"),
+    ("waypoint", "", "Index of the current waypoint, from 0"),
+    (
+        "waypoint_theta",
+        "rad",
+        "The waypoint the reference approaches, turn offset included",
+    ),
 ];
+
+/// Column names of a record row, in order.
+pub const COLUMNS: [&str; 16] = {
+    let mut names = [""; 16];
+    let mut i = 0;
+    while i < 16 {
+        names[i] = COLUMN_INFO[i].0;
+        i += 1;
+    }
+    names
+};
 pub const NCOL: usize = COLUMNS.len();
 
 /// Column indices of a record row.

@@ -179,7 +179,7 @@ pub trait Visitor: Sized {
     fn real_list(&mut self, m: &Meta, x: &mut Vec<f64>);
     fn complexes(&mut self, m: &Meta, x: &mut [Complex<f64>]);
     /// A field that may be absent (None has the meaning the doc gives).
-    fn optional<T: Field + Default>(&mut self, m: &Meta, x: &mut Option<T>);
+    fn optional<T: Field + Default + Clone>(&mut self, m: &Meta, x: &mut Option<T>);
     /// A nested configuration (`m.name` empty: flattened into this level).
     fn table<T: Config>(&mut self, m: &Meta, x: &mut T);
     /// A list of nested configurations with its length in `m.len`.
@@ -239,7 +239,7 @@ impl<const N: usize> Field for [Complex<f64>; N] {
     }
 }
 
-impl<T: Field + Default> Field for Option<T> {
+impl<T: Field + Default + Clone> Field for Option<T> {
     fn accept<V: Visitor>(&mut self, v: &mut V, m: &Meta) {
         v.optional(m, self)
     }
@@ -515,7 +515,7 @@ impl Visitor for Validator {
         }
     }
 
-    fn optional<T: Field + Default>(&mut self, m: &Meta, x: &mut Option<T>) {
+    fn optional<T: Field + Default + Clone>(&mut self, m: &Meta, x: &mut Option<T>) {
         if let Some(inner) = x {
             inner.accept(self, m);
         }
@@ -641,7 +641,7 @@ impl Visitor for Lister {
     fn complexes(&mut self, m: &Meta, x: &mut [Complex<f64>]) {
         self.push(m, Kind::Complexes(x.len()), Value::Complexes(x.to_vec()));
     }
-    fn optional<T: Field + Default>(&mut self, m: &Meta, x: &mut Option<T>) {
+    fn optional<T: Field + Default + Clone>(&mut self, m: &Meta, x: &mut Option<T>) {
         let was = self.optional;
         self.optional = x.is_none();
         let mut inner = x.take().unwrap_or_default();
@@ -666,6 +666,537 @@ impl Visitor for Lister {
         item.visit(self);
         self.optional = was;
         self.path.pop(pushed);
+    }
+}
+
+/// Sets the field at `path` (dotted, e.g. `swing_up.mu`; one element of a vector as
+/// `plant.x0[1]`) from numbers: one for a scalar (0/1 for a flag, an integer for an integer),
+/// all elements for a vector. An optional field becomes given. Choices, complex numbers and
+/// lists are not settable this way. The configuration is not validated here.
+pub fn set_path<T: Config>(config: &mut T, path: &str, values: &[f64]) -> Result<(), ConfigError> {
+    let (field, index) = match path.strip_suffix(']').and_then(|p| p.rsplit_once('[')) {
+        Some((f, i)) => (
+            f,
+            Some(
+                i.parse::<usize>()
+                    .map_err(|_| ConfigError::new(path, "bad element index"))?,
+            ),
+        ),
+        None => (path, None),
+    };
+    let mut v = Setter {
+        path: Path::default(),
+        target: field,
+        index,
+        values,
+        result: None,
+    };
+    config.visit(&mut v);
+    match v.result {
+        Some(Ok(())) => Ok(()),
+        Some(Err(reason)) => Err(ConfigError::new(path, reason)),
+        None => Err(ConfigError::new(path, "no such field")),
+    }
+}
+
+struct Setter<'a> {
+    path: Path,
+    target: &'a str,
+    index: Option<usize>,
+    values: &'a [f64],
+    result: Option<Result<(), String>>,
+}
+
+impl Setter<'_> {
+    /// Whether `m` is the target (and not yet set).
+    fn hit(&self, m: &Meta) -> bool {
+        self.result.is_none() && !m.name.is_empty() && self.path.of(m.name) == self.target
+    }
+
+    fn scalar(&mut self) -> Result<f64, String> {
+        if self.index.is_some() {
+            return Err("is not a vector".into());
+        }
+        match self.values {
+            [x] => Ok(*x),
+            v => Err(format!("takes one number, got {}", v.len())),
+        }
+    }
+
+    fn set(&mut self, r: Result<(), String>) {
+        self.result = Some(r);
+    }
+}
+
+impl Visitor for Setter<'_> {
+    fn real(&mut self, m: &Meta, x: &mut f64) {
+        if self.hit(m) {
+            let r = self.scalar().map(|v| *x = v);
+            self.set(r);
+        }
+    }
+    fn integer(&mut self, m: &Meta, x: &mut u32) {
+        if self.hit(m) {
+            let r = self.scalar().and_then(|v| {
+                if v.fract() == 0.0 && (0.0..=f64::from(u32::MAX)).contains(&v) {
+                    *x = v as u32;
+                    Ok(())
+                } else {
+                    Err(format!("must be a non-negative integer, got {v}"))
+                }
+            });
+            self.set(r);
+        }
+    }
+    fn flag(&mut self, m: &Meta, x: &mut bool) {
+        if self.hit(m) {
+            let r = self.scalar().and_then(|v| {
+                if v == 0.0 || v == 1.0 {
+                    *x = v == 1.0;
+                    Ok(())
+                } else {
+                    Err(format!("must be true or false (1 or 0), got {v}"))
+                }
+            });
+            self.set(r);
+        }
+    }
+    fn choice(
+        &mut self,
+        m: &Meta,
+        _: &mut usize,
+        _: &'static [&'static str],
+        _: &'static [&'static str],
+    ) {
+        if self.hit(m) {
+            self.set(Err("is a choice: give its name".into()));
+        }
+    }
+    fn reals(&mut self, m: &Meta, x: &mut [f64], _: Shape) {
+        if self.hit(m) {
+            let r = match (self.index, self.values) {
+                (Some(i), [v]) if i < x.len() => {
+                    x[i] = *v;
+                    Ok(())
+                }
+                (Some(i), [_]) => Err(format!("index {i} is out of range (length {})", x.len())),
+                (Some(_), v) => Err(format!("an element takes one number, got {}", v.len())),
+                (None, v) if v.len() == x.len() => {
+                    x.copy_from_slice(v);
+                    Ok(())
+                }
+                (None, v) => Err(format!("takes {} numbers, got {}", x.len(), v.len())),
+            };
+            self.set(r);
+        }
+    }
+    fn real_list(&mut self, m: &Meta, x: &mut Vec<f64>) {
+        if self.hit(m) {
+            let r = match (self.index, self.values) {
+                (Some(i), [v]) if i < x.len() => {
+                    x[i] = *v;
+                    Ok(())
+                }
+                (Some(i), _) => Err(format!("index {i} is out of range (length {})", x.len())),
+                (None, v) => {
+                    *x = v.to_vec();
+                    Ok(())
+                }
+            };
+            self.set(r);
+        }
+    }
+    fn complexes(&mut self, m: &Meta, _: &mut [Complex<f64>]) {
+        if self.hit(m) {
+            self.set(Err(
+                "holds complex numbers: give them in a configuration".into()
+            ));
+        }
+    }
+    fn optional<U: Field + Default + Clone>(&mut self, m: &Meta, x: &mut Option<U>) {
+        if self.hit(m) {
+            let mut inner = x.take().unwrap_or_default();
+            inner.accept(self, m);
+            *x = Some(inner);
+        }
+    }
+    fn table<U: Config>(&mut self, m: &Meta, x: &mut U) {
+        if self.result.is_some() {
+            return;
+        }
+        let pushed = self.path.push(m.name);
+        x.visit(self);
+        self.path.pop(pushed);
+    }
+    fn list<U: Config>(&mut self, m: &Meta, _: &mut Vec<U>) {
+        if self.hit(m) {
+            self.set(Err("is a list of tables: give it in a configuration".into()));
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Flat rows: a configuration as named scalars (the FMU variables, the SSP parameter sets).
+// ---------------------------------------------------------------------------------------------
+
+/// The scalar type of a flat row (FMI: Real/Float64, Integer/Int32, Boolean).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scalar {
+    Real,
+    Integer,
+    Boolean,
+}
+
+/// One scalar of a configuration laid out flat. The layout depends only on the type (lists
+/// have their maximum length of rows and a count), so a configuration reads back from the
+/// rows of any value of its type.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlatRow {
+    /// Dotted name: vectors as `name[1]` (1-based), states as `name.theta`, matrices as
+    /// `name[1,2]`, complex numbers as `name[1].re` / `name[1].im`, a list's length as
+    /// `name.n`, an optional field's presence as `name.given`.
+    pub name: String,
+    pub scalar: Scalar,
+    pub value: f64,
+    pub unit: &'static str,
+    pub doc: String,
+    pub min: Option<f64>,
+    pub max: Option<f64>,
+}
+
+/// The flat rows of a configuration, names prefixed by `prefix`.
+pub fn flat_rows<T: Config>(config: &T, prefix: &str) -> Vec<FlatRow> {
+    let mut v = Flattener {
+        path: Path::default(),
+        prefix: prefix.to_string(),
+        out: Vec::new(),
+    };
+    config.clone().visit(&mut v);
+    v.out
+}
+
+const STATE_LABELS: [&str; 4] = ["theta", "alpha", "theta_dot", "alpha_dot"];
+
+struct Flattener {
+    path: Path,
+    prefix: String,
+    out: Vec<FlatRow>,
+}
+
+impl Flattener {
+    fn name(&self, m: &Meta, suffix: &str) -> String {
+        format!("{}{}{suffix}", self.prefix, self.path.of(m.name))
+    }
+
+    fn row(
+        &mut self,
+        name: String,
+        scalar: Scalar,
+        value: f64,
+        m: &Meta,
+        unit: &'static str,
+        doc: String,
+    ) {
+        let (min, max) = match scalar {
+            Scalar::Boolean => (None, None),
+            _ => m.check.bounds(),
+        };
+        self.out.push(FlatRow {
+            name,
+            scalar,
+            value,
+            unit,
+            doc,
+            min,
+            max,
+        });
+    }
+
+    fn count(&mut self, m: &Meta, n: usize) {
+        let name = self.name(m, ".n");
+        let doc = format!(
+            "Entries of {} used ({} to {})",
+            self.path.of(m.name),
+            m.len.0,
+            m.len.1
+        );
+        self.out.push(FlatRow {
+            name,
+            scalar: Scalar::Integer,
+            value: n as f64,
+            unit: "",
+            doc,
+            min: Some(m.len.0 as f64),
+            max: Some(m.len.1 as f64),
+        });
+    }
+}
+
+impl Visitor for Flattener {
+    fn real(&mut self, m: &Meta, x: &mut f64) {
+        self.row(self.name(m, ""), Scalar::Real, *x, m, m.unit, m.doc());
+    }
+    fn integer(&mut self, m: &Meta, x: &mut u32) {
+        self.row(
+            self.name(m, ""),
+            Scalar::Integer,
+            f64::from(*x),
+            m,
+            m.unit,
+            m.doc(),
+        );
+    }
+    fn flag(&mut self, m: &Meta, x: &mut bool) {
+        self.row(
+            self.name(m, ""),
+            Scalar::Boolean,
+            f64::from(u8::from(*x)),
+            m,
+            "",
+            m.doc(),
+        );
+    }
+    fn choice(
+        &mut self,
+        m: &Meta,
+        x: &mut usize,
+        names: &'static [&'static str],
+        docs: &'static [&'static str],
+    ) {
+        let codes: Vec<String> = names
+            .iter()
+            .zip(docs)
+            .enumerate()
+            .map(|(i, (n, d))| format!("{i} {n}: {d}"))
+            .collect();
+        let doc = format!("{} ({})", m.doc(), codes.join("; "));
+        let name = self.name(m, "");
+        self.out.push(FlatRow {
+            name,
+            scalar: Scalar::Integer,
+            value: *x as f64,
+            unit: "",
+            doc,
+            min: Some(0.0),
+            max: Some((names.len() - 1) as f64),
+        });
+    }
+    fn reals(&mut self, m: &Meta, x: &mut [f64], shape: Shape) {
+        for (i, xi) in x.iter().enumerate() {
+            let (suffix, unit) = match shape {
+                Shape::Vector => (format!("[{}]", i + 1), m.unit_of(i)),
+                Shape::State => (format!(".{}", STATE_LABELS[i]), m.unit_of(i)),
+                Shape::Matrix(_, c) => (format!("[{},{}]", i / c + 1, i % c + 1), m.unit_of(i / c)),
+            };
+            self.row(self.name(m, &suffix), Scalar::Real, *xi, m, unit, m.doc());
+        }
+    }
+    fn real_list(&mut self, m: &Meta, x: &mut Vec<f64>) {
+        self.count(m, x.len());
+        for i in 0..m.len.1 {
+            let v = x.get(i).copied().unwrap_or(0.0);
+            self.row(
+                self.name(m, &format!("[{}]", i + 1)),
+                Scalar::Real,
+                v,
+                m,
+                m.unit,
+                m.doc(),
+            );
+        }
+    }
+    fn complexes(&mut self, m: &Meta, x: &mut [Complex<f64>]) {
+        for (i, p) in x.iter().enumerate() {
+            let doc = m.doc();
+            self.row(
+                self.name(m, &format!("[{}].re", i + 1)),
+                Scalar::Real,
+                p.re,
+                m,
+                m.unit,
+                format!("{doc} (real part)"),
+            );
+            self.row(
+                self.name(m, &format!("[{}].im", i + 1)),
+                Scalar::Real,
+                p.im,
+                m,
+                m.unit,
+                format!("{doc} (imaginary part)"),
+            );
+        }
+    }
+    fn optional<T: Field + Default + Clone>(&mut self, m: &Meta, x: &mut Option<T>) {
+        let name = self.name(m, ".given");
+        let doc = format!(
+            "Whether {} is given (false: {})",
+            self.path.of(m.name),
+            m.doc()
+        );
+        self.out.push(FlatRow {
+            name,
+            scalar: Scalar::Boolean,
+            value: f64::from(u8::from(x.is_some())),
+            unit: "",
+            doc,
+            min: None,
+            max: None,
+        });
+        let mut inner = x.clone().unwrap_or_default();
+        inner.accept(self, m);
+    }
+    fn table<T: Config>(&mut self, m: &Meta, x: &mut T) {
+        let pushed = self.path.push(m.name);
+        x.visit(self);
+        self.path.pop(pushed);
+    }
+    fn list<T: Config>(&mut self, m: &Meta, x: &mut Vec<T>) {
+        self.count(m, x.len());
+        for i in 0..m.len.1 {
+            let mut item = x.get(i).cloned().unwrap_or_default();
+            let pushed = self.path.push(&format!("{}[{}]", m.name, i + 1));
+            item.visit(self);
+            self.path.pop(pushed);
+        }
+    }
+}
+
+/// Reads a configuration back from the values of its flat rows (in [`flat_rows`] order), and
+/// validates it; the error names the row.
+pub fn from_flat<T: Config>(values: &[f64], prefix: &str) -> Result<T, ConfigError> {
+    let rows = flat_rows(&T::default(), prefix);
+    if values.len() < rows.len() {
+        return Err(ConfigError::new(
+            prefix,
+            format!("needs {} values, got {}", rows.len(), values.len()),
+        ));
+    }
+    let mut cfg = T::default();
+    let mut v = Unflattener {
+        values,
+        at: 0,
+        names: &rows,
+        error: None,
+    };
+    cfg.visit(&mut v);
+    if let Some(e) = v.error {
+        return Err(e);
+    }
+    validate(&cfg).map_err(|e| ConfigError::new(format!("{prefix}{}", e.field), e.reason))?;
+    Ok(cfg)
+}
+
+/// Number of flat rows of `T`.
+pub fn flat_len<T: Config>() -> usize {
+    flat_rows(&T::default(), "").len()
+}
+
+struct Unflattener<'a> {
+    values: &'a [f64],
+    at: usize,
+    names: &'a [FlatRow],
+    error: Option<ConfigError>,
+}
+
+impl Unflattener<'_> {
+    fn next(&mut self) -> f64 {
+        let v = self.values.get(self.at).copied().unwrap_or(f64::NAN);
+        self.at += 1;
+        v
+    }
+
+    fn fail(&mut self, reason: String) {
+        if self.error.is_none() {
+            let name = self
+                .names
+                .get(self.at.saturating_sub(1))
+                .map_or("", |r| r.name.as_str());
+            self.error = Some(ConfigError::new(name, reason));
+        }
+    }
+
+    fn integer_of(&mut self, v: f64, hi: f64) -> Option<u32> {
+        if v.fract() == 0.0 && (0.0..=hi).contains(&v) {
+            Some(v as u32)
+        } else {
+            self.fail(format!("must be an integer in [0, {hi}], got {v}"));
+            None
+        }
+    }
+
+    fn flag_of(&mut self, v: f64) -> bool {
+        if v != 0.0 && v != 1.0 {
+            self.fail(format!("must be 0 or 1, got {v}"));
+        }
+        v != 0.0
+    }
+}
+
+impl Visitor for Unflattener<'_> {
+    fn real(&mut self, _: &Meta, x: &mut f64) {
+        *x = self.next();
+    }
+    fn integer(&mut self, _: &Meta, x: &mut u32) {
+        let v = self.next();
+        if let Some(n) = self.integer_of(v, f64::from(u32::MAX)) {
+            *x = n;
+        }
+    }
+    fn flag(&mut self, _: &Meta, x: &mut bool) {
+        let v = self.next();
+        *x = self.flag_of(v);
+    }
+    fn choice(
+        &mut self,
+        _: &Meta,
+        x: &mut usize,
+        names: &'static [&'static str],
+        _: &'static [&'static str],
+    ) {
+        let v = self.next();
+        if let Some(n) = self.integer_of(v, (names.len() - 1) as f64) {
+            *x = n as usize;
+        }
+    }
+    fn reals(&mut self, _: &Meta, x: &mut [f64], _: Shape) {
+        for xi in x.iter_mut() {
+            *xi = self.next();
+        }
+    }
+    fn real_list(&mut self, m: &Meta, x: &mut Vec<f64>) {
+        let v = self.next();
+        let n = self.integer_of(v, m.len.1 as f64).unwrap_or(0) as usize;
+        let all: Vec<f64> = (0..m.len.1).map(|_| self.next()).collect();
+        *x = all[..n.min(all.len())].to_vec();
+    }
+    fn complexes(&mut self, _: &Meta, x: &mut [Complex<f64>]) {
+        for p in x.iter_mut() {
+            let re = self.next();
+            let im = self.next();
+            *p = Complex::new(re, im);
+        }
+    }
+    fn optional<T: Field + Default + Clone>(&mut self, m: &Meta, x: &mut Option<T>) {
+        let v = self.next();
+        let given = self.flag_of(v);
+        let mut inner = T::default();
+        inner.accept(self, m);
+        *x = given.then_some(inner);
+    }
+    fn table<T: Config>(&mut self, _: &Meta, x: &mut T) {
+        x.visit(self);
+    }
+    fn list<T: Config>(&mut self, m: &Meta, x: &mut Vec<T>) {
+        let v = self.next();
+        let n = self.integer_of(v, m.len.1 as f64).unwrap_or(0) as usize;
+        let mut items = Vec::with_capacity(m.len.1);
+        for _ in 0..m.len.1 {
+            let mut item = T::default();
+            item.visit(self);
+            items.push(item);
+        }
+        items.truncate(n);
+        *x = items;
     }
 }
 
@@ -764,5 +1295,65 @@ mod tests {
         assert!(s[4].optional && s[4].default == Value::None);
         assert_eq!(s[7].default, Value::Real(3.0));
         assert_eq!(Colour::from_name("red"), Some(Colour::Red));
+    }
+
+    #[test]
+    fn flat_rows_round_trip_and_name_every_scalar() {
+        let mut c = Outer {
+            maybe: Some(4.0),
+            xs: vec![1.0, 2.0],
+            ..Outer::default()
+        };
+        c.inner.gain = 7.0;
+        let rows = flat_rows(&c, "u.");
+        let names: Vec<&str> = rows.iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "u.n",
+                "u.flag",
+                "u.colour",
+                "u.xs.n",
+                "u.xs[1]",
+                "u.xs[2]",
+                "u.xs[3]",
+                "u.maybe.given",
+                "u.maybe",
+                "u.inner.gain",
+                "u.gain"
+            ]
+        );
+        let values: Vec<f64> = rows.iter().map(|r| r.value).collect();
+        assert_eq!(from_flat::<Outer>(&values, "u.").unwrap(), c);
+        let mut bad = values.clone();
+        bad[1] = 0.5;
+        assert_eq!(from_flat::<Outer>(&bad, "u.").unwrap_err().field, "u.flag");
+        bad = values.clone();
+        bad[9] = -1.0;
+        assert_eq!(
+            from_flat::<Outer>(&bad, "u.").unwrap_err().field,
+            "u.inner.gain"
+        );
+    }
+
+    #[test]
+    fn fields_are_set_by_path() {
+        let mut c = Outer::default();
+        set_path(&mut c, "inner.gain", &[5.0]).unwrap();
+        set_path(&mut c, "xs[0]", &[7.0]).unwrap();
+        set_path(&mut c, "maybe", &[2.0]).unwrap();
+        set_path(&mut c, "gain", &[9.0]).unwrap();
+        set_path(&mut c, "flag", &[0.0]).unwrap();
+        assert_eq!(
+            (c.inner.gain, c.xs[0], c.maybe, c.flat.gain, c.flag),
+            (5.0, 7.0, Some(2.0), 9.0, false)
+        );
+        assert!(set_path(&mut c, "n", &[1.5]).is_err());
+        assert!(set_path(&mut c, "xs[3]", &[1.0]).is_err());
+        assert_eq!(
+            set_path(&mut c, "nope", &[1.0]).unwrap_err().reason,
+            "no such field"
+        );
+        assert!(set_path(&mut c, "colour", &[1.0]).is_err());
     }
 }

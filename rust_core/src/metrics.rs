@@ -24,6 +24,44 @@ pub const CONVERGED_TOL: f64 = 1e-3;
 /// The estimator RMS is taken over t >= this, s.
 pub const RMS_FROM: f64 = 1.0;
 
+/// Every metric of [`Summary::to_node`] with its unit and meaning (the one list docs, plots
+/// and tables read; items of `waypoints` are named `waypoints[].NAME`).
+pub const METRICS: &[(&str, &str, &str)] = &[
+    ("invalid", "", "why the case never ran (its configuration or parameters were refused)"),
+    ("success", "", "ran to the end, upright throughout the balancing phase, and a swing-up caught and held"),
+    ("error", "", "why the run stopped early"),
+    ("steps", "", "control ticks run"),
+    ("basis", "", "what the score is based on: the true state or, for a plant that reports no rates, the measured angles"),
+    ("reference_finished", "", "the last waypoint was held for the hold time"),
+    ("max_abs_u", "V", "largest |u| over the run"),
+    ("caught", "", "the swing-up handed over to the balance controller"),
+    ("catch_time", "s", "time of the first hand-over"),
+    ("held_catch_time", "s", "the catch time of a successful run (undefined if never caught, or lost)"),
+    ("lost_after_catch", "", "back to swing-up, or |alpha| > 90 deg, after the first catch"),
+    ("catches", "", "hand-overs to the balance controller"),
+    ("max_abs_alpha_deg", "deg", "largest |alpha| while balancing"),
+    ("max_abs_u_balance", "V", "largest |u| while balancing"),
+    ("upright_throughout", "", "|alpha| < 15 deg throughout the balancing phase"),
+    ("waypoints_reached", "", "waypoints left for the next (the last: held)"),
+    ("all_waypoints", "", "successful and every waypoint reached"),
+    ("max_overshoot", "", "largest overshoot over the started waypoints, a fraction of the step"),
+    ("max_settling_time", "s", "largest 2 % settling time over the started waypoints (inf: one never settled)"),
+    ("waypoints[].waypoint_deg", "deg", "the configured waypoint"),
+    ("waypoints[].started", "s", "when the waypoint became active"),
+    ("waypoints[].reached", "", "left for the next waypoint (the last: held)"),
+    ("waypoints[].step_deg", "deg", "the step from the previous target (the first: from the arm angle)"),
+    ("waypoints[].overshoot", "", "overshoot beyond the tracked target, a fraction of the step"),
+    ("waypoints[].settling_time", "s", "2 % settling time from the start (none: never settled)"),
+    ("estimator_rms_after_1s", "rad, rad/s", "RMS of x - x_hat over t >= 1 s, per state (alpha wrapped)"),
+    ("estimator_converged_at", "s", "from when both angle errors stay below 1e-3 rad"),
+    ("estimator_warnings", "", "estimator steps that kept the previous gain (failed placement)"),
+    ("requirements.alpha_below_15deg", "", "the paper's |alpha| < 15 deg while balancing"),
+    ("requirements.voltage_within_6V", "", "the paper's |V| < 6 V (<= 6 V with a swing-up)"),
+    ("requirements.overshoot_below_5pct", "", "the paper's overshoot <= 5 % at every started waypoint"),
+    ("requirements.settling_below_2s", "", "the paper's 2 % settling within 2 s at every started waypoint"),
+    ("final_state", "rad, rad/s", "the state of the last recorded tick"),
+];
+
 /// Per waypoint.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct WaypointSummary {
@@ -469,36 +507,25 @@ pub fn summarize_rows(config: &LoopConfig, basis: Basis, result: &LoopResult) ->
 }
 
 /// A summary as a tree of named values (what the bindings turn into dicts and flat rows).
+/// Every leaf has its type even when it is missing, so a column has one type whatever the
+/// cases it holds.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Node {
-    None,
-    Number(f64),
-    Count(u64),
-    Flag(bool),
-    Text(String),
+    Number(Option<f64>),
+    Count(Option<u64>),
+    Flag(Option<bool>),
+    Text(Option<String>),
     List(Vec<Node>),
     Map(Vec<(&'static str, Node)>),
 }
 
-impl From<Option<f64>> for Node {
-    fn from(v: Option<f64>) -> Self {
-        v.map_or(Node::None, Node::Number)
-    }
-}
-
-impl From<Option<bool>> for Node {
-    fn from(v: Option<bool>) -> Self {
-        v.map_or(Node::None, Node::Flag)
-    }
-}
-
-fn state_map(x: &[f64; 4]) -> Node {
+fn state_map(x: Option<&[f64; 4]>) -> Node {
     let names = crate::model::STATE_NAMES;
     Node::Map(
         names
             .iter()
-            .zip(x)
-            .map(|(n, v)| (*n, Node::Number(*v)))
+            .enumerate()
+            .map(|(i, n)| (*n, Node::Number(x.map(|x| x[i]))))
             .collect(),
     )
 }
@@ -506,44 +533,40 @@ fn state_map(x: &[f64; 4]) -> Node {
 impl Summary {
     /// Every metric by name, in a fixed order (`invalid` first; an invalid case has only it).
     pub fn to_node(&self) -> Node {
-        let text = |s: &Option<String>| s.clone().map_or(Node::None, Node::Text);
-        let mut m: Vec<(&'static str, Node)> = vec![("invalid", text(&self.invalid))];
+        let mut m: Vec<(&'static str, Node)> = vec![("invalid", Node::Text(self.invalid.clone()))];
         if self.invalid.is_some() {
             return Node::Map(m);
         }
         let r = &self.requirements;
+        let basis = match self.basis {
+            Basis::TrueState => "true state",
+            Basis::MeasuredAngles => "measured angles",
+        };
         m.extend([
-            ("success", self.success.into()),
-            ("error", text(&self.error)),
-            ("steps", Node::Count(self.steps as u64)),
+            ("success", Node::Flag(self.success)),
+            ("error", Node::Text(self.error.clone())),
+            ("steps", Node::Count(Some(self.steps as u64))),
+            ("basis", Node::Text(Some(basis.into()))),
             (
-                "basis",
-                Node::Text(
-                    match self.basis {
-                        Basis::TrueState => "true state",
-                        Basis::MeasuredAngles => "measured angles",
-                    }
-                    .into(),
-                ),
+                "reference_finished",
+                Node::Flag(Some(self.reference_finished)),
             ),
-            ("reference_finished", Node::Flag(self.reference_finished)),
-            ("max_abs_u", self.max_abs_u.into()),
-            ("caught", self.caught.into()),
-            ("catch_time", self.catch_time.into()),
-            ("held_catch_time", self.held_catch_time.into()),
-            ("lost_after_catch", self.lost_after_catch.into()),
-            ("catches", self.catches.map_or(Node::None, Node::Count)),
-            ("max_abs_alpha_deg", self.max_abs_alpha_deg.into()),
-            ("max_abs_u_balance", self.max_abs_u_balance.into()),
-            ("upright_throughout", self.upright_throughout.into()),
+            ("max_abs_u", Node::Number(self.max_abs_u)),
+            ("caught", Node::Flag(self.caught)),
+            ("catch_time", Node::Number(self.catch_time)),
+            ("held_catch_time", Node::Number(self.held_catch_time)),
+            ("lost_after_catch", Node::Flag(self.lost_after_catch)),
+            ("catches", Node::Count(self.catches)),
+            ("max_abs_alpha_deg", Node::Number(self.max_abs_alpha_deg)),
+            ("max_abs_u_balance", Node::Number(self.max_abs_u_balance)),
+            ("upright_throughout", Node::Flag(self.upright_throughout)),
             (
                 "waypoints_reached",
-                self.waypoints_reached
-                    .map_or(Node::None, |n| Node::Count(n as u64)),
+                Node::Count(self.waypoints_reached.map(|n| n as u64)),
             ),
-            ("all_waypoints", self.all_waypoints.into()),
-            ("max_overshoot", self.max_overshoot.into()),
-            ("max_settling_time", self.max_settling_time.into()),
+            ("all_waypoints", Node::Flag(self.all_waypoints)),
+            ("max_overshoot", Node::Number(self.max_overshoot)),
+            ("max_settling_time", Node::Number(self.max_settling_time)),
             (
                 "waypoints",
                 Node::List(
@@ -551,12 +574,12 @@ impl Summary {
                         .iter()
                         .map(|w| {
                             Node::Map(vec![
-                                ("waypoint_deg", Node::Number(w.waypoint_deg)),
-                                ("started", w.started.into()),
-                                ("reached", Node::Flag(w.reached)),
-                                ("step_deg", w.step_deg.into()),
-                                ("overshoot", w.overshoot.into()),
-                                ("settling_time", w.settling_time.into()),
+                                ("waypoint_deg", Node::Number(Some(w.waypoint_deg))),
+                                ("started", Node::Number(w.started)),
+                                ("reached", Node::Flag(Some(w.reached))),
+                                ("step_deg", Node::Number(w.step_deg)),
+                                ("overshoot", Node::Number(w.overshoot)),
+                                ("settling_time", Node::Number(w.settling_time)),
                             ])
                         })
                         .collect(),
@@ -564,22 +587,26 @@ impl Summary {
             ),
             (
                 "estimator_rms_after_1s",
-                self.estimator_rms_after_1s
-                    .as_ref()
-                    .map_or(Node::None, state_map),
+                state_map(self.estimator_rms_after_1s.as_ref()),
             ),
-            ("estimator_converged_at", self.estimator_converged_at.into()),
-            ("estimator_warnings", Node::Count(self.estimator_warnings)),
+            (
+                "estimator_converged_at",
+                Node::Number(self.estimator_converged_at),
+            ),
+            (
+                "estimator_warnings",
+                Node::Count(Some(self.estimator_warnings)),
+            ),
             (
                 "requirements",
                 Node::Map(vec![
-                    ("alpha_below_15deg", r.alpha_below_15deg.into()),
-                    ("voltage_within_6V", r.voltage_within_6v.into()),
-                    ("overshoot_below_5pct", r.overshoot_below_5pct.into()),
-                    ("settling_below_2s", r.settling_below_2s.into()),
+                    ("alpha_below_15deg", Node::Flag(r.alpha_below_15deg)),
+                    ("voltage_within_6V", Node::Flag(r.voltage_within_6v)),
+                    ("overshoot_below_5pct", Node::Flag(r.overshoot_below_5pct)),
+                    ("settling_below_2s", Node::Flag(r.settling_below_2s)),
                 ]),
             ),
-            ("final_state", state_map(&self.final_state)),
+            ("final_state", state_map(Some(&self.final_state))),
         ]);
         Node::Map(m)
     }
@@ -644,6 +671,40 @@ mod tests {
         assert_eq!(s.success, None);
         assert_eq!(s.requirements, Requirements::default());
         assert!(s.max_abs_alpha_deg.is_none() && s.waypoints.is_empty());
+    }
+
+    fn names(prefix: &str, n: &Node, out: &mut Vec<String>) {
+        match n {
+            Node::Map(entries)
+                if !entries.is_empty()
+                    && prefix != "estimator_rms_after_1s"
+                    && prefix != "final_state" =>
+            {
+                for (k, v) in entries {
+                    let key = if prefix.is_empty() {
+                        k.to_string()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    names(&key, v, out);
+                }
+            }
+            Node::List(items) => {
+                for it in items.iter().take(1) {
+                    names(&format!("{prefix}[]"), it, out);
+                }
+            }
+            _ => out.push(prefix.to_string()),
+        }
+    }
+
+    #[test]
+    fn every_metric_is_documented_once() {
+        let (_, s) = run(&swing(3.0));
+        let mut got = Vec::new();
+        names("", &s.to_node(), &mut got);
+        let listed: Vec<String> = METRICS.iter().map(|(n, _, _)| n.to_string()).collect();
+        assert_eq!(got, listed);
     }
 
     #[test]

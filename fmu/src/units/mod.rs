@@ -1,8 +1,13 @@
 //! The registry of units. Adding a unit: write `units/<name>.rs` with a `pub static DEF:
-//! UnitDef` (variable table, constructor, `Model` impl) and list it here. Its value
+//! UnitDef` (its variable table built with `common::Table`, parameter rows generated from a
+//! core configuration, a constructor and a `Model` impl) and list it here. Its value
 //! references, XML, instantiation token and both FMI shells follow automatically.
 
 use crate::model::UnitDef;
+
+/// Every unit's DefaultExperiment (start, stop, step): 30 s at the core's default control
+/// period (a test checks the period against `LoopConfig::default().dt`).
+pub const DEFAULT_EXPERIMENT: (f64, f64, f64) = (0.0, 30.0, 0.001);
 
 pub mod closed_loop;
 mod common;
@@ -21,3 +26,14 @@ pub static UNITS: &[&UnitDef] = &[
     &swing_up::DEF,
     &closed_loop::DEF,
 ];
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_unit_steps_at_the_cores_default_period() {
+        let dt = rotpen_core::LoopConfig::default().dt;
+        for u in super::UNITS {
+            assert_eq!(u.default_experiment.2, dt, "{}", u.name);
+        }
+    }
+}

@@ -1,6 +1,8 @@
 //! `RotpenObserver`: the state estimator from the measured angles and the motor voltage — the
 //! paper's linear observer (Eq. 34), its nonlinear observer with the gain re-placed every step
-//! (Eq. 45), or an EKF (`kind`), all the `rotpen_core::blocks::estimator` code.
+//! (Eq. 45), or an EKF (`kind`), all the `rotpen_core::blocks::estimator` code, configured by
+//! the core's `EstimatorConfig` rows (the linear observer's L given, or placed at the poles on
+//! the physical parameters below, exactly as a scenario does).
 //!
 //! Timing (the closed loop's): the output at t_k is the estimate advanced from the committed
 //! x_hat_{k-1} over the last step with u_{k-1} held and y interpolated linearly from the
@@ -8,21 +10,59 @@
 //! from u. `do_step` commits that estimate and stores y_k and the current u (= u_k) for the
 //! next step. The first output is the initial estimate (the EKF corrects it with y_0).
 
-use super::common::{self, ESTIMATOR_ROWS};
+use super::common::{self, Block, Table};
+use super::DEFAULT_EXPERIMENT;
 use crate::model::{Model, StepError, UnitDef, Values, Var};
-use rotpen_core::blocks::{Estimator, EstimatorError};
-use std::sync::Mutex;
+use rotpen_core::blocks::{Estimator, EstimatorConfig, EstimatorError, EstimatorKind};
+use std::sync::{Mutex, OnceLock};
 
-const Y_THETA: usize = 1;
-const Y_ALPHA: usize = 2;
-const U: usize = 3;
-const XHAT: usize = 4; // 4 outputs
-const PLACE_FAILURES: usize = 8;
-const KIND: usize = 9;
-const EST: usize = 10; // ESTIMATOR_ROWS rows
-const PARAMS: usize = EST + ESTIMATOR_ROWS; // NUM_PARAMS rows
-#[cfg(test)]
-const END: usize = PARAMS + rotpen_core::NUM_PARAMS;
+struct Layout {
+    vars: Vec<Var>,
+    y_theta: usize,
+    y_alpha: usize,
+    u: usize,
+    xhat: usize,
+    place_failures: usize,
+    config: Block,
+    params: usize,
+}
+
+/// The unit's default estimator: the paper's linear observer.
+fn default_config() -> EstimatorConfig {
+    EstimatorConfig {
+        kind: EstimatorKind::Linear,
+        ..EstimatorConfig::default()
+    }
+}
+
+fn layout() -> &'static Layout {
+    static L: OnceLock<Layout> = OnceLock::new();
+    L.get_or_init(|| {
+        let mut t = Table::default();
+        let y_theta = t.push(Var::input("y_theta", "Measured arm angle", 0.0).unit("rad"));
+        let y_alpha = t.push(Var::input("y_alpha", "Measured pendulum angle", 0.0).unit("rad"));
+        let u = t.push(Var::input("u", "Motor voltage applied over the coming step", 0.0).unit("V"));
+        let xhat = t.next();
+        for (name, unit, desc) in common::STATE_ROWS {
+            t.push(
+                Var::output(&format!("xhat.{name}"), &format!("Estimated {desc}"))
+                    .unit(unit)
+                    .depends_on(&[y_theta, y_alpha]),
+            );
+        }
+        let place_failures = t.push(
+            Var::output(
+                "place_failures",
+                "Nonlinear observer: steps at which pole placement failed and the previous gain was kept",
+            )
+            .integer()
+            .depends_on(&[]),
+        );
+        let config = t.config("", &default_config(), &[]);
+        let params = t.physical_parameters();
+        Layout { vars: t.vars, y_theta, y_alpha, u, xhat, place_failures, config, params }
+    })
+}
 
 // Internal slots: the estimator's state, the last step size, the placement failures.
 const STATE: usize = 0;
@@ -36,47 +76,11 @@ pub static DEF: UnitDef = UnitDef {
                   (gain placed every step) or EKF (the rotpen_core blocks)",
     model_exchange: false,
     directional_derivatives: false,
-    variables,
+    variables: || layout().vars.clone(),
     n_internal: Estimator::SLOTS + 2,
     create,
-    default_experiment: (0.0, 30.0, 0.001),
+    default_experiment: DEFAULT_EXPERIMENT,
 };
-
-fn variables() -> Vec<Var> {
-    let mut v = vec![
-        Var::input("y_theta", "Measured arm angle", 0.0).unit("rad"),
-        Var::input("y_alpha", "Measured pendulum angle", 0.0).unit("rad"),
-        Var::input("u", "Motor voltage applied over the coming step", 0.0).unit("V"),
-    ];
-    for (name, unit, desc) in common::STATE_ROWS {
-        v.push(
-            Var::output(&format!("xhat.{name}"), &format!("Estimated {desc}"))
-                .unit(unit)
-                .depends_on(&[Y_THETA, Y_ALPHA]),
-        );
-    }
-    v.push(
-        Var::output(
-            "place_failures",
-            "Nonlinear observer: steps at which pole placement failed and the previous gain was kept",
-        )
-        .integer()
-        .depends_on(&[]),
-    );
-    v.push(
-        Var::parameter(
-            "kind",
-            "0 linear observer, 1 nonlinear observer, 2 extended Kalman filter",
-            0.0,
-        )
-        .integer()
-        .min(0.0)
-        .max(2.0),
-    );
-    common::estimator_parameters(&mut v, "");
-    common::physical_parameters(&mut v);
-    v
-}
 
 struct Observer {
     /// The configured estimator (a cache: its evolving state is loaded from the slots).
@@ -85,21 +89,25 @@ struct Observer {
 }
 
 fn create(v: &Values) -> Result<Box<dyn Model>, String> {
-    let model = common::pendulum(v, PARAMS)?;
-    let (cfg, x0, substeps) = common::estimator_config(v, EST, v.int(KIND), &model)?;
-    let est = common::estimator(&cfg, model, x0, substeps)?;
+    let l = layout();
+    let model = common::pendulum(v, l.params)?;
+    let config: EstimatorConfig = common::read(v, l.config, "", &[])?;
+    let est = Estimator::new(&model, &config)
+        .map_err(|e| e.to_string())?
+        .ok_or("kind = 0 (none) is not an estimator: choose 1 linear, 2 nonlinear or 3 ekf")?;
     Ok(Box::new(Observer {
         proto: Mutex::new(est),
-        x0: x0.into(),
+        x0: config.x0.into(),
     }))
 }
 
 impl Observer {
     /// The committed estimator advanced to the current inputs.
     fn advance(&self, v: &Values) -> (Estimator, Result<(), EstimatorError>) {
+        let l = layout();
         let mut e = self.proto.lock().unwrap_or_else(|p| p.into_inner()).clone();
         e.load(&common::slots(v, STATE));
-        let r = e.update(&[v.real(Y_THETA), v.real(Y_ALPHA)], v.internal[DT]);
+        let r = e.update(&[v.real(l.y_theta), v.real(l.y_alpha)], v.internal[DT]);
         (e, r)
     }
 
@@ -120,14 +128,15 @@ impl Model for Observer {
     }
 
     fn evaluate(&self, v: &mut Values, _t: f64) {
+        let l = layout();
         let (e, r) = self.advance(v);
         let x = match r {
             Ok(()) | Err(EstimatorError::Place(_)) => e.estimate(),
             // Diverged: show the committed estimate; do_step reports the failure.
             Err(_) => common::slots::<4>(v, STATE).into(),
         };
-        v.var[XHAT..XHAT + 4].copy_from_slice(x.as_slice());
-        v.var[PLACE_FAILURES] = v.internal[FAILURES];
+        v.var[l.xhat..l.xhat + 4].copy_from_slice(x.as_slice());
+        v.var[l.place_failures] = v.internal[FAILURES];
         self.keep(&e);
     }
 
@@ -138,7 +147,7 @@ impl Model for Observer {
             Err(EstimatorError::Place(_)) => v.internal[FAILURES] += 1.0,
             Err(err) => return Err(StepError::Discard(format!("observer at t = {t}: {err}"))),
         }
-        e.set_input(v.real(U));
+        e.set_input(v.real(layout().u));
         common::store(v, STATE, &e.save());
         v.internal[DT] = h;
         Ok(())
@@ -151,21 +160,14 @@ mod tests {
     use crate::spec::Spec;
 
     #[test]
-    fn layout_constants_match_the_table() {
+    fn the_layout_names_its_rows() {
         let s = Spec::new(&DEF).unwrap();
+        let l = layout();
         let name = |i: usize| s.vars[i].name.as_str();
-        assert_eq!(name(U), "u");
-        assert_eq!(name(XHAT + 3), "xhat.alpha_dot");
-        assert_eq!(name(KIND), "kind");
-        assert_eq!(name(EST), "pole_re[1]");
-        assert_eq!(name(EST + 8), "gain_from_poles");
-        assert_eq!(name(EST + 9), "L[1,1]");
-        assert_eq!(name(EST + 17), "x0.theta");
-        assert_eq!(name(EST + 21), "substeps");
-        assert_eq!(name(EST + 22), "ekf_q[1]");
-        assert_eq!(name(EST + 26), "ekf_r[1]");
-        assert_eq!(name(EST + 28), "ekf_p0[1]");
-        assert_eq!(name(PARAMS), rotpen_core::PARAM_TABLE[0].name);
-        assert_eq!(s.vars.len(), END);
+        assert_eq!(name(l.u), "u");
+        assert_eq!(name(l.xhat + 3), "xhat.alpha_dot");
+        assert_eq!(name(l.config.at), "kind");
+        assert_eq!(s.vars[l.config.at].start, 1.0, "linear by default");
+        assert_eq!(name(l.params), rotpen_core::PARAM_TABLE[0].name);
     }
 }

@@ -1,66 +1,69 @@
 //! `RotpenStateFeedback`: V = sat_{v_max}(K (r - x)) with r = [theta_ref, 0, 0, 0] and the
-//! alpha error wrapped (`rotpen_core::blocks::StateFeedback`). Stateless, direct feedthrough.
+//! alpha error wrapped (`rotpen_core::blocks::StateFeedback`). Its parameters are the core's
+//! `StateFeedbackConfig` rows: K given (`K.given`), or placed at the poles (given, or from the
+//! overshoot and settling specs) on the upright linearization of the physical parameters
+//! below, exactly as a scenario does. Stateless, direct feedthrough.
 
-use super::common::{self, state};
+use super::common::{self, state, Block, Table};
+use super::DEFAULT_EXPERIMENT;
 use crate::model::{Model, StepError, UnitDef, Values, Var};
-use rotpen_core::blocks::StateFeedback;
+use rotpen_core::blocks::{StateFeedback, StateFeedbackConfig};
+use std::sync::OnceLock;
 
-const THETA_REF: usize = 1;
-const X: usize = 2; // 4 inputs
-const V: usize = 6;
-const K: usize = 7; // 4 rows
-const V_MAX: usize = 11;
+struct Layout {
+    vars: Vec<Var>,
+    theta_ref: usize,
+    x: usize,
+    v: usize,
+    config: Block,
+    params: usize,
+}
+
+fn layout() -> &'static Layout {
+    static L: OnceLock<Layout> = OnceLock::new();
+    L.get_or_init(|| {
+        let mut t = Table::default();
+        let theta_ref = t.push(Var::input("theta_ref", "Arm-angle reference", 0.0).unit("rad"));
+        let x = t.state_inputs("x", "State seen by the controller");
+        let v = t.push(
+            Var::output("V", "Motor voltage command, saturated")
+                .unit("V")
+                .depends_on(&[theta_ref, x, x + 1, x + 2, x + 3]),
+        );
+        let config = t.config("", &StateFeedbackConfig::default(), &[]);
+        let params = t.physical_parameters();
+        Layout {
+            vars: t.vars,
+            theta_ref,
+            x,
+            v,
+            config,
+            params,
+        }
+    })
+}
 
 pub static DEF: UnitDef = UnitDef {
     name: "RotpenStateFeedback",
-    description:
-        "State feedback V = sat(K (r - x)), r = [theta_ref, 0, 0, 0], alpha error wrapped \
-                  (the rotpen_core block)",
+    description: "State feedback V = sat(K (r - x)), r = [theta_ref, 0, 0, 0], alpha error wrapped, K given or \
+                  placed from the specs (the rotpen_core block)",
     model_exchange: false,
     directional_derivatives: false,
-    variables,
+    variables: || layout().vars.clone(),
     n_internal: 0,
     create,
-    default_experiment: (0.0, 30.0, 0.001),
+    default_experiment: DEFAULT_EXPERIMENT,
 };
-
-/// The paper's gain (Eq. 31), the default.
-const K_PAPER: [f64; 4] = [-13.98, 293.8, -8.33, 31.38];
-const K_UNITS: [&str; 4] = ["V/rad", "V/rad", "V s/rad", "V s/rad"];
-
-fn variables() -> Vec<Var> {
-    let mut v = vec![Var::input("theta_ref", "Arm-angle reference", 0.0).unit("rad")];
-    common::state_inputs(&mut v, "x", "State seen by the controller");
-    v.push(
-        Var::output("V", "Motor voltage command, saturated")
-            .unit("V")
-            .depends_on(&[1, 2, 3, 4, 5]),
-    );
-    for (i, (name, _, _)) in common::STATE_ROWS.iter().enumerate() {
-        v.push(
-            Var::parameter(
-                &format!("K[{}]", i + 1),
-                &format!("Gain on the {name} error"),
-                K_PAPER[i],
-            )
-            .unit(K_UNITS[i]),
-        );
-    }
-    v.push(
-        Var::parameter("v_max", "Saturation |V| <= v_max", 6.0)
-            .unit("V")
-            .min(0.0),
-    );
-    v
-}
 
 struct Feedback(StateFeedback);
 
 fn create(v: &Values) -> Result<Box<dyn Model>, String> {
-    Ok(Box::new(Feedback(StateFeedback::new(
-        common::vars(v, K),
-        v.real(V_MAX),
-    )?)))
+    let l = layout();
+    let model = common::pendulum(v, l.params)?;
+    let config: StateFeedbackConfig = common::read(v, l.config, "", &[])?;
+    let fb =
+        StateFeedback::new(&model, &config, model.params().V_max).map_err(|e| e.to_string())?;
+    Ok(Box::new(Feedback(fb)))
 }
 
 impl Model for Feedback {
@@ -69,7 +72,8 @@ impl Model for Feedback {
     }
 
     fn evaluate(&self, v: &mut Values, _t: f64) {
-        v.var[V] = self.0.voltage(v.real(THETA_REF), &state(v, X));
+        let l = layout();
+        v.var[l.v] = self.0.voltage(v.real(l.theta_ref), &state(v, l.x));
     }
 
     fn do_step(&self, _v: &mut Values, _t: f64, _h: f64) -> Result<(), StepError> {
@@ -83,14 +87,14 @@ mod tests {
     use crate::spec::Spec;
 
     #[test]
-    fn layout_constants_match_the_table() {
+    fn the_layout_names_its_rows() {
         let s = Spec::new(&DEF).unwrap();
+        let l = layout();
         let name = |i: usize| s.vars[i].name.as_str();
-        assert_eq!(name(THETA_REF), "theta_ref");
-        assert_eq!(name(X), "x.theta");
-        assert_eq!(name(V), "V");
-        assert_eq!(name(K + 3), "K[4]");
-        assert_eq!(name(V_MAX), "v_max");
-        assert_eq!(s.vars.len(), V_MAX + 1);
+        assert_eq!(name(l.theta_ref), "theta_ref");
+        assert_eq!(name(l.x), "x.theta");
+        assert_eq!(name(l.v), "V");
+        assert_eq!(name(l.config.at), "overshoot");
+        assert_eq!(name(l.params), rotpen_core::PARAM_TABLE[0].name);
     }
 }

@@ -1,27 +1,67 @@
 //! `RotpenSwingUp`: the energy swing-up law and the switch to the balance voltage
-//! (`rotpen_core::blocks::SwingUp`: energy gate, arm-speed gate, hysteresis). Direct
-//! feedthrough: at t_k the mode is decided from the committed mode and the state seen, and
-//! V is the energy law or the balance voltage; `do_step` commits the mode.
+//! (`rotpen_core::blocks::SwingUp`: energy gate, arm-speed gate, hysteresis); its parameters are
+//! the core's `SwingUpConfig` rows and the physical parameters. Direct feedthrough: at t_k the
+//! mode is decided from the committed mode and the state seen, and V is the energy law or the
+//! balance voltage; `do_step` commits the mode. With `v_max.given` false the limit is the
+//! motor's V_max.
 
-use super::common::{self, state};
+use super::common::{self, state, Block, Table};
+use super::DEFAULT_EXPERIMENT;
 use crate::model::{Model, StepError, UnitDef, Values, Var};
 use rotpen_core::blocks::{Mode, SwingUp, SwingUpConfig};
+use std::sync::OnceLock;
 
-const X: usize = 1; // 4 inputs
-const V_BALANCE: usize = 5;
-const V: usize = 6;
-const MODE: usize = 7;
-const ENERGY: usize = 8;
-const MU: usize = 9;
-const U_MAX: usize = 10;
-const V_MAX: usize = 11;
-const CATCH_ANGLE: usize = 12;
-const ENERGY_TOL: usize = 13;
-const ARM_SPEED: usize = 14;
-const RELEASE_ANGLE: usize = 15;
-const PARAMS: usize = 16; // NUM_PARAMS rows
-#[cfg(test)]
-const END: usize = PARAMS + rotpen_core::NUM_PARAMS;
+struct Layout {
+    vars: Vec<Var>,
+    x: usize,
+    v_balance: usize,
+    v: usize,
+    mode: usize,
+    energy: usize,
+    config: Block,
+    params: usize,
+}
+
+fn layout() -> &'static Layout {
+    static L: OnceLock<Layout> = OnceLock::new();
+    L.get_or_init(|| {
+        let mut t = Table::default();
+        let x = t.state_inputs("x", "State seen by the controller");
+        let v_balance = t.push(
+            Var::input("V_balance", "Voltage of the balancing state feedback", 0.0).unit("V"),
+        );
+        let v = t.push(
+            Var::output(
+                "V",
+                "Motor voltage: the energy law (mode 0) or V_balance (mode 1), saturated",
+            )
+            .unit("V")
+            .depends_on(&[x, x + 1, x + 2, x + 3, v_balance]),
+        );
+        let mode = t.push(
+            Var::output("mode", "0 swing-up, 1 balance")
+                .integer()
+                .depends_on(&[x, x + 1, x + 2, x + 3]),
+        );
+        let energy = t.push(
+            Var::output("energy", "Pendulum energy in the pivot frame (Eq. 39)")
+                .unit("J")
+                .depends_on(&[x + 1, x + 3]),
+        );
+        let config = t.config("", &SwingUpConfig::default(), &[]);
+        let params = t.physical_parameters();
+        Layout {
+            vars: t.vars,
+            x,
+            v_balance,
+            v,
+            mode,
+            energy,
+            config,
+            params,
+        }
+    })
+}
 
 const MODE_SLOT: usize = 0;
 
@@ -32,85 +72,20 @@ pub static DEF: UnitDef = UnitDef {
                   (the rotpen_core block, with energy and arm-speed gates and hysteresis)",
     model_exchange: false,
     directional_derivatives: false,
-    variables,
+    variables: || layout().vars.clone(),
     n_internal: 1,
     create,
-    default_experiment: (0.0, 30.0, 0.001),
+    default_experiment: DEFAULT_EXPERIMENT,
 };
-
-fn variables() -> Vec<Var> {
-    let d = SwingUpConfig::default();
-    let mut v = Vec::new();
-    common::state_inputs(&mut v, "x", "State seen by the controller");
-    v.extend([
-        Var::input("V_balance", "Voltage of the balancing state feedback", 0.0).unit("V"),
-        Var::output(
-            "V",
-            "Motor voltage: the energy law (mode 0) or V_balance (mode 1), saturated",
-        )
-        .unit("V")
-        .depends_on(&[X, X + 1, X + 2, X + 3, V_BALANCE]),
-        Var::output("mode", "0 swing-up, 1 balance")
-            .integer()
-            .depends_on(&[X, X + 1, X + 2, X + 3]),
-        Var::output("energy", "Pendulum energy in the pivot frame (Eq. 39)")
-            .unit("J")
-            .depends_on(&[X + 1, X + 3]),
-        Var::parameter("mu", "Energy gain", d.mu)
-            .unit("m/(s^2 J)")
-            .min(0.0),
-        Var::parameter("u_max", "Pivot acceleration limit", d.u_max)
-            .unit("m/s^2")
-            .min(0.0),
-        Var::parameter("v_max", "Voltage limit", d.v_max)
-            .unit("V")
-            .min(0.0),
-        Var::parameter(
-            "catch_angle",
-            "Hand over when |alpha| is below this",
-            d.catch_angle,
-        )
-        .unit("rad")
-        .min(0.0),
-        Var::parameter(
-            "catch_energy_tol",
-            "... and |E - E_r| / E_r below this (a huge value, e.g. 1e300: the paper's switch)",
-            d.catch_energy_tol,
-        )
-        .min(0.0),
-        Var::parameter(
-            "catch_max_arm_speed",
-            "... and |theta_dot| below this (a huge value: the paper's switch)",
-            d.catch_max_arm_speed,
-        )
-        .unit("rad/s")
-        .min(0.0),
-        Var::parameter(
-            "release_angle",
-            "Back to swing-up when |alpha| exceeds this",
-            d.release_angle,
-        )
-        .unit("rad")
-        .min(0.0),
-    ]);
-    common::physical_parameters(&mut v);
-    v
-}
 
 struct Switch(SwingUp);
 
 fn create(v: &Values) -> Result<Box<dyn Model>, String> {
-    let model = common::pendulum(v, PARAMS)?;
-    let config = SwingUpConfig {
-        mu: v.real(MU),
-        u_max: v.real(U_MAX),
-        v_max: v.real(V_MAX),
-        catch_angle: v.real(CATCH_ANGLE),
-        catch_energy_tol: v.real(ENERGY_TOL),
-        catch_max_arm_speed: v.real(ARM_SPEED),
-        release_angle: v.real(RELEASE_ANGLE),
-    };
-    Ok(Box::new(Switch(SwingUp::new(&model, config)?)))
+    let l = layout();
+    let model = common::pendulum(v, l.params)?;
+    let config: SwingUpConfig = common::read(v, l.config, "", &[])?;
+    let s = SwingUp::new(&model, config, model.params().V_max).map_err(|e| e.to_string())?;
+    Ok(Box::new(Switch(s)))
 }
 
 impl Switch {
@@ -122,7 +97,7 @@ impl Switch {
         } else {
             Mode::SwingUp
         });
-        s.update_mode(&state(v, X));
+        s.update_mode(&state(v, layout().x));
         s
     }
 }
@@ -134,11 +109,12 @@ impl Model for Switch {
     }
 
     fn evaluate(&self, v: &mut Values, _t: f64) {
+        let l = layout();
         let s = self.decide(v);
-        let x = state(v, X);
-        v.var[V] = s.output(&x, v.real(V_BALANCE));
-        v.var[MODE] = s.mode() as u8 as f64;
-        v.var[ENERGY] = s.energy(&x);
+        let x = state(v, l.x);
+        v.var[l.v] = s.output(&x, v.real(l.v_balance));
+        v.var[l.mode] = s.mode() as u8 as f64;
+        v.var[l.energy] = s.energy(&x);
     }
 
     fn do_step(&self, v: &mut Values, _t: f64, _h: f64) -> Result<(), StepError> {
@@ -153,13 +129,13 @@ mod tests {
     use crate::spec::Spec;
 
     #[test]
-    fn layout_constants_match_the_table() {
+    fn the_layout_names_its_rows() {
         let s = Spec::new(&DEF).unwrap();
+        let l = layout();
         let name = |i: usize| s.vars[i].name.as_str();
-        assert_eq!(name(V_BALANCE), "V_balance");
-        assert_eq!(name(ENERGY), "energy");
-        assert_eq!(name(RELEASE_ANGLE), "release_angle");
-        assert_eq!(name(PARAMS), rotpen_core::PARAM_TABLE[0].name);
-        assert_eq!(s.vars.len(), END);
+        assert_eq!(name(l.v_balance), "V_balance");
+        assert_eq!(name(l.energy), "energy");
+        assert_eq!(name(l.config.at), "mu");
+        assert_eq!(name(l.params), rotpen_core::PARAM_TABLE[0].name);
     }
 }

@@ -48,19 +48,29 @@ impl Sensor {
         self.rng = rng;
     }
 
-    pub fn measure(&mut self, x: &State) -> [f64; 2] {
+    /// The angles as the encoder reports them (quantized), before the noise.
+    pub fn quantize(&self, x: &State) -> [f64; 2] {
         let q = self.config.quantization;
-        let mut y = [x[0], x[1]];
-        for (i, yi) in y.iter_mut().enumerate() {
-            if q > 0.0 {
-                *yi = (*yi / q).round() * q;
-            }
-            let s = self.config.noise_std[i];
+        let round = |a: f64| if q > 0.0 { (a / q).round() * q } else { a };
+        [round(x[0]), round(x[1])]
+    }
+
+    /// The next noise samples on [theta, alpha] (a level of 0 draws nothing).
+    pub fn draw_noise(&mut self) -> [f64; 2] {
+        let mut n = [0.0; 2];
+        for (ni, s) in n.iter_mut().zip(self.config.noise_std) {
             if s > 0.0 {
-                *yi += s * self.rng.normal();
+                *ni = s * self.rng.normal();
             }
         }
-        y
+        n
+    }
+
+    /// y = quantized angles + noise: one measurement (draws the next noise samples).
+    pub fn measure(&mut self, x: &State) -> [f64; 2] {
+        let q = self.quantize(x);
+        let n = self.draw_noise();
+        [q[0] + n[0], q[1] + n[1]]
     }
 }
 

@@ -1,0 +1,236 @@
+"""Where a sweep's rows go: one part file per chunk in OUT.parts/ (each written atomically),
+gathered into OUT at the end or on an interrupt (atomically), and OUT.json beside it with the
+sweep's specification and a digest of OUT.
+
+Every row carries a digest of its own values, so a damaged row (a truncated file, an edited
+value) is found on resume and its case computed again, never kept. Resume only takes rows
+whose specification OUT.json confirms; a fresh sweep only replaces an OUT that this store
+wrote (its digest matches), unless told to overwrite.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..record import write_atomic
+
+DIGEST = "_digest"
+MARK = "rotpen.sweep"
+
+
+def pandas():
+    try:
+        import pandas as pd
+    except ImportError:  # pragma: no cover - depends on the environment
+        raise ImportError('rotpen.sweep returns a pandas DataFrame: pip install pandas '
+                          '(or pip install ".[dask]" for the Dask backend and Parquet)') from None
+    return pd
+
+
+def _canonical(v: Any) -> str | None:
+    """A value as text that survives a CSV or Parquet round trip; None for a missing one."""
+    if v is None or v is getattr(pandas(), "NA", None):
+        return None
+    if isinstance(v, (bool, np.bool_)):
+        return "T" if v else "F"
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        x = float(v)
+        return None if math.isnan(x) else repr(x)
+    return "s:" + str(v)
+
+
+def digests(df) -> list[str]:
+    """One digest per row over its present (column, value) pairs."""
+    cols = [c for c in df.columns if c != DIGEST]
+    out = []
+    for row in df[cols].itertuples(index=False, name=None):
+        h = hashlib.blake2b(digest_size=12)
+        for c, v in zip(cols, row):
+            t = _canonical(v)
+            if t is not None:
+                h.update(f"{c}={t}\x1f".encode())
+        out.append(h.hexdigest())
+    return out
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+#: pandas dtype of each column kind (the core gives the metrics' kinds, the plan the inputs').
+DTYPES = {"number": "float64", "integer": "int64", "flag": "boolean", "text": "object"}
+
+
+def _text_dtype():
+    """The dtype pandas gives a column of strings (str from pandas 3, object before)."""
+    return pandas().Series(["a"]).dtype
+
+
+def typed(df, kinds: dict[str, str]):
+    """Each column of `kinds` in its kind's dtype, whatever values a chunk happens to hold."""
+    text = _text_dtype()
+    for c, k in kinds.items():
+        if c not in df.columns:
+            continue
+        if k == "text":
+            if df[c].dtype != text:
+                df[c] = df[c].astype(object).where(df[c].notna(), None).astype(text)
+        elif str(df[c].dtype) != DTYPES[k]:
+            if k == "integer" and df[c].isna().any():
+                continue
+            df[c] = df[c].astype(DTYPES[k])
+    return df
+
+
+def normalize(df):
+    """One dtype per column whatever the chunking: numbers with gaps -> float64 (NaN), flags
+    with gaps -> pandas "boolean" (NA); so a frame survives a Parquet round trip unchanged."""
+    for c in df.columns:
+        if df[c].dtype != object:
+            continue
+        vals = [v for v in df[c] if v is not None and not (isinstance(v, float) and math.isnan(v))
+                and v is not pandas().NA]
+        if not vals:
+            df[c] = df[c].astype("float64")
+        elif all(isinstance(v, (bool, np.bool_)) for v in vals):
+            df[c] = df[c].astype("boolean")
+        elif all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in vals):
+            df[c] = df[c].astype("float64")
+    return df
+
+
+def concat(frames: list, kinds: dict[str, str]):
+    pd = pandas()
+    frames = [typed(f, kinds) for f in frames if len(f)]
+    if not frames:
+        return pd.DataFrame({"case_id": pd.Series([], dtype="int64")})
+    df = pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0].copy()
+    df = df.drop_duplicates("case_id", keep="last")
+    return normalize(typed(df.sort_values("case_id", kind="stable").reset_index(drop=True), kinds))
+
+
+class Store:
+    def __init__(self, out: str | Path, spec: dict, resume: bool, overwrite: bool = False):
+        self.pd = pandas()
+        out = Path(out)
+        self.out = out
+        self.parts = out.with_name(out.name + ".parts")
+        self.meta = out.with_name(out.name + ".json")
+        suffix = out.suffix.lower()
+        if suffix in (".parquet", ".pq"):
+            self.fmt = "parquet"
+            try:
+                import pyarrow  # noqa: F401
+            except ImportError:
+                raise ValueError(f"out={str(out)!r}: Parquet needs pyarrow (pip install pyarrow), "
+                                 "or use .csv") from None
+        elif suffix == ".csv":
+            self.fmt = "csv"
+        else:
+            raise ValueError(f"out must end in .parquet or .csv, got {str(out)!r}")
+        if out.is_dir():
+            raise ValueError(f"out={str(out)!r} is a directory; give a file name ending in .{self.fmt}")
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ValueError(f"out={str(out)!r}: cannot create its folder ({e.strerror})") from None
+        if not os.access(out.parent, os.W_OK):
+            raise ValueError(f"out={str(out)!r}: its folder is not writable")
+        self.frames: list = []
+        self.kinds: dict[str, str] = {}
+        self.dropped = 0
+        old = self._sidecar()
+        if resume and (out.exists() or self.parts.exists()):
+            if old is None:
+                raise ValueError(f"resume: {self.meta} (the sweep's specification) is missing or unreadable, so the "
+                                 f"rows in {out} cannot be confirmed to belong to this sweep; remove them or "
+                                 "start afresh with another out path")
+            if old.get("spec") != spec:
+                diff = sorted(k for k in spec if (old.get("spec") or {}).get(k) != spec[k])
+                raise ValueError(f"resume: {self.meta} was written by a different sweep (differs in {diff}); "
+                                 "use another out path or resume=False")
+            self.kinds = dict(old.get("kinds") or {})
+            files = ([out] if out.exists() else []) + sorted(self.parts.glob(f"chunk-*.{self.fmt}"))
+            for p in files:
+                self._load(p)
+        elif not resume:
+            if out.exists() and not overwrite and not self._ours(old):
+                raise ValueError(f"out={str(out)!r} exists and was not written by this store (no matching "
+                                 f"{self.meta.name}); pass overwrite=True (--overwrite) or choose another path")
+            for p in (out, self.meta):
+                p.unlink(missing_ok=True)
+            if self.parts.exists():
+                shutil.rmtree(self.parts)
+        self._write_meta(spec, None)
+        self.spec = spec
+        self.parts.mkdir(exist_ok=True)
+
+    def _sidecar(self) -> dict | None:
+        try:
+            d = json.loads(self.meta.read_text())
+        except (OSError, ValueError):
+            return None
+        return d if isinstance(d, dict) and d.get("written_by") == MARK else None
+
+    def _ours(self, old: dict | None) -> bool:
+        return old is not None and old.get("sha256") is not None and old["sha256"] == _sha256(self.out)
+
+    def _write_meta(self, spec: dict, sha: str | None, rows: int | None = None) -> None:
+        body = {"written_by": MARK, "spec": spec, "sha256": sha, "rows": rows, "kinds": self.kinds}
+        write_atomic(self.meta, lambda f: json.dump(body, f, indent=1))
+
+    def _read(self, p: Path):
+        return self.pd.read_parquet(p) if self.fmt == "parquet" else self.pd.read_csv(p)
+
+    def _load(self, p: Path) -> None:
+        """Takes the rows of a file whose digests match; a file that cannot be read is skipped
+        (its cases run again)."""
+        try:
+            df = self._read(p)
+        except Exception:  # noqa: BLE001 - a damaged file is recomputed, whatever the reader says
+            self.dropped += 1
+            return
+        if DIGEST not in df.columns or "case_id" not in df.columns:
+            self.dropped += len(df)
+            return
+        ok = np.asarray([a == b for a, b in zip(digests(df), df[DIGEST].astype(str))], dtype=bool)
+        self.dropped += int((~ok).sum())
+        self.frames.append(typed(df[ok].reset_index(drop=True), self.kinds))
+
+    def done_ids(self) -> set[int]:
+        return {int(i) for f in self.frames for i in f["case_id"]}
+
+    def _write(self, df, path: Path) -> None:
+        if self.fmt == "parquet":
+            write_atomic(path, lambda f: df.to_parquet(f, index=False), mode="wb")
+        else:
+            write_atomic(path, lambda f: df.to_csv(f, index=False), newline="")
+
+    def add(self, df, kinds: dict[str, str]) -> None:
+        self.kinds.update(kinds)
+        df = typed(df.copy(), self.kinds)
+        df[DIGEST] = digests(df)
+        self._write(df, self.parts / f"chunk-{int(df['case_id'].iloc[0]):010d}.{self.fmt}")
+        self.frames.append(df)
+
+    def finalize(self):
+        """Gathers every row into OUT (atomically) and returns them (without digests)."""
+        df = concat(self.frames, self.kinds)
+        if len(df):
+            df[DIGEST] = digests(df.drop(columns=[DIGEST], errors="ignore"))
+            self._write(df, self.out)
+            self._write_meta(self.spec, _sha256(self.out), len(df))
+        shutil.rmtree(self.parts, ignore_errors=True)
+        return df.drop(columns=[DIGEST], errors="ignore")
