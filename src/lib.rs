@@ -143,6 +143,7 @@ fn energy(params: &Bound<'_, PyAny>, x: &Bound<'_, PyAny>) -> PyResult<f64> {
 }
 
 mod batch;
+mod blocks;
 mod closed_loop;
 mod config;
 mod plant;
@@ -157,6 +158,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(energy, m)?)?;
     plant::register(m)?;
     batch::register(m)?;
+    blocks::register(m)?;
     closed_loop::register(m)?;
     sweep::register(m)?;
     m.add("STATE_NAMES", rotpen_core::STATE_NAMES.to_vec())?;

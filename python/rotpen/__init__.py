@@ -6,7 +6,7 @@ control blocks) under a python-control flavoured API.
 
 from __future__ import annotations
 
-from . import design, distributions, metrics, record, report, scenario, sweeps
+from . import blocks, design, distributions, metrics, record, report, scenario, sweeps
 from ._core import BatchPlant, ConfigError, Plant, integrate_adaptive
 from .model import (
     C_MEASURED,
@@ -28,6 +28,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BatchPlant",
+    "blocks",
     "C_MEASURED",
     "ConfigError",
     "HANGING",

@@ -533,14 +533,7 @@ impl<X: External> ClosedLoop<X> {
     }
 
     fn pulse_input(&self, t: f64) -> f64 {
-        // Half a step of slack so that pulse edges land on ticks despite rounding in t.
-        let eps = 0.5 * self.config.dt;
-        self.config
-            .pulses
-            .iter()
-            .filter(|p| t + eps >= p.start && t + eps < p.start + p.duration)
-            .map(|p| p.amplitude)
-            .sum()
+        pulse_voltage(&self.config.pulses, t, self.config.dt)
     }
 
     /// Runs the whole scenario from the initial state.
@@ -723,6 +716,18 @@ impl<X: External> ClosedLoop<X> {
         self.k += 1;
         Ok(row)
     }
+}
+
+/// The voltage the pulses add at the tick at time t: each pulse covers the ticks in
+/// [start, start + duration), with half a period of slack so that edges land on ticks despite
+/// rounding in t.
+pub fn pulse_voltage(pulses: &[Pulse], t: f64, dt: f64) -> f64 {
+    let eps = 0.5 * dt;
+    pulses
+        .iter()
+        .filter(|p| t + eps >= p.start && t + eps < p.start + p.duration)
+        .map(|p| p.amplitude)
+        .sum()
 }
 
 /// Checks a control period once (for hosts that step a loop themselves).

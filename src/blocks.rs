@@ -1,0 +1,747 @@
+//! The blocks of the loop as Python classes over the core's blocks (no second implementation):
+//! each is built from the same fields as its table of a scenario file, steps one control tick,
+//! resets, and exposes its evolving state (`state`, a tuple of floats) for checkpoints and
+//! pickling. On the hot path they take and return plain floats and small tuples.
+//!
+//! The tick order of `rotpen_core::closed_loop` (which a loop composed from these blocks
+//! reproduces bit for bit): y = sensor.measure(x); estimator.update(y, dt); x_hat =
+//! estimator.estimate; seen = ...; swing_up.update_mode(seen); r = reference.step(seen, dt);
+//! v = feedback.voltage(r, seen); u = swing_up.output(seen, v) (+ pulses); plant.step(u, dt);
+//! estimator.set_input(u).
+
+use crate::config::{config_error, from_dict, to_dict, update};
+use crate::{pendulum, value_error};
+use numpy::PyArray2;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyTuple};
+use rotpen_core::blocks::estimator::EstimatorKind;
+use rotpen_core::blocks::{
+    Estimator, EstimatorConfig, EstimatorError, Mode, ReferenceConfig, ReferenceGenerator,
+    Sensor as CoreSensor, SensorConfig, StateFeedback as CoreFeedback, StateFeedbackConfig,
+    SwingUp as CoreSwingUp, SwingUpConfig,
+};
+use rotpen_core::config::Config;
+use rotpen_core::rng::Rng;
+use rotpen_core::{Pendulum, State};
+
+/// The configuration from a dict and/or keyword fields (the fields win), completed with the
+/// core's defaults and checked.
+fn config_of<T: Config>(
+    config: Option<&Bound<'_, PyAny>>,
+    fields: Option<&Bound<'_, PyDict>>,
+) -> PyResult<T> {
+    let mut cfg = match config {
+        Some(c) if !c.is_none() => from_dict::<T>(c)?,
+        _ => T::default(),
+    };
+    if let Some(f) = fields {
+        update(&mut cfg, f.as_any())?;
+    }
+    Ok(cfg)
+}
+
+/// Four numbers as a state: a 4-tuple of floats (fast path), a list or an array.
+fn state4(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<State> {
+    if let Ok((a, b, c, d)) = obj.extract::<(f64, f64, f64, f64)>() {
+        let x = State::new(a, b, c, d);
+        if x.iter().all(|v| v.is_finite()) {
+            return Ok(x);
+        }
+    }
+    crate::state(obj, name)
+}
+
+fn pair(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; 2]> {
+    if let Ok((a, b)) = obj.extract::<(f64, f64)>() {
+        if a.is_finite() && b.is_finite() {
+            return Ok([a, b]);
+        }
+    }
+    crate::fixed::<2>(obj, name)
+}
+
+fn finite(x: f64, name: &str) -> PyResult<f64> {
+    crate::scalar(x, name)
+}
+
+fn tuple4(x: &State) -> (f64, f64, f64, f64) {
+    (x[0], x[1], x[2], x[3])
+}
+
+fn slots<const N: usize>(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; N]> {
+    let v = crate::floats(obj, name)?;
+    v.as_slice()
+        .try_into()
+        .map_err(|_| value_error(format!("{name} must have {N} entries, got {}", v.len())))
+}
+
+/// The measurement: y = [theta, alpha] quantized like an encoder, plus seeded white noise.
+#[pyclass(module = "rotpen._core")]
+pub struct Sensor {
+    inner: CoreSensor,
+}
+
+#[pymethods]
+impl Sensor {
+    /// `Sensor(config=None, **fields)`: the fields of a scenario's [sensor] table
+    /// (noise_std, quantization, seed).
+    #[new]
+    #[pyo3(signature = (config = None, **fields))]
+    fn new(
+        config: Option<&Bound<'_, PyAny>>,
+        fields: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let cfg: SensorConfig = config_of(config, fields)?;
+        Ok(Self {
+            inner: CoreSensor::new(cfg).map_err(config_error)?,
+        })
+    }
+
+    /// y = (theta, alpha) measured from the state x (draws the next noise samples).
+    fn measure(&mut self, x: &Bound<'_, PyAny>) -> PyResult<(f64, f64)> {
+        let y = self.inner.measure(&state4(x, "x")?);
+        Ok((y[0], y[1]))
+    }
+
+    /// Back to the first sample of the seeded noise.
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    /// The configuration (a dict of the [sensor] table's fields).
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        to_dict(py, &self.inner.config)
+    }
+
+    /// The evolving state: the noise generator, as floats.
+    #[getter]
+    fn get_state(&self) -> Vec<f64> {
+        self.inner.rng().to_slots().to_vec()
+    }
+
+    #[setter]
+    fn set_state(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
+        let s: [f64; Rng::SLOTS] = slots(s, "state")?;
+        self.inner.set_rng(Rng::from_slots(&s));
+        Ok(())
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let b = slf.borrow();
+        let args = PyTuple::new(py, [to_dict(py, &b.inner.config)?])?;
+        PyTuple::new(
+            py,
+            [
+                slf.get_type().into_any(),
+                args.into_any(),
+                b.get_state().into_pyobject(py)?.into_any(),
+            ],
+        )
+    }
+
+    fn __setstate__(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.set_state(s)
+    }
+
+    fn __repr__(&self) -> String {
+        let c = &self.inner.config;
+        format!(
+            "Sensor(noise_std={:?}, quantization={}, seed={})",
+            c.noise_std, c.quantization, c.seed
+        )
+    }
+}
+
+/// The reference generator: arm-angle waypoints advanced by the hold rule, theta_ref filtered
+/// by a / (s + a).
+#[pyclass(module = "rotpen._core", name = "ReferenceGenerator")]
+pub struct Reference {
+    inner: ReferenceGenerator,
+}
+
+#[pymethods]
+impl Reference {
+    /// `ReferenceGenerator(config=None, **fields)`: the fields of a scenario's [reference]
+    /// table (waypoints in rad, or waypoints_deg through `rotpen.blocks`).
+    #[new]
+    #[pyo3(signature = (config = None, **fields))]
+    fn new(
+        config: Option<&Bound<'_, PyAny>>,
+        fields: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let cfg: ReferenceConfig = config_of(config, fields)?;
+        Ok(Self {
+            inner: ReferenceGenerator::new(cfg).map_err(config_error)?,
+        })
+    }
+
+    /// The output at this tick for the state the controller sees, then advances by dt:
+    /// (theta_ref, waypoint index, the waypoint it approaches).
+    fn step(&mut self, x: &Bound<'_, PyAny>, dt: f64) -> PyResult<(f64, usize, f64)> {
+        let x = state4(x, "x")?;
+        let dt = finite(dt, "dt")?;
+        if dt <= 0.0 {
+            return Err(value_error(format!("dt must be > 0, got {dt}")));
+        }
+        let o = self.inner.step(&x, dt);
+        Ok((o.theta_ref, o.index, o.waypoint))
+    }
+
+    /// Restarts at the first waypoint with the filter output at theta_ref0.
+    #[pyo3(signature = (theta_ref0 = 0.0))]
+    fn reset(&mut self, theta_ref0: f64) -> PyResult<()> {
+        self.inner.reset(finite(theta_ref0, "theta_ref0")?);
+        Ok(())
+    }
+
+    /// Restarts from arm angle theta, the waypoints moved by the whole turns nearest to it
+    /// (the hand-over after a swing-up).
+    fn reset_near(&mut self, theta: f64) -> PyResult<()> {
+        self.inner.reset_near(finite(theta, "theta")?);
+        Ok(())
+    }
+
+    /// The last waypoint has been held for the hold time.
+    #[getter]
+    fn finished(&self) -> bool {
+        self.inner.output().finished
+    }
+
+    /// The output now, without advancing: (theta_ref, index, waypoint).
+    #[getter]
+    fn output(&self) -> (f64, usize, f64) {
+        let o = self.inner.output();
+        (o.theta_ref, o.index, o.waypoint)
+    }
+
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        to_dict(py, &self.inner.config)
+    }
+
+    /// The evolving state [index, held time, filter output, finished, turn offset].
+    #[getter]
+    fn get_state(&self) -> Vec<f64> {
+        self.inner.save().to_vec()
+    }
+
+    #[setter]
+    fn set_state(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
+        let s: [f64; ReferenceGenerator::SLOTS] = slots(s, "state")?;
+        if s.iter().any(|v| !v.is_finite()) {
+            return Err(value_error("state must be finite"));
+        }
+        self.inner.load(&s);
+        Ok(())
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let b = slf.borrow();
+        let args = PyTuple::new(py, [to_dict(py, &b.inner.config)?])?;
+        PyTuple::new(
+            py,
+            [
+                slf.get_type().into_any(),
+                args.into_any(),
+                b.get_state().into_pyobject(py)?.into_any(),
+            ],
+        )
+    }
+
+    fn __setstate__(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.set_state(s)
+    }
+}
+
+/// Keeps the model's parameters object for pickling.
+fn params_obj(p: &Bound<'_, PyAny>) -> Py<PyAny> {
+    p.clone().unbind()
+}
+
+/// State feedback u = sat(K (r - x)) with r = [theta_ref, 0, 0, 0], alpha error wrapped; K
+/// given or placed on the design model from the specs (the fields of [controller]).
+#[pyclass(module = "rotpen._core")]
+pub struct StateFeedback {
+    inner: CoreFeedback,
+    config: StateFeedbackConfig,
+    params: Py<PyAny>,
+}
+
+#[pymethods]
+impl StateFeedback {
+    /// `StateFeedback(params, config=None, **fields)`: the controller designed on `params`
+    /// (K placed at the poles unless given; v_max the motor's unless given).
+    #[new]
+    #[pyo3(signature = (params, config = None, **fields))]
+    fn new(
+        params: &Bound<'_, PyAny>,
+        config: Option<&Bound<'_, PyAny>>,
+        fields: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let model = pendulum(params)?;
+        let cfg: StateFeedbackConfig = config_of(config, fields)?;
+        let inner = CoreFeedback::new(&model, &cfg, model.params().V_max).map_err(config_error)?;
+        Ok(Self {
+            inner,
+            config: cfg,
+            params: params_obj(params),
+        })
+    }
+
+    /// The saturated voltage for the reference theta_ref and the state x.
+    fn voltage(&self, theta_ref: f64, x: &Bound<'_, PyAny>) -> PyResult<f64> {
+        Ok(self
+            .inner
+            .voltage(finite(theta_ref, "theta_ref")?, &state4(x, "x")?))
+    }
+
+    /// The voltage before saturation.
+    fn raw(&self, theta_ref: f64, x: &Bound<'_, PyAny>) -> PyResult<f64> {
+        Ok(self
+            .inner
+            .raw(finite(theta_ref, "theta_ref")?, &state4(x, "x")?))
+    }
+
+    /// The gain row K.
+    #[getter(K)]
+    fn k(&self) -> (f64, f64, f64, f64) {
+        let k = self.inner.k;
+        (k[0], k[1], k[2], k[3])
+    }
+
+    #[getter]
+    fn v_max(&self) -> f64 {
+        self.inner.v_max
+    }
+
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        to_dict(py, &self.config)
+    }
+
+    /// Nothing to reset: the controller has no evolving state.
+    fn reset(&self) {}
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let b = slf.borrow();
+        let args = PyTuple::new(
+            py,
+            [
+                b.params.clone_ref(py).into_bound(py),
+                to_dict(py, &b.config)?.into_any(),
+            ],
+        )?;
+        PyTuple::new(py, [slf.get_type().into_any(), args.into_any()])
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "StateFeedback(K={:?}, v_max={})",
+            self.inner.k, self.inner.v_max
+        )
+    }
+}
+
+/// The energy swing-up law and its switch to the balance voltage (the fields of
+/// [swing_up] besides `enabled`).
+#[pyclass(module = "rotpen._core")]
+pub struct SwingUp {
+    inner: CoreSwingUp,
+    params: Py<PyAny>,
+    balance_v_max: f64,
+}
+
+#[pymethods]
+impl SwingUp {
+    /// `SwingUp(params, config=None, balance_v_max=None, **fields)`: the law on `params`;
+    /// its voltage limit is `v_max` if given, else `balance_v_max` (default: the motor's V_max).
+    #[new]
+    #[pyo3(signature = (params, config = None, balance_v_max = None, **fields))]
+    fn new(
+        params: &Bound<'_, PyAny>,
+        config: Option<&Bound<'_, PyAny>>,
+        balance_v_max: Option<f64>,
+        fields: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let model = pendulum(params)?;
+        let cfg: SwingUpConfig = config_of(config, fields)?;
+        let bv = match balance_v_max {
+            Some(v) => finite(v, "balance_v_max")?,
+            None => model.params().V_max,
+        };
+        Ok(Self {
+            inner: CoreSwingUp::new(&model, cfg, bv).map_err(config_error)?,
+            params: params_obj(params),
+            balance_v_max: bv,
+        })
+    }
+
+    /// Decides the mode from the state the controller sees: 0 swing-up, 1 balance.
+    fn update_mode(&mut self, x: &Bound<'_, PyAny>) -> PyResult<u8> {
+        Ok(self.inner.update_mode(&state4(x, "x")?) as u8)
+    }
+
+    /// The voltage of the current mode: the energy law, or `v_balance` saturated.
+    fn output(&self, x: &Bound<'_, PyAny>, v_balance: f64) -> PyResult<f64> {
+        Ok(self
+            .inner
+            .output(&state4(x, "x")?, finite(v_balance, "v_balance")?))
+    }
+
+    /// Pendulum energy in the pivot frame (Eq. 39), J.
+    fn energy(&self, x: &Bound<'_, PyAny>) -> PyResult<f64> {
+        Ok(self.inner.energy(&state4(x, "x")?))
+    }
+
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    #[getter]
+    fn mode(&self) -> u8 {
+        self.inner.mode() as u8
+    }
+
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        to_dict(py, &self.inner.config)
+    }
+
+    /// The evolving state: (mode,).
+    #[getter]
+    fn get_state(&self) -> Vec<f64> {
+        vec![f64::from(self.inner.mode() as u8)]
+    }
+
+    #[setter]
+    fn set_state(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
+        let [m]: [f64; 1] = slots(s, "state")?;
+        let mode = match m {
+            0.0 => Mode::SwingUp,
+            1.0 => Mode::Balance,
+            m => {
+                return Err(value_error(format!(
+                    "state: the mode must be 0 or 1, got {m}"
+                )))
+            }
+        };
+        self.inner.set_mode(mode);
+        Ok(())
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let b = slf.borrow();
+        let args = PyTuple::new(
+            py,
+            [
+                b.params.clone_ref(py).into_bound(py),
+                to_dict(py, &b.inner.config)?.into_any(),
+                b.balance_v_max.into_pyobject(py)?.into_any(),
+            ],
+        )?;
+        PyTuple::new(
+            py,
+            [
+                slf.get_type().into_any(),
+                args.into_any(),
+                b.get_state().into_pyobject(py)?.into_any(),
+            ],
+        )
+    }
+
+    fn __setstate__(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.set_state(s)
+    }
+}
+
+/// What the three estimator classes share: the core's estimator of one kind.
+struct EstimatorBlock {
+    inner: Estimator,
+    config: EstimatorConfig,
+    params: Py<PyAny>,
+    /// Updates at which the gain placement failed and the previous gain was kept.
+    place_failures: u64,
+}
+
+impl EstimatorBlock {
+    fn new(
+        kind: EstimatorKind,
+        params: &Bound<'_, PyAny>,
+        config: Option<&Bound<'_, PyAny>>,
+        fields: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let model: Pendulum = pendulum(params)?;
+        let mut cfg: EstimatorConfig = config_of(config, fields)?;
+        if cfg.kind != EstimatorKind::None && cfg.kind != kind {
+            return Err(value_error(format!(
+                "kind: this block is the {} estimator, the configuration says {:?}",
+                rotpen_core::config::Choice::name(kind),
+                rotpen_core::config::Choice::name(cfg.kind)
+            )));
+        }
+        cfg.kind = kind;
+        let inner = Estimator::new(&model, &cfg)
+            .map_err(config_error)?
+            .ok_or_else(|| value_error("no estimator"))?;
+        Ok(Self {
+            inner,
+            config: cfg,
+            params: params_obj(params),
+            place_failures: 0,
+        })
+    }
+
+    fn update(&mut self, y: &Bound<'_, PyAny>, dt: f64) -> PyResult<()> {
+        let y = pair(y, "y")?;
+        let dt = finite(dt, "dt")?;
+        if dt <= 0.0 {
+            return Err(value_error(format!("dt must be > 0, got {dt}")));
+        }
+        match self.inner.update(&y, dt) {
+            Ok(()) => Ok(()),
+            // The step ran with the previous gain, as in the loop: counted, not raised.
+            Err(EstimatorError::Place(_)) => {
+                self.place_failures += 1;
+                Ok(())
+            }
+            Err(e) => Err(value_error(format!("update: {e}"))),
+        }
+    }
+
+    fn reduce<'py>(&self, slf: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let args = PyTuple::new(
+            py,
+            [
+                self.params.clone_ref(py).into_bound(py),
+                to_dict(py, &self.config)?.into_any(),
+            ],
+        )?;
+        let mut st = self.inner.save().to_vec();
+        st.push(self.place_failures as f64);
+        PyTuple::new(
+            py,
+            [
+                slf.get_type().into_any(),
+                args.into_any(),
+                st.into_pyobject(py)?.into_any(),
+            ],
+        )
+    }
+
+    fn load(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
+        let v = crate::floats(s, "state")?;
+        let n = Estimator::SLOTS;
+        if v.len() != n && v.len() != n + 1 {
+            return Err(value_error(format!(
+                "state must have {n} entries, got {}",
+                v.len()
+            )));
+        }
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(value_error("state must be finite"));
+        }
+        let mut a = [0.0; Estimator::SLOTS];
+        a.copy_from_slice(&v[..n]);
+        self.inner.load(&a);
+        if v.len() == n + 1 {
+            self.place_failures = v[n].max(0.0) as u64;
+        }
+        Ok(())
+    }
+}
+
+macro_rules! estimator_class {
+    ($name:ident, $kind:expr, $doc:literal, { $($extra:tt)* }) => {
+        #[doc = $doc]
+        #[pyclass(module = "rotpen._core")]
+        pub struct $name(EstimatorBlock);
+
+        #[pymethods]
+        impl $name {
+            /// `(params, config=None, **fields)`: the fields of a scenario's [estimator] table
+            /// (poles, x0, substeps, L, ekf_q, ekf_r, ekf_p0), designed on `params`.
+            #[new]
+            #[pyo3(signature = (params, config = None, **fields))]
+            fn new(
+                params: &Bound<'_, PyAny>,
+                config: Option<&Bound<'_, PyAny>>,
+                fields: Option<&Bound<'_, PyDict>>,
+            ) -> PyResult<Self> {
+                EstimatorBlock::new($kind, params, config, fields).map(Self)
+            }
+
+            /// Moves the estimate to this tick with y = (theta, alpha) (the input of the last
+            /// step held, y interpolated linearly from the last sample).
+            fn update(&mut self, y: &Bound<'_, PyAny>, dt: f64) -> PyResult<()> {
+                self.0.update(y, dt)
+            }
+
+            /// The input held over the coming step.
+            fn set_input(&mut self, u: f64) -> PyResult<()> {
+                self.0.inner.set_input(finite(u, "u")?);
+                Ok(())
+            }
+
+            /// The estimate (theta, alpha, theta_dot, alpha_dot).
+            #[getter]
+            fn estimate(&self) -> (f64, f64, f64, f64) {
+                tuple4(&self.0.inner.estimate())
+            }
+
+            /// Back to the initial estimate x0 (or `x0` if given), nothing held.
+            #[pyo3(signature = (x0 = None))]
+            fn reset(&mut self, x0: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+                let x0 = match x0 {
+                    Some(x) => state4(x, "x0")?,
+                    None => self.0.config.x0,
+                };
+                self.0.inner.reset(x0);
+                self.0.place_failures = 0;
+                Ok(())
+            }
+
+            /// Updates at which the gain placement failed and the previous gain was kept.
+            #[getter]
+            fn place_failures(&self) -> u64 {
+                self.0.place_failures
+            }
+
+            #[getter]
+            fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+                to_dict(py, &self.0.config)
+            }
+
+            /// The evolving state as floats: the estimate, the held samples, the gain L or
+            /// the covariance P, the placement failures.
+            #[getter]
+            fn get_state(&self) -> Vec<f64> {
+                let mut s = self.0.inner.save().to_vec();
+                s.push(self.0.place_failures as f64);
+                s
+            }
+
+            #[setter]
+            fn set_state(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
+                self.0.load(s)
+            }
+
+            fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+                slf.borrow().0.reduce(slf.as_any())
+            }
+
+            fn __setstate__(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
+                self.0.load(s)
+            }
+
+            $($extra)*
+        }
+    };
+}
+
+estimator_class!(
+    LinearObserver,
+    EstimatorKind::Linear,
+    "The paper's linear observer (Eq. 34) on the upright linearization, discretized exactly.",
+    {
+        /// The gain L (4 x 2).
+        #[getter(L)]
+        fn l<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+            match &self.0.inner {
+                Estimator::Linear(o) => matrix(py, o.l.as_slice(), 4, 2),
+                _ => Err(value_error("not a linear observer")),
+            }
+        }
+    }
+);
+estimator_class!(
+    NonlinearObserver,
+    EstimatorKind::Nonlinear,
+    "The paper's nonlinear observer (Eq. 45): its gain placed on the Jacobian at every step.",
+    {
+        /// The gain L (4 x 2) of the last update.
+        #[getter(L)]
+        fn l<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+            match &self.0.inner {
+                Estimator::Nonlinear(o) => matrix(py, o.gain().as_slice(), 4, 2),
+                _ => Err(value_error("not a nonlinear observer")),
+            }
+        }
+    }
+);
+estimator_class!(
+    Ekf,
+    EstimatorKind::Ekf,
+    "A continuous-discrete extended Kalman filter on the same model.",
+    {
+        /// The error covariance P (4 x 4).
+        #[getter(P)]
+        fn p<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+            match &self.0.inner {
+                Estimator::Ekf(o) => matrix(py, o.covariance().as_slice(), 4, 4),
+                _ => Err(value_error("not an EKF")),
+            }
+        }
+    }
+);
+
+/// A column-major nalgebra slice as a row-major (rows, cols) array.
+fn matrix<'py>(
+    py: Python<'py>,
+    col_major: &[f64],
+    rows: usize,
+    cols: usize,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let m: Vec<Vec<f64>> = (0..rows)
+        .map(|r| (0..cols).map(|c| col_major[c * rows + r]).collect())
+        .collect();
+    PyArray2::from_vec2(py, &m).map_err(|e| value_error(e.to_string()))
+}
+
+/// Voltage pulses added to the plant input (the loop's `pulses`): a test input.
+#[pyclass(module = "rotpen._core")]
+pub struct Pulses {
+    pulses: Vec<rotpen_core::closed_loop::Pulse>,
+}
+
+#[pymethods]
+impl Pulses {
+    /// `Pulses(pulses)`: a list of {start, duration, amplitude} tables, as a scenario's.
+    #[new]
+    fn new(pulses: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let d = PyDict::new(pulses.py());
+        d.set_item("pulses", pulses)?;
+        let cfg: rotpen_core::LoopConfig = from_dict(d.as_any())?;
+        Ok(Self { pulses: cfg.pulses })
+    }
+
+    /// The volts the pulses add at the tick at time t of a loop with control period dt.
+    fn voltage(&self, t: f64, dt: f64) -> PyResult<f64> {
+        Ok(rotpen_core::closed_loop::pulse_voltage(
+            &self.pulses,
+            finite(t, "t")?,
+            finite(dt, "dt")?,
+        ))
+    }
+
+    fn __len__(&self) -> usize {
+        self.pulses.len()
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Pulses>()?;
+    m.add_class::<Sensor>()?;
+    m.add_class::<Reference>()?;
+    m.add_class::<StateFeedback>()?;
+    m.add_class::<SwingUp>()?;
+    m.add_class::<LinearObserver>()?;
+    m.add_class::<NonlinearObserver>()?;
+    m.add_class::<Ekf>()?;
+    Ok(())
+}
