@@ -35,7 +35,7 @@ def test_the_composed_loop_is_rotpen_run_bit_for_bit(name):
 def _tick_all(b, n=200):
     """A few ticks of every block of a composed loop (for checkpoint tests)."""
     out = []
-    for k in range(n):
+    for _ in range(n):
         x = tuple(b.plant.state)
         y = b.sensor.measure(x)
         b.estimator.update(y, b.dt)
