@@ -237,3 +237,16 @@ def test_unit_tables_list_every_variable(fmus):
             root = ET.fromstring(zf.read("modelDescription.xml"))
         n = len(list(root.find("ModelVariables")))
         assert rotpen.fmu.variable_table(unit).count("\n") == n + 1
+
+
+def test_every_unit_has_the_same_default_experiment_the_scenarios_step(fmus):
+    """An importer that takes the DefaultExperiment steps every unit at the control period."""
+    from rotpen import scenario
+
+    seen = {}
+    for (unit, version), path in fmus.items():
+        with zipfile.ZipFile(path) as zf:
+            de = ET.fromstring(zf.read("modelDescription.xml")).find("DefaultExperiment")
+        seen[(unit, version)] = (float(de.get("startTime")), float(de.get("stopTime")), float(de.get("stepSize")))
+    assert len(set(seen.values())) == 1, seen
+    assert next(iter(seen.values()))[2] == scenario.DEFAULTS["dt"]

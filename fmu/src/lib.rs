@@ -19,6 +19,9 @@ pub mod spec;
 pub mod units;
 pub mod xml;
 
-pub use model::{Causality, Initial, Model, StepError, UnitDef, Values, Var, VarType, Variability};
+pub use model::{
+    Causality, Initial, Model, StepError, UnitDef, Values, Var, VarType, Variability,
+    DEFAULT_EXPERIMENT,
+};
 pub use spec::{by_name, by_token, specs, Spec};
 pub use xml::{model_description, FmiVersion};

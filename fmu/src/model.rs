@@ -325,6 +325,10 @@ pub trait Model {
     }
 }
 
+/// The DefaultExperiment of every unit (start, stop, step size): the step is the scenarios'
+/// 1 ms control period, so an importer that takes the default steps every unit alike.
+pub const DEFAULT_EXPERIMENT: (f64, f64, f64) = (0.0, 30.0, 0.001);
+
 /// Everything that defines a unit; the registry in `units` lists one per unit.
 pub struct UnitDef {
     /// Model name and modelIdentifier (the shared library is copied to `<name>.so`).
@@ -340,6 +344,6 @@ pub struct UnitDef {
     pub n_internal: usize,
     /// Builds the model cache from validated values; errors name the offending parameter.
     pub create: fn(&Values) -> Result<Box<dyn Model>, String>,
-    /// DefaultExperiment: start, stop, step size.
+    /// DefaultExperiment: start, stop, step size ([`DEFAULT_EXPERIMENT`] for every unit).
     pub default_experiment: (f64, f64, f64),
 }

@@ -8,7 +8,7 @@
 //! without a controller) and -1 (waypoint before the reference starts).
 
 use super::common::{self, ESTIMATOR_ROWS};
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::Estimator;
 use rotpen_core::blocks::{ReferenceConfig, SensorConfig, StateFeedback, SwingUpConfig};
 use rotpen_core::closed_loop::{Feedback, LoopConfig, Pulse, NCOL};
@@ -93,7 +93,7 @@ pub static DEF: UnitDef = UnitDef {
     variables,
     n_internal: ClosedLoop::STATE_SLOTS + NCOL,
     create,
-    default_experiment: (0.0, 30.0, 0.001),
+    default_experiment: DEFAULT_EXPERIMENT,
 };
 
 fn variables() -> Vec<Var> {

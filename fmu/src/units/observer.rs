@@ -9,7 +9,7 @@
 //! next step. The first output is the initial estimate (the EKF corrects it with y_0).
 
 use super::common::{self, ESTIMATOR_ROWS};
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{Estimator, EstimatorError};
 use std::sync::Mutex;
 
@@ -39,7 +39,7 @@ pub static DEF: UnitDef = UnitDef {
     variables,
     n_internal: Estimator::SLOTS + 2,
     create,
-    default_experiment: (0.0, 30.0, 0.001),
+    default_experiment: DEFAULT_EXPERIMENT,
 };
 
 fn variables() -> Vec<Var> {

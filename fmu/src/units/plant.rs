@@ -6,7 +6,7 @@
 //! Noise: Co-Simulation draws a new sample after every communication step; Model Exchange
 //! draws one every `noise_period` s (time events, only while a noise level is > 0).
 
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::rng::Rng;
 use rotpen_core::{
     Params, Pendulum, Plant, State, StepError as CoreStepError, NUM_PARAMS, PARAM_TABLE,
@@ -46,7 +46,7 @@ pub static DEF: UnitDef = UnitDef {
     variables,
     n_internal: 5 + Rng::SLOTS,
     create,
-    default_experiment: (0.0, 10.0, 0.002),
+    default_experiment: DEFAULT_EXPERIMENT,
 };
 
 const STATE_ROWS: [(&str, &str, &str, &str); 4] = [

@@ -9,7 +9,7 @@
 //! closed loop's hand-over. It keeps running once started.
 
 use super::common::{self, state};
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{ReferenceConfig, ReferenceGenerator};
 
 /// Waypoint parameter rows (`n_waypoints` of them are used).
@@ -44,7 +44,7 @@ pub static DEF: UnitDef = UnitDef {
     variables,
     n_internal: ReferenceGenerator::SLOTS + 1,
     create,
-    default_experiment: (0.0, 30.0, 0.001),
+    default_experiment: DEFAULT_EXPERIMENT,
 };
 
 fn variables() -> Vec<Var> {

@@ -2,7 +2,7 @@
 //! alpha error wrapped (`rotpen_core::blocks::StateFeedback`). Stateless, direct feedthrough.
 
 use super::common::{self, state};
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::StateFeedback;
 
 const THETA_REF: usize = 1;
@@ -21,7 +21,7 @@ pub static DEF: UnitDef = UnitDef {
     variables,
     n_internal: 0,
     create,
-    default_experiment: (0.0, 30.0, 0.001),
+    default_experiment: DEFAULT_EXPERIMENT,
 };
 
 /// The paper's gain (Eq. 31), the default.

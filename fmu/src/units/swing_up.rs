@@ -4,7 +4,7 @@
 //! V is the energy law or the balance voltage; `do_step` commits the mode.
 
 use super::common::{self, state};
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{Mode, SwingUp, SwingUpConfig};
 
 const X: usize = 1; // 4 inputs
@@ -35,7 +35,7 @@ pub static DEF: UnitDef = UnitDef {
     variables,
     n_internal: 1,
     create,
-    default_experiment: (0.0, 30.0, 0.001),
+    default_experiment: DEFAULT_EXPERIMENT,
 };
 
 fn variables() -> Vec<Var> {
