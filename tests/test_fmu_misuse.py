@@ -56,6 +56,9 @@ class Child:
         self.sigs = _signatures(prefix)
         self.failures: list[str] = []
         self.messages: list[tuple[int, str, str]] = []
+        # Called from the logger callback after a message is stored (the thread tests use it
+        # to act while the FMU is inside a call).
+        self.on_message: typing.Callable[[int, str, str], None] | None = None
         for name, (args, ret) in self.sigs.items():
             f = getattr(self.lib, name)  # AttributeError: a function is not exported
             f.argtypes = args
@@ -65,6 +68,8 @@ class Child:
 
             def log2(env, name, status, category, message):
                 self.messages.append((status, category.decode(), message.decode()))
+                if self.on_message:
+                    self.on_message(*self.messages[-1])
 
             self._logger = fmi2CallbackLoggerTYPE(log2)
             self.callbacks = fmi2CallbackFunctions()
@@ -75,6 +80,8 @@ class Child:
 
             def log3(env, status, category, message):
                 self.messages.append((status, category.decode(), message.decode()))
+                if self.on_message:
+                    self.on_message(*self.messages[-1])
 
             self._logger = fmi3LogMessageCallback(log3)
 
@@ -528,6 +535,221 @@ def case_fmu_states(h: Child) -> None:
     h.free(other)
     h.expect(h.f(n["free"])(c, ct.byref(s)), OK, "free")
     h.expect(h.f(n["free"])(c, ct.byref(s)), OK, "free NULL is a no-op")
+    h.free(c)
+
+
+def _state_functions(h: Child) -> dict[str, typing.Any]:
+    v2 = h.prefix == "fmi2"
+    names = {
+        "get": "GetFMUstate", "set": "SetFMUstate", "free": "FreeFMUstate", "size": "SerializedFMUstateSize",
+        "ser": "SerializeFMUstate", "de": "DeSerializeFMUstate",
+    } if v2 else {
+        "get": "GetFMUState", "set": "SetFMUState", "free": "FreeFMUState", "size": "SerializedFMUStateSize",
+        "ser": "SerializeFMUState", "de": "DeserializeFMUState",
+    }
+    return {k: h.f(h.prefix + n) for k, n in names.items()}
+
+
+def _serialized(h: Child, c, s) -> bytes:
+    fs = _state_functions(h)
+    size = ct.c_size_t()
+    h.expect(fs["size"](c, s, ct.byref(size)), OK, "size")
+    buf = ((ct.c_char if h.prefix == "fmi2" else ct.c_uint8) * size.value)()
+    h.expect(fs["ser"](c, s, buf, size.value), OK, "serialize")
+    return bytes(buf)
+
+
+def _deserialize(h: Child, c, raw: bytes):
+    """Status of DeSerialize(raw) and the new state (freed again if one was made)."""
+    fs = _state_functions(h)
+    d = ct.c_void_p()
+    byte = ct.c_char if h.prefix == "fmi2" else ct.c_uint8
+    st = fs["de"](c, (byte * len(raw)).from_buffer_copy(raw), len(raw), ct.byref(d))
+    if d.value:
+        fs["free"](c, ct.byref(d))
+    return st
+
+
+#: FmuState's magic before the registry: a forged block full of it passed the old checks.
+_OLD_STATE_MAGIC = 0x524F_5450_5354_4154
+
+
+def case_state_pointers(h: Child) -> None:
+    """FMU states the instance did not hand out (or no longer holds): an error, never a crash."""
+    fs = _state_functions(h)
+    drive = drive2 if h.prefix == "fmi2" else drive3
+    c = drive(h, "cs", "step")
+    s = ct.c_void_p()
+    h.expect(fs["get"](c, ct.byref(s)), OK, "get")
+    # fmusim 0.0.39 passes the state itself where a pointer to it is expected.
+    before = len(h.messages)
+    h.expect(fs["free"](c, ct.cast(s, ct.POINTER(ct.c_void_p))), ERROR, "free(state) instead of free(&state)")
+    h.check(len(h.messages) > before, "free(state) not logged")
+    h.expect(fs["set"](c, s), OK, "the state survives the refused free")
+    # Foreign memory that looks like an old state, a misaligned pointer, a freed state.
+    forged = (ct.c_uint64 * 16)(*([_OLD_STATE_MAGIC] * 16))
+    fake = ct.c_void_p(ct.addressof(forged))
+    odd = ct.c_void_p(ct.addressof(forged) + 1)
+    copy = ct.c_void_p(s.value)
+    h.expect(fs["free"](c, ct.byref(s)), OK, "free")
+    h.check(not s.value, "freed state pointer not cleared")
+    size = ct.c_size_t()
+    buf = (ct.c_uint8 * 4096)()
+    for what, p in (("forged", fake), ("misaligned", odd), ("freed", copy)):
+        before = len(h.messages)
+        h.expect(fs["set"](c, p), ERROR, f"set a {what} state")
+        h.expect(fs["size"](c, p, ct.byref(size)), ERROR, f"size of a {what} state")
+        h.expect(fs["ser"](c, p, ct.cast(buf, ct.POINTER(ct.c_char if h.prefix == "fmi2" else ct.c_uint8)), 64),
+                 ERROR, f"serialize a {what} state")
+        q = ct.c_void_p(p.value)
+        h.expect(fs["free"](c, ct.byref(q)), ERROR, f"free a {what} state")
+        h.check(q.value == p.value, f"free of a {what} state changed the pointer")
+        q = ct.c_void_p(p.value)
+        h.expect(fs["get"](c, ct.byref(q)), ERROR, f"get into a {what} state")
+        h.check(q.value == p.value, f"get into a {what} state changed the pointer")
+        raw = _serialized(h, c, _fresh_state(h, c))
+        q = ct.c_void_p(p.value)
+        byte = ct.c_char if h.prefix == "fmi2" else ct.c_uint8
+        h.expect(fs["de"](c, (byte * len(raw)).from_buffer_copy(raw), len(raw), ct.byref(q)), ERROR,
+                 f"deserialize into a {what} state")
+        h.check(len(h.messages) - before >= 6, f"{what} state: not every refusal logged")
+    # A NULL state inside the pointer is ignored by free (the standard), not by the others.
+    h.expect(fs["free"](c, ct.byref(s)), OK, "free(&NULL)")
+    h.expect(fs["free"](c, None), ERROR, "free(NULL)")
+    h.expect(fs["size"](c, None, ct.byref(size)), ERROR, "size(NULL)")
+    # Sizes: the buffer must be exactly the state's size, the out-pointers not NULL.
+    s = _fresh_state(h, c)
+    h.expect(fs["size"](c, s, None), ERROR, "size into NULL")
+    h.expect(fs["size"](c, s, ct.byref(size)), OK, "size")
+    n = size.value
+    big = ((ct.c_char if h.prefix == "fmi2" else ct.c_uint8) * (n + 8))()
+    for m in (0, n - 1, n + 1, 2**63, 2**64 - 1):
+        h.expect(fs["ser"](c, s, big, m), ERROR, f"serialize into {m} bytes")
+    h.expect(fs["ser"](c, s, None, n), ERROR, "serialize into NULL")
+    h.expect(fs["ser"](c, s, big, n), OK, "serialize")
+    h.expect(fs["de"](c, big, n, None), ERROR, "deserialize into NULL")
+    h.expect(fs["de"](c, None, n, ct.byref(ct.c_void_p())), ERROR, "deserialize from NULL")
+    # A size beyond the buffer: refused before a byte past n is read.
+    for m in (n + 1, 2**40, 2**63):
+        h.expect(fs["de"](c, big, m, ct.byref(ct.c_void_p())), ERROR, f"deserialize {m} bytes")
+    # A state where an instance belongs: not an instance.
+    h.expect(h.f(f"{h.prefix}Terminate")(s), ERROR, "a state as the instance")
+    h.f(f"{h.prefix}FreeInstance")(s)
+    h.expect(fs["set"](c, s), OK, "the state is still there")
+    # A state handed out by another instance of the same unit may be set (the standard does not
+    # tie an FMU state to its instance); it dies with that instance.
+    other = drive(h, "cs", "step")
+    h.expect(_step(h, c, 0.0, 0.001), OK, "step the first instance")
+    h.expect(_set(h, c, VR_V_M, 0.7), OK, "input")
+    s1 = _fresh_state(h, c)
+    h.expect(fs["set"](other, s1), OK, "set a state of another instance of the unit")
+    h.expect(_step(h, c, 0.001, 0.001), OK, "step the first")
+    h.expect(_step(h, other, 0.001, 0.001), OK, "step the second from the first's state")
+    h.check(_get(h, c, VR_STATE + 2) == _get(h, other, VR_STATE + 2), "the instances differ after the same step")
+    h.free(c)
+    before = len(h.messages)
+    h.expect(fs["set"](other, s1), ERROR, "a state freed with its instance")
+    h.check(len(h.messages) > before, "state of a freed instance: not logged")
+    h.free(other)
+
+
+def _fresh_state(h: Child, c) -> ct.c_void_p:
+    s = ct.c_void_p()
+    h.expect(_state_functions(h)["get"](c, ct.byref(s)), OK, "get a state")
+    return s
+
+
+def case_threads(h: Child) -> None:
+    """One instance called from several threads (the standard forbids it): every call that meets
+    another is an error with a message; nothing crashes, and the instance stays usable."""
+    import random
+    import threading
+    import time
+
+    drive = drive2 if h.prefix == "fmi2" else drive3
+    fs = _state_functions(h)
+    c = drive(h, "cs", "step")
+    # Deterministic: thread A is held inside a call (in the logger callback) while B calls.
+    inside, release = threading.Event(), threading.Event()
+    hold = {"on": False}
+
+    def block_a(status, category, message):
+        if hold["on"] and threading.current_thread().name == "A" and category == "logCalls":
+            hold["on"] = False
+            inside.set()
+            release.wait(20)
+
+    h.on_message = block_a
+    cats = (ct.c_char_p * 1)(b"logCalls")
+    h.expect(h.f(f"{h.prefix}SetDebugLogging")(c, 1, 1, cats), OK, "logCalls on")
+    result = {}
+
+    def a():
+        result["a"] = _get(h, c, VR_STATE)[0]
+
+    hold["on"] = True
+    ta = threading.Thread(target=a, name="A")
+    ta.start()
+    h.check(inside.wait(20), "thread A never got inside the FMU")
+    before = len(h.messages)
+    h.expect(_step(h, c, 0.0, 0.001), ERROR, "doStep while another thread is inside")
+    h.expect(_get(h, c, VR_THETA)[0], ERROR, "get while another thread is inside")
+    h.f(f"{h.prefix}FreeInstance")(c)  # refused: the instance stays
+    h.check(sum("another" in m for _, _, m in h.messages[before:]) >= 3, "the concurrent calls were not all logged")
+    release.set()
+    ta.join(20)
+    h.expect(result.get("a"), OK, "the call that was inside")
+    # Re-entrant: the logger callback calls the instance it is logging for.
+    reentrant = {}
+
+    def reenter(status, category, message):
+        if "r" not in reentrant and category == "logCalls":
+            reentrant["r"] = _get(h, c, VR_THETA)[0]
+
+    h.on_message = reenter
+    h.expect(_get(h, c, VR_STATE)[0], OK, "a call that logs")
+    h.expect(reentrant.get("r"), ERROR, "a call from inside the logger callback")
+    h.on_message = None
+    h.expect(h.f(f"{h.prefix}SetDebugLogging")(c, 0, 1, cats), OK, "logCalls off")
+    # Stress: four threads, every kind of call, for about a second.
+    statuses: list[int] = []
+    stop = time.monotonic() + 1.0
+
+    def worker(seed):
+        rng = random.Random(seed)
+        s = ct.c_void_p()
+        while time.monotonic() < stop:
+            k = rng.randrange(6)
+            if k == 0:
+                st, t = _get(h, c, 0)
+                statuses.append(st)
+                if st == OK:
+                    statuses.append(_step(h, c, t, 0.001))
+            elif k == 1:
+                statuses.append(_set(h, c, VR_V_M, rng.uniform(-1, 1)))
+            elif k == 2:
+                statuses.append(_get(h, c, VR_STATE + rng.randrange(4))[0])
+            elif k == 3:
+                statuses.append(fs["get"](c, ct.byref(s)))
+            elif k == 4 and s.value:
+                statuses.append(fs["set"](c, s))
+            elif k == 5 and s.value:
+                statuses.append(fs["free"](c, ct.byref(s)))
+        for _ in range(10000):  # the last state goes, once no other thread is inside
+            if not s.value or fs["free"](c, ct.byref(s)) == OK:
+                break
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    print(f"stress: {len(statuses)} calls, {statuses.count(ERROR)} refused or failed")
+    h.check(set(statuses) <= {OK, ERROR}, f"statuses {sorted(set(statuses))}")
+    h.check(statuses.count(OK) > 100, f"only {statuses.count(OK)} calls succeeded")
+    st, t = _get(h, c, 0)
+    h.expect(st, OK, "get time after the threads")
+    h.expect(_step(h, c, t, 0.001), OK, "step after the threads")
     h.free(c)
 
 

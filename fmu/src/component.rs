@@ -6,8 +6,11 @@ use crate::instance::{Instance, Interface, Mode};
 use crate::model::StepError;
 use crate::spec::LOG_CATEGORIES;
 use crate::xml::FmiVersion;
+use std::cell::UnsafeCell;
 use std::ffi::{c_char, c_int, c_void, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
 
 /// fmi2Status / fmi3Status (same numbering).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -62,74 +65,26 @@ impl Logger {
     }
 }
 
-const MAGIC: u64 = 0x524f_5450_454e_464d; // "ROTPENFM"
-
-pub struct Component {
-    magic: u64,
-    pub version: FmiVersion,
-    pub inst: Instance,
+/// Where log messages go: the importer's callback, the instance name, the category switches.
+/// Shared by the instance and the C-facing slot, so a call refused because the instance is
+/// busy can still be logged (the switches are atomics for that reason).
+pub struct LogSink {
     pub name: CString,
     logger: Logger,
     /// One switch per entry of [`LOG_CATEGORIES`].
-    log_on: [bool; LOG_CATEGORIES.len()],
-    /// FMI2 CS: whether the last DoStep was discarded (fmi2GetStatus).
-    pub last_step_discarded: bool,
+    log_on: [AtomicBool; LOG_CATEGORIES.len()],
 }
+
+// SAFETY: the logger callback and its environment pointer are the importer's, handed over
+// for calls from whichever thread calls the FMU (the standard's logger contract); the sink
+// only reads them, and its switches are atomics.
+unsafe impl Send for LogSink {}
+unsafe impl Sync for LogSink {}
 
 const CAT_EVENTS: usize = 0;
 const CAT_CALLS: usize = 1;
 
-impl Component {
-    pub fn new(
-        version: FmiVersion,
-        inst: Instance,
-        name: CString,
-        logger: Logger,
-        logging_on: bool,
-    ) -> Box<Self> {
-        let mut log_on = [true; LOG_CATEGORIES.len()];
-        log_on[CAT_EVENTS] = logging_on;
-        log_on[CAT_CALLS] = logging_on;
-        Box::new(Self {
-            magic: MAGIC,
-            version,
-            inst,
-            name,
-            logger,
-            log_on,
-            last_step_discarded: false,
-        })
-    }
-
-    /// The component behind an importer's pointer, if it is a live one of this version.
-    ///
-    /// # Safety
-    /// `p` must be NULL or a pointer this library returned and that was not freed; other
-    /// pointers are rejected where they can be detected (NULL, misaligned, wrong magic).
-    pub unsafe fn from_ptr<'a>(p: *mut c_void, version: FmiVersion) -> Option<&'a mut Component> {
-        let p = p as *mut Component;
-        if p.is_null() || !p.is_aligned() {
-            return None;
-        }
-        let c = &mut *p;
-        (c.magic == MAGIC && c.version == version).then_some(c)
-    }
-
-    /// Frees a component returned by [`Component::into_raw`].
-    ///
-    /// # Safety
-    /// As for [`Component::from_ptr`].
-    pub unsafe fn free(p: *mut c_void, version: FmiVersion) {
-        if let Some(c) = Self::from_ptr(p, version) {
-            c.magic = 0;
-            drop(Box::from_raw(c as *mut Component));
-        }
-    }
-
-    pub fn into_raw(self: Box<Self>) -> *mut c_void {
-        Box::into_raw(self) as *mut c_void
-    }
-
+impl LogSink {
     pub fn log(&self, status: Status, msg: &str) {
         let cat = match status {
             Status::Ok => CAT_EVENTS,
@@ -138,10 +93,149 @@ impl Component {
             Status::Error => 4,
             Status::Fatal => 5,
         };
-        if self.log_on[cat] {
+        if self.log_on[cat].load(Ordering::Relaxed) {
             self.logger
                 .send(&self.name, status, LOG_CATEGORIES[cat].0, msg);
         }
+    }
+}
+
+pub struct Component {
+    pub version: FmiVersion,
+    pub inst: Instance,
+    pub sink: Arc<LogSink>,
+    /// FMI2 CS: whether the last DoStep was discarded (fmi2GetStatus).
+    pub last_step_discarded: bool,
+    /// Owner key of the FMU states this instance hands out (see [`states`]).
+    id: u64,
+}
+
+/// The block an `fmi2Component` / `fmi3Instance` points to. `magic` tells a live instance of
+/// this library and FMI version from other pointers; `busy` is the per-instance try-lock
+/// that turns concurrent (or re-entrant) calls into errors instead of data races.
+struct Slot {
+    magic: AtomicU64,
+    busy: AtomicBool,
+    sink: Arc<LogSink>,
+    comp: UnsafeCell<Component>,
+}
+
+const MAGIC_V2: u64 = 0x524f_5450_454e_4632; // "ROTPENF2"
+const MAGIC_V3: u64 = 0x524f_5450_454e_4633; // "ROTPENF3"
+
+fn magic(version: FmiVersion) -> u64 {
+    match version {
+        FmiVersion::V2 => MAGIC_V2,
+        FmiVersion::V3 => MAGIC_V3,
+    }
+}
+
+/// Holds a slot's `busy` flag; released on drop (also when a panic unwinds through it).
+struct Busy<'a>(&'a AtomicBool);
+
+impl Drop for Busy<'_> {
+    fn drop(&mut self) {
+        self.0.store(false, Ordering::Release);
+    }
+}
+
+impl Slot {
+    /// The slot behind an importer's pointer, if it is a live instance of this version.
+    ///
+    /// # Safety
+    /// `p` must be NULL or a pointer this library returned; NULL, misaligned and foreign
+    /// pointers (wrong magic) are rejected, a freed one only as long as its memory still
+    /// holds the cleared magic.
+    unsafe fn from_ptr<'a>(p: *mut c_void, version: FmiVersion) -> Option<&'a Slot> {
+        let p = p as *const Slot;
+        if p.is_null() || !p.is_aligned() {
+            return None;
+        }
+        let s = &*p;
+        (s.magic.load(Ordering::Acquire) == magic(version)).then_some(s)
+    }
+
+    fn try_lock(&self) -> Option<Busy<'_>> {
+        self.busy
+            .compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed)
+            .ok()
+            .map(|_| Busy(&self.busy))
+    }
+}
+
+/// The refusal logged when a call finds its instance busy.
+fn busy_message(fname: &str) -> String {
+    format!(
+        "{fname}: refused: another call on this instance is still running (from another \
+         thread, or from inside a callback); the functions of one FMU instance must not be \
+         called concurrently"
+    )
+}
+
+static NEXT_ID: AtomicU64 = AtomicU64::new(1);
+
+impl Component {
+    pub fn new(
+        version: FmiVersion,
+        inst: Instance,
+        name: CString,
+        logger: Logger,
+        logging_on: bool,
+    ) -> Self {
+        let log_on = std::array::from_fn(|i| {
+            AtomicBool::new(if i == CAT_EVENTS || i == CAT_CALLS {
+                logging_on
+            } else {
+                true
+            })
+        });
+        Self {
+            version,
+            inst,
+            sink: Arc::new(LogSink {
+                name,
+                logger,
+                log_on,
+            }),
+            last_step_discarded: false,
+            id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
+        }
+    }
+
+    /// Frees an instance returned by [`Component::into_raw`] and every FMU state it handed
+    /// out. Refused (logged, nothing freed) while another call on the instance is running.
+    ///
+    /// # Safety
+    /// As for [`call`].
+    pub unsafe fn free(p: *mut c_void, version: FmiVersion, fname: &str) {
+        let Some(slot) = Slot::from_ptr(p, version) else {
+            return;
+        };
+        let Some(busy) = slot.try_lock() else {
+            slot.sink.log(
+                Status::Error,
+                &format!("{}; the instance is not freed", busy_message(fname)),
+            );
+            return;
+        };
+        slot.magic.store(0, Ordering::Release);
+        states::release_owner((*slot.comp.get()).id);
+        drop(busy);
+        drop(Box::from_raw(p as *mut Slot));
+    }
+
+    pub fn into_raw(self) -> *mut c_void {
+        let slot = Box::new(Slot {
+            magic: AtomicU64::new(magic(self.version)),
+            busy: AtomicBool::new(false),
+            sink: Arc::clone(&self.sink),
+            comp: UnsafeCell::new(self),
+        });
+        Box::into_raw(slot) as *mut c_void
+    }
+
+    pub fn log(&self, status: Status, msg: &str) {
+        self.sink.log(status, msg);
     }
 
     pub fn log_event(&self, msg: &str) {
@@ -149,9 +243,9 @@ impl Component {
     }
 
     fn log_call(&self, fname: &str) {
-        if self.log_on[CAT_CALLS] {
-            self.logger.send(
-                &self.name,
+        if self.sink.log_on[CAT_CALLS].load(Ordering::Relaxed) {
+            self.sink.logger.send(
+                &self.sink.name,
                 Status::Ok,
                 LOG_CATEGORIES[CAT_CALLS].0,
                 &format!("{fname} (mode {:?})", self.inst.mode),
@@ -172,11 +266,10 @@ impl Component {
             }
         }
         if categories.is_empty() {
-            self.log_on = [on; LOG_CATEGORIES.len()];
-        } else {
-            for i in idx {
-                self.log_on[i] = on;
-            }
+            idx = (0..LOG_CATEGORIES.len()).collect();
+        }
+        for i in idx {
+            self.sink.log_on[i].store(on, Ordering::Relaxed);
         }
         Ok(())
     }
@@ -218,10 +311,16 @@ pub unsafe fn call(
     f: impl FnOnce(&mut Component) -> CallResult,
 ) -> Status {
     let outer = catch_unwind(AssertUnwindSafe(|| {
-        // SAFETY: see Component::from_ptr; NULL and foreign pointers are rejected.
-        let Some(c) = Component::from_ptr(p, version) else {
+        // SAFETY: see Slot::from_ptr; NULL and foreign pointers are rejected.
+        let Some(slot) = Slot::from_ptr(p, version) else {
             return Status::Error;
         };
+        let Some(_busy) = slot.try_lock() else {
+            slot.sink.log(Status::Error, &busy_message(fname));
+            return Status::Error;
+        };
+        // SAFETY: the try-lock makes this the only reference to the component.
+        let c = &mut *slot.comp.get();
         c.log_call(fname);
         if let Some(iface) = interface {
             if c.inst.interface != iface {
@@ -325,42 +424,126 @@ pub unsafe fn put<T>(p: *mut T, v: T) {
     }
 }
 
-/// The opaque FMU state handed to importers: a serialized instance state.
-pub struct FmuState {
-    magic: u64,
-    pub bytes: Vec<u8>,
-}
+/// The FMU states handed out, by handle. A handle is the address of a ticket in a static,
+/// zeroed region that is never written: readable memory (so a handle passed where an
+/// instance belongs fails the instance's magic check instead of faulting), but never
+/// dereferenced as a state. The importer's `fmiFMUState` values are looked up here, so a
+/// foreign, freed, misaligned or forged value is an error, not a crash. Tickets are handed out
+/// round-robin, so a handle recurs only after 65536 newer states. Each state belongs to the
+/// instance that handed it out and is freed with it; any instance of the same unit and
+/// interface type may set it (the standard does not tie an FMU state to its instance, and
+/// its contents are checked on every set).
+pub mod states {
+    use super::*;
+    use std::collections::HashMap;
+    use std::sync::{Mutex, MutexGuard};
 
-const STATE_MAGIC: u64 = 0x524f_5450_5354_4154;
-
-impl FmuState {
-    pub fn into_raw(bytes: Vec<u8>) -> *mut c_void {
-        Box::into_raw(Box::new(FmuState {
-            magic: STATE_MAGIC,
-            bytes,
-        })) as *mut c_void
+    struct Entry {
+        owner: u64,
+        bytes: Vec<u8>,
     }
 
-    /// # Safety
-    /// `p` must be NULL or a state this library returned and that was not freed.
-    pub unsafe fn from_ptr<'a>(p: *mut c_void) -> Result<&'a mut FmuState, String> {
-        let p = p as *mut FmuState;
-        if p.is_null() {
+    fn table() -> MutexGuard<'static, HashMap<usize, Entry>> {
+        static TABLE: OnceLock<Mutex<HashMap<usize, Entry>>> = OnceLock::new();
+        TABLE
+            .get_or_init(Default::default)
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// At most this many states are alive at once (a clean error beyond).
+    pub const MAX_LIVE: usize = 1 << 16;
+
+    #[repr(align(16))]
+    struct Ticket(#[allow(dead_code)] AtomicU64, #[allow(dead_code)] AtomicU64);
+
+    // Atomics: interior mutability puts the zeroed region in .bss, not in the file.
+    static TICKETS: [Ticket; MAX_LIVE] =
+        [const { Ticket(AtomicU64::new(0), AtomicU64::new(0)) }; MAX_LIVE];
+    static NEXT: AtomicUsize = AtomicUsize::new(0);
+
+    fn new_handle(live: &HashMap<usize, Entry>) -> Result<usize, String> {
+        for _ in 0..MAX_LIVE {
+            let i = NEXT.fetch_add(1, Ordering::Relaxed) % MAX_LIVE;
+            let h = std::ptr::addr_of!(TICKETS[i]) as usize;
+            if !live.contains_key(&h) {
+                return Ok(h);
+            }
+        }
+        Err(format!(
+            "{MAX_LIVE} FMU states are alive; free some (fmiFreeFMUState) first"
+        ))
+    }
+
+    const UNKNOWN: &str = "not an FMU state of this library: never handed out, already freed \
+                           (also when its instance was freed), or not the state itself";
+
+    fn key(s: *mut c_void) -> Result<usize, String> {
+        if s.is_null() {
             return Err("the FMU state is NULL".into());
         }
-        if !p.is_aligned() || (*p).magic != STATE_MAGIC {
-            return Err("not an FMU state of this library (or already freed)".into());
-        }
-        Ok(&mut *p)
+        Ok(s as usize)
     }
 
-    /// # Safety
-    /// As for [`FmuState::from_ptr`].
-    pub unsafe fn free(p: *mut c_void) -> Result<(), String> {
-        let s = Self::from_ptr(p)?;
-        s.magic = 0;
-        drop(Box::from_raw(s as *mut FmuState));
-        Ok(())
+    /// A copy of a live state's bytes.
+    pub fn bytes(s: *mut c_void) -> Result<Vec<u8>, String> {
+        let k = key(s)?;
+        table()
+            .get(&k)
+            .map(|e| e.bytes.clone())
+            .ok_or_else(|| format!("{k:#x} is {UNKNOWN}"))
+    }
+
+    pub fn size(s: *mut c_void) -> Result<usize, String> {
+        let k = key(s)?;
+        table()
+            .get(&k)
+            .map(|e| e.bytes.len())
+            .ok_or_else(|| format!("{k:#x} is {UNKNOWN}"))
+    }
+
+    /// A new state owned by `owner`, or `bytes` stored into the live state `into`.
+    pub fn store(owner: u64, into: *mut c_void, bytes: Vec<u8>) -> Result<*mut c_void, String> {
+        let mut t = table();
+        if into.is_null() {
+            let h = new_handle(&t)?;
+            t.insert(h, Entry { owner, bytes });
+            return Ok(h as *mut c_void);
+        }
+        let k = into as usize;
+        match t.get_mut(&k) {
+            Some(e) => {
+                e.bytes = bytes;
+                Ok(into)
+            }
+            None => Err(format!(
+                "*FMUState = {k:#x} is {UNKNOWN}; pass NULL to get a new state"
+            )),
+        }
+    }
+
+    pub fn free(s: *mut c_void) -> Result<(), String> {
+        let k = key(s)?;
+        table()
+            .remove(&k)
+            .map(|_| ())
+            .ok_or_else(|| format!("{k:#x} is {UNKNOWN}"))
+    }
+
+    /// Whether `p` is itself a live state (an importer passed the state where a pointer to
+    /// it belongs).
+    pub fn is_live(p: *const c_void) -> bool {
+        table().contains_key(&(p as usize))
+    }
+
+    /// Frees every state `owner` handed out (its instance is being freed).
+    pub fn release_owner(owner: u64) {
+        table().retain(|_, e| e.owner != owner);
+    }
+
+    #[cfg(test)]
+    pub fn live_of(owner: u64) -> usize {
+        table().values().filter(|e| e.owner == owner).count()
     }
 }
 
@@ -368,47 +551,53 @@ impl FmuState {
 pub mod state {
     use super::*;
 
+    /// The importer's `fmiFMUState*` argument, checked: not NULL, aligned, and not a state
+    /// handle itself (fmusim passes the state where the standard has a pointer to it).
+    fn out_pointer(p: *mut *mut c_void, what: &str) -> Result<(), String> {
+        if p.is_null() {
+            return Err(format!("{what} is NULL"));
+        }
+        if !p.is_aligned() {
+            return Err(format!("{what} = {p:p} is misaligned"));
+        }
+        if states::is_live(p as *const c_void) {
+            return Err(format!(
+                "{what} = {p:p} is an FMU state, not a pointer to one (pass &state)"
+            ));
+        }
+        Ok(())
+    }
+
     /// # Safety
-    /// `out` must be NULL or writable; `*out` NULL or a live FMU state.
+    /// `out` must be NULL or point to a readable and writable `fmiFMUState`.
     pub unsafe fn get(c: &mut Component, out: *mut *mut c_void) -> CallResult {
-        if out.is_null() || !out.is_aligned() {
-            return Err("the FMU state pointer is NULL".into());
-        }
-        let bytes = c.inst.serialize();
-        if (*out).is_null() {
-            *out = FmuState::into_raw(bytes);
-        } else {
-            FmuState::from_ptr(*out)?.bytes = bytes;
-        }
+        out_pointer(out, "the FMU state pointer")?;
+        let h = states::store(c.id, *out, c.inst.serialize())?;
+        *out = h;
+        Ok(())
+    }
+
+    pub fn set(c: &mut Component, s: *mut c_void) -> CallResult {
+        c.inst.deserialize(&states::bytes(s)?)?;
         Ok(())
     }
 
     /// # Safety
-    /// `s` must be NULL or a live FMU state.
-    pub unsafe fn set(c: &mut Component, s: *mut c_void) -> CallResult {
-        let bytes = FmuState::from_ptr(s)?.bytes.clone();
-        c.inst.deserialize(&bytes)?;
-        Ok(())
-    }
-
-    /// # Safety
-    /// `s` must be NULL or point to NULL or a live FMU state.
+    /// `s` must be NULL or point to a readable and writable `fmiFMUState`.
     pub unsafe fn free(s: *mut *mut c_void) -> CallResult {
-        if s.is_null() || !s.is_aligned() {
-            return Err("the FMU state pointer is NULL".into());
-        }
+        out_pointer(s, "the FMU state pointer")?;
         if (*s).is_null() {
             return Ok(());
         }
-        FmuState::free(*s)?;
+        states::free(*s)?;
         *s = std::ptr::null_mut();
         Ok(())
     }
 
     /// # Safety
-    /// As above; `size` must be NULL or writable.
+    /// `size` must be NULL or writable.
     pub unsafe fn size(s: *mut c_void, size: *mut usize) -> CallResult {
-        let n = FmuState::from_ptr(s)?.bytes.len();
+        let n = states::size(s)?;
         if size.is_null() || !size.is_aligned() {
             return Err("size is NULL".into());
         }
@@ -419,40 +608,92 @@ pub mod state {
     /// # Safety
     /// `buf` must be NULL or `n` writable bytes.
     pub unsafe fn serialize(s: *mut c_void, buf: *mut u8, n: usize) -> CallResult {
-        let st = FmuState::from_ptr(s)?;
-        if n != st.bytes.len() {
+        let bytes = states::bytes(s)?;
+        if n != bytes.len() {
             return Err(format!(
                 "buffer size {n} differs from the serialized size {}",
-                st.bytes.len()
+                bytes.len()
             )
             .into());
         }
-        slice_mut(buf, n, "serializedState")?.copy_from_slice(&st.bytes);
+        slice_mut(buf, n, "serializedState")?.copy_from_slice(&bytes);
         Ok(())
     }
 
     /// Checks the bytes against the instance's unit, then stores them as a new FMU state.
     ///
     /// # Safety
-    /// `buf` must be NULL or `n` readable bytes; `out` NULL or writable.
+    /// `buf` must be NULL or `n` readable bytes; `out` NULL or a readable and writable
+    /// `fmiFMUState`.
     pub unsafe fn deserialize(
         c: &mut Component,
         buf: *const u8,
         n: usize,
         out: *mut *mut c_void,
     ) -> CallResult {
-        let bytes = slice(buf, n, "serializedState")?.to_vec();
-        if out.is_null() || !out.is_aligned() {
-            return Err("the FMU state pointer is NULL".into());
+        // The size first: a wrong one is refused before a byte is read.
+        let want = c.inst.serialized_size();
+        if n != want {
+            return Err(format!(
+                "size {n}: an FMU state of {} ({:?}) has {want} bytes",
+                c.inst.spec.name(),
+                c.inst.interface
+            )
+            .into());
         }
+        let bytes = slice(buf, n, "serializedState")?;
+        out_pointer(out, "the FMU state pointer")?;
         // Validate by restoring into a scratch instance of the same unit.
         let mut probe = Instance::new(c.inst.spec, c.inst.interface);
-        probe.deserialize(&bytes)?;
-        if (*out).is_null() {
-            *out = FmuState::into_raw(bytes);
-        } else {
-            FmuState::from_ptr(*out)?.bytes = bytes;
-        }
+        probe.deserialize(bytes)?;
+        let h = states::store(c.id, *out, bytes.to_vec())?;
+        *out = h;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn state_handles_are_looked_up_never_dereferenced_and_die_with_their_owner() {
+        let (a, b) = (
+            NEXT_ID.fetch_add(1, Ordering::Relaxed),
+            NEXT_ID.fetch_add(1, Ordering::Relaxed),
+        );
+        let s1 = states::store(a, std::ptr::null_mut(), vec![1, 2, 3]).unwrap();
+        let s2 = states::store(a, std::ptr::null_mut(), vec![4]).unwrap();
+        let s3 = states::store(b, std::ptr::null_mut(), vec![5]).unwrap();
+        assert!(!s1.is_null() && s1 != s2 && s2 != s3);
+        assert_eq!(states::bytes(s1).unwrap(), [1, 2, 3]);
+        assert_eq!(
+            states::store(b, s1, vec![9]).unwrap(),
+            s1,
+            "reused in place"
+        );
+        assert_eq!(states::size(s1).unwrap(), 1);
+        // Values that were never handed out, or no longer are: errors, whatever they point to.
+        let local = 0u64;
+        for p in [std::ptr::addr_of!(local) as *mut c_void, 1 as *mut c_void] {
+            assert!(states::bytes(p).is_err() && states::free(p).is_err());
+            assert!(states::store(a, p, vec![]).is_err());
+        }
+        assert!(states::bytes(std::ptr::null_mut())
+            .unwrap_err()
+            .contains("NULL"));
+        states::free(s2).unwrap();
+        assert!(states::free(s2).is_err(), "double free");
+        assert_eq!((states::live_of(a), states::live_of(b)), (1, 1));
+        states::release_owner(a);
+        assert!(states::bytes(s1).is_err());
+        assert_eq!(states::bytes(s3).unwrap(), [5]);
+        states::release_owner(b);
+        let s4 = states::store(a, std::ptr::null_mut(), vec![]).unwrap();
+        assert!(
+            ![s1, s2, s3].contains(&s4),
+            "handles recur only after MAX_LIVE newer states"
+        );
+        states::free(s4).unwrap();
     }
 }

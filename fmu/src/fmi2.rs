@@ -147,7 +147,7 @@ pub unsafe extern "C" fn fmi2Instantiate(
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi2FreeInstance(c: Fmi2Component) {
-    let _ = catch_unwind(|| Component::free(c, FmiVersion::V2));
+    let _ = catch_unwind(|| Component::free(c, FmiVersion::V2, "fmi2FreeInstance"));
 }
 
 #[no_mangle]

@@ -195,7 +195,7 @@ pub unsafe extern "C" fn fmi3InstantiateScheduledExecution(
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi3FreeInstance(c: Fmi3Instance) {
-    let _ = catch_unwind(|| Component::free(c, FmiVersion::V3));
+    let _ = catch_unwind(|| Component::free(c, FmiVersion::V3, "fmi3FreeInstance"));
 }
 
 #[no_mangle]

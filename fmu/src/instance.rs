@@ -416,10 +416,15 @@ impl Instance {
         Ok(self.next_event)
     }
 
+    /// The length of [`serialize`](Self::serialize)'s bytes (fixed per unit).
+    pub fn serialized_size(&self) -> usize {
+        48 + 8 + 8 * (self.vals.var.len() + self.vals.internal.len())
+    }
+
     /// The complete instance state as bytes (also the in-memory FMU state, so get/set and
     /// serialize/deserialize share one path and are bit-exact by construction).
     pub fn serialize(&self) -> Vec<u8> {
-        let mut b = Vec::with_capacity(64 + 8 * (self.vals.var.len() + self.vals.internal.len()));
+        let mut b = Vec::with_capacity(self.serialized_size());
         b.extend_from_slice(SNAPSHOT_MAGIC);
         b.extend_from_slice(&token_hash(&self.spec.token).to_le_bytes());
         b.push(self.mode as u8);

@@ -7,8 +7,10 @@
 //! instantiationToken passed to instantiate selects (and checks) the unit. The library is
 //! copied into each `.fmu` as `binaries/<platform>/<modelIdentifier>.so`.
 //!
-//! There is no mutable global state: every instance owns its data, so any number of
-//! instances can run at once in any threads (one thread per instance at a time, as FMI says).
+//! Every instance owns its data, so any number of instances can run at once in any threads;
+//! one instance refuses a second concurrent call (a per-instance try-lock) instead of racing.
+//! The only process-wide mutable data is the registry of live FMU states
+//! ([`component::states`]).
 
 pub mod component;
 pub mod fmi2;
