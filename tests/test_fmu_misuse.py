@@ -659,6 +659,83 @@ def _fresh_state(h: Child, c) -> ct.c_void_p:
     return s
 
 
+def _layout(raw: bytes) -> tuple[int, int, int]:
+    """(offset of var[0], number of vars, offset of internal[0]) in a serialized state."""
+    nvar = int.from_bytes(raw[40:48], "little")
+    return 48, nvar, 48 + 8 * nvar + 8
+
+
+def _with(raw: bytes, offset: int, value: float | int, fmt: str = "<d") -> bytes:
+    import struct
+
+    b = bytearray(raw)
+    b[offset:offset + struct.calcsize(fmt)] = struct.pack(fmt, value)
+    return bytes(b)
+
+
+def case_state_contents(h: Child) -> None:
+    """Deserialized (and so also set) states are checked field by field, as the setters would."""
+    drive = drive2 if h.prefix == "fmi2" else drive3
+    c = drive(h, "cs", "inst")
+    h.expect(_set(h, c, 34, 0.01), OK, "noise on theta")
+    c_ = c
+    if h.prefix == "fmi2":
+        h.expect(h.f("fmi2SetupExperiment")(c_, 0, 0.0, 0.0, 0, 0.0), OK, "setup")
+        h.expect(h.f("fmi2EnterInitializationMode")(c_), OK, "enter init")
+    else:
+        h.expect(h.f("fmi3EnterInitializationMode")(c_, False, 0.0, 0.0, False, 0.0), OK, "enter init")
+    h.expect(h.f(f"{h.prefix}ExitInitializationMode")(c_), OK, "exit init")
+    h.expect(_set(h, c, VR_V_M, 0.3), OK, "input")
+    h.expect(_step(h, c, 0.0, 0.001), OK, "step")
+    raw = _serialized(h, c, _fresh_state(h, c))
+    h.expect(_deserialize(h, c, raw), OK, "the state as it is")
+    var, nvar, internal = _layout(raw)
+    nan, inf = float("nan"), float("inf")
+    bad = [
+        ("time = NaN", _with(raw, 24, nan)), ("time = inf", _with(raw, 24, inf)),
+        ("noise_theta = -1", _with(raw, var + 8 * 34, -1.0)), ("noise_model = 7", _with(raw, var + 8 * 38, 7.0)),
+        ("noise_seed = -5", _with(raw, var + 8 * 36, -5.0)), ("saturate = 0.5", _with(raw, var + 8 * VR_SATURATE, 0.5)),
+        ("substeps = 1.5", _with(raw, var + 8 * VR_SUBSTEPS, 1.5)), ("m_p = -1", _with(raw, var + 8 * 13, -1.0)),
+        ("state.theta = NaN", _with(raw, var + 8 * VR_STATE, nan)),
+        ("state.alpha_dot = inf", _with(raw, var + 8 * (VR_STATE + 3), -inf)),
+        ("V_m = inf", _with(raw, var + 8 * VR_V_M, inf)), ("the time row", _with(raw, var, 1.0)),
+        ("mode 200", _with(raw, 16, 200, "<B")), ("mode Event in Co-Simulation", _with(raw, 16, 2, "<B")),
+        ("mode ContinuousTime in Co-Simulation", _with(raw, 16, 3, "<B")),
+        ("no model in step mode", _with(raw, 18, 0, "<B")), ("model flag 2", _with(raw, 18, 2, "<B")),
+        ("parameters pending in step mode", _with(raw, 19, 1, "<B")), ("eval flag 2", _with(raw, 20, 2, "<B")),
+        ("a time event in Co-Simulation", _with(raw, 21, 1, "<B")), ("reserved byte", _with(raw, 23, 1, "<B")),
+        ("generator half 1.5", _with(raw, internal, 1.5)), ("generator half 2^32", _with(raw, internal + 8, 2.0**32)),
+        ("noise sample NaN", _with(raw, internal + 8 * 2, nan)),
+        ("next sample time inf", _with(raw, internal + 8 * 4, inf)),
+        ("core generator flag 2", _with(raw, internal + 8 * (5 + 8), 2.0)),
+        ("core generator word -1", _with(raw, internal + 8 * 5, -1.0)),
+    ]
+    for what, b in bad:
+        before = len(h.messages)
+        h.expect(_deserialize(h, c, b), ERROR, what)
+        h.check(any(st == ERROR for st, _, _ in h.messages[before:]), f"{what}: not logged")
+    # An all-zero xoshiro state would stay zero (and draw zeros) forever.
+    zero = raw
+    for k in range(8):
+        zero = _with(zero, internal + 8 * (5 + k), 0.0)
+    h.expect(_deserialize(h, c, zero), ERROR, "all-zero core generator")
+    # The instance kept its own state: the next step is the one it would have made.
+    st, t = _get(h, c, 0)
+    h.check(st == OK and t == 0.001, f"time after the refused states: {t}")
+    h.expect(_step(h, c, 0.001, 0.001), OK, "step after the refused states")
+    h.free(c)
+    # Model Exchange: the continuous states and the time event are checked too.
+    m = drive(h, "me", "event")
+    raw = _serialized(h, m, _fresh_state(h, m))
+    h.expect(_deserialize(h, m, raw), OK, "ME state as it is")
+    var, nvar, internal = _layout(raw)
+    event_nan = _with(_with(raw, 21, 1, "<B"), 32, nan)
+    for what, b in [("ME state.alpha = NaN", _with(raw, var + 8 * (VR_STATE + 1), nan)),
+                    ("ME mode Step", _with(raw, 16, 4, "<B")), ("ME time event NaN", event_nan)]:
+        h.expect(_deserialize(h, m, b), ERROR, what)
+    h.free(m)
+
+
 def case_threads(h: Child) -> None:
     """One instance called from several threads (the standard forbids it): every call that meets
     another is an error with a message; nothing crashes, and the instance stays usable."""

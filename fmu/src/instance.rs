@@ -259,7 +259,8 @@ impl Instance {
             )));
         }
         let tol = 1e-9 * self.time.abs().max(1.0);
-        if !t.is_finite() || (t - self.time).abs() > tol {
+        // Written so that a NaN anywhere refuses the step (a NaN compares false).
+        if !(t.is_finite() && (t - self.time).abs() <= tol) {
             return Err(StepError::Error(format!(
                 "currentCommunicationPoint = {t} but the instance is at t = {}",
                 self.time
@@ -446,7 +447,9 @@ impl Instance {
     }
 
     /// Restores a state produced by [`serialize`](Self::serialize) of the same unit and
-    /// interface type; atomic (on error nothing changes).
+    /// interface type; atomic (on error nothing changes). Every field is checked as the
+    /// setters would check it (see [`Instance::check_state`]), so a corrupt or forged state
+    /// cannot put the instance where no sequence of FMI calls could.
     pub fn deserialize(&mut self, b: &[u8]) -> Result<(), String> {
         let mut r = Reader { b, pos: 0 };
         if r.take(8)? != SNAPSHOT_MAGIC {
@@ -458,8 +461,13 @@ impl Instance {
                 self.spec.name()
             ));
         }
-        let flags = r.take(8)?;
-        let mode = Mode::from_u8(flags[0]).ok_or("corrupt FMU state (mode)")?;
+        let flags: [u8; 8] = r.take(8)?.try_into().expect("8 bytes");
+        let mode = Mode::from_u8(flags[0]).ok_or_else(|| {
+            format!(
+                "corrupt FMU state: mode {} is not a mode of the state machine",
+                flags[0]
+            )
+        })?;
         if flags[1] != self.interface as u8 {
             return Err("the FMU state belongs to another interface type".into());
         }
@@ -490,11 +498,7 @@ impl Instance {
         }
         let [var, internal] = parts;
         let vals = Values { var, internal };
-        let model = if flags[2] != 0 {
-            Some((self.spec.def.create)(&vals)?)
-        } else {
-            None
-        };
+        let model = self.check_state(mode, &flags, time, next_event, &vals)?;
         self.mode = mode;
         self.vals = vals;
         self.time = time;
@@ -503,6 +507,94 @@ impl Instance {
         self.eval_dirty = flags[4] != 0;
         self.next_event = (flags[5] != 0).then_some(next_event);
         Ok(())
+    }
+
+    /// The checks of [`deserialize`](Self::deserialize): the flags, the mode (one this
+    /// interface type has), the time, every table row against its type and min/max, then
+    /// the unit's own internal slots. Returns the model built from the restored values.
+    fn check_state(
+        &self,
+        mode: Mode,
+        flags: &[u8; 8],
+        time: f64,
+        next_event: f64,
+        vals: &Values,
+    ) -> Result<Option<Box<dyn Model>>, String> {
+        let corrupt = |what: String| Err(format!("corrupt FMU state: {what}"));
+        for (i, name) in [
+            (2, "model built"),
+            (3, "parameters changed"),
+            (4, "evaluation pending"),
+            (5, "time event defined"),
+        ] {
+            if flags[i] > 1 {
+                return corrupt(format!("flag {name:?} is {}, not 0 or 1", flags[i]));
+            }
+        }
+        if flags[6..] != [0, 0] {
+            return corrupt("the reserved bytes are not zero".into());
+        }
+        let valid = match self.interface {
+            Interface::ModelExchange => !matches!(mode, Mode::Step | Mode::StepFailed),
+            Interface::CoSimulation => !matches!(mode, Mode::Event | Mode::ContinuousTime),
+        };
+        if !valid {
+            return corrupt(format!(
+                "mode {mode:?} does not exist for {:?}",
+                self.interface
+            ));
+        }
+        let running = !matches!(
+            mode,
+            Mode::Instantiated | Mode::Initialization | Mode::Error
+        );
+        if running && flags[2] == 0 {
+            return corrupt(format!("mode {mode:?} without an initialized model"));
+        }
+        if running && flags[3] != 0 {
+            return corrupt(format!(
+                "parameters changed after initialization (mode {mode:?})"
+            ));
+        }
+        if !time.is_finite() {
+            return corrupt(format!("time = {time} is not finite"));
+        }
+        if flags[5] != 0 {
+            if self.interface == Interface::CoSimulation {
+                return corrupt("a time event in a Co-Simulation instance".into());
+            }
+            if !next_event.is_finite() {
+                return corrupt(format!("next event time = {next_event} is not finite"));
+            }
+        } else if next_event.to_bits() != 0 {
+            return corrupt(format!(
+                "next event time {next_event} stored although none is defined"
+            ));
+        }
+        // The time row is not a value (time is kept apart); every other row is checked as
+        // fmiSetReal / fmiSetFloat64 would check it.
+        if vals.var[0].to_bits() != 0 {
+            return corrupt(format!("the time row holds {}", vals.var[0]));
+        }
+        for (row, &x) in self.spec.vars.iter().zip(&vals.var).skip(1) {
+            row.check(x)
+                .map_err(|e| format!("invalid FMU state: {e}"))?;
+        }
+        if flags[2] == 0 {
+            // Without a model the slots are still at their start (initialization sets them).
+            return match vals.internal.iter().position(|&x| x.to_bits() != 0) {
+                Some(i) => corrupt(format!(
+                    "internal slot {i} = {} before initialization",
+                    vals.internal[i]
+                )),
+                None => Ok(None),
+            };
+        }
+        let model = (self.spec.def.create)(vals).map_err(|e| format!("invalid FMU state: {e}"))?;
+        model
+            .check_state(vals)
+            .map_err(|e| format!("invalid FMU state of {}: {e}", self.spec.name()))?;
+        Ok(Some(model))
     }
 }
 
@@ -613,6 +705,160 @@ mod tests {
             "interface type is checked"
         );
         assert_eq!(b.vals, a.vals, "failed restores change nothing");
+    }
+
+    /// Instances of every unit, stepped with some non-default settings, and the values to set.
+    fn exercised() -> Vec<(Instance, Vec<(&'static str, f64)>)> {
+        let mut out = Vec::new();
+        for def in crate::units::UNITS {
+            let spec = by_name(def.name).unwrap();
+            let variants: Vec<Vec<(&str, f64)>> = match def.name {
+                "RotpenPlant" => vec![vec![
+                    ("noise_theta", 0.01),
+                    ("noise_alpha", 0.02),
+                    ("noise_model", 1.0),
+                ]],
+                "RotpenObserver" => (0..3)
+                    .map(|k| vec![("kind", f64::from(k)), ("y_alpha", 0.1)])
+                    .collect(),
+                "RotpenClosedLoop" => (0..4)
+                    .map(|k| {
+                        vec![
+                            ("estimator", f64::from(k)),
+                            ("swing_up", f64::from(k % 2)),
+                            ("x0.alpha", 0.05),
+                            ("sensor.noise_std[1]", 1e-3),
+                        ]
+                    })
+                    .collect(),
+                "RotpenReference" => vec![vec![("x.theta", 0.4), ("hold_time", 0.002)]],
+                _ => vec![vec![]],
+            };
+            for set in variants {
+                let mut ifaces = vec![Interface::CoSimulation];
+                if def.model_exchange {
+                    ifaces.push(Interface::ModelExchange);
+                }
+                for iface in ifaces {
+                    out.push((Instance::new(spec, iface), set.clone()));
+                }
+            }
+        }
+        out
+    }
+
+    fn restores(i: &Instance) {
+        let bytes = i.serialize();
+        assert_eq!(bytes.len(), i.serialized_size());
+        let mut j = Instance::new(i.spec, i.interface);
+        if let Err(e) = j.deserialize(&bytes) {
+            panic!(
+                "{} {:?} in {:?}: own state refused: {e}",
+                i.spec.name(),
+                i.interface,
+                i.mode
+            );
+        }
+        assert_eq!(j.serialize(), bytes);
+    }
+
+    #[test]
+    fn every_unit_restores_its_own_states_in_every_mode() {
+        for (mut i, set) in exercised() {
+            restores(&i);
+            for (name, x) in &set {
+                let k = vr(&i, name);
+                let ty = i.spec.vars[k as usize].ty;
+                i.set(ty, &[k], &[*x]).unwrap();
+            }
+            restores(&i);
+            i.mode = Mode::Initialization;
+            i.update().unwrap();
+            restores(&i);
+            i.exit_initialization().unwrap();
+            match i.interface {
+                Interface::CoSimulation => {
+                    i.mode = Mode::Step;
+                    for k in 0..300 {
+                        i.do_step(f64::from(k) * 1e-3, 1e-3).unwrap();
+                        if k % 50 == 0 {
+                            restores(&i);
+                        }
+                    }
+                }
+                Interface::ModelExchange => {
+                    i.mode = Mode::Event;
+                    i.update_discrete().unwrap();
+                    restores(&i);
+                    i.mode = Mode::ContinuousTime;
+                    i.set_time(0.5e-3).unwrap();
+                    restores(&i);
+                }
+            }
+            i.mode = Mode::Terminated;
+            restores(&i);
+            i.reset();
+            restores(&i);
+        }
+    }
+
+    #[test]
+    fn restored_states_are_checked_field_by_field() {
+        let mut a = plant(Interface::CoSimulation);
+        a.mode = Mode::Initialization;
+        a.exit_initialization().unwrap();
+        a.mode = Mode::Step;
+        a.do_step(0.0, 1e-3).unwrap();
+        let good = a.serialize();
+        let nvar = a.vals.var.len();
+        let internal = 48 + 8 * nvar + 8;
+        let with = |at: usize, x: f64| {
+            let mut b = good.clone();
+            b[at..at + 8].copy_from_slice(&x.to_le_bytes());
+            b
+        };
+        let byte = |at: usize, x: u8| {
+            let mut b = good.clone();
+            b[at] = x;
+            b
+        };
+        let row = |name: &str| 48 + 8 * a.spec.index(name).unwrap();
+        let cases = [
+            (with(24, f64::NAN), "time"),
+            (with(row("noise_model"), 7.0), "noise_model"),
+            (with(row("saturate"), 0.5), "saturate"),
+            (with(row("state.theta"), f64::INFINITY), "state.theta"),
+            (with(48, 2.0), "time row"),
+            (byte(16, Mode::Event as u8), "mode Event"),
+            (byte(18, 0), "without an initialized model"),
+            (byte(19, 1), "parameters changed"),
+            (byte(21, 1), "time event"),
+            (byte(22, 1), "reserved"),
+            (with(internal, 0.5), "noise generator"),
+            (with(internal + 8 * 2, f64::NAN), "noise samples"),
+            (with(internal + 8 * 13, 3.0), "sensor generator"),
+        ];
+        let mut b = plant(Interface::CoSimulation);
+        let before = b.serialize();
+        for (bytes, what) in cases {
+            let e = b.deserialize(&bytes).expect_err(what);
+            assert!(e.contains(what), "{what}: {e}");
+            assert_eq!(
+                b.serialize(),
+                before,
+                "a refused state changed the instance"
+            );
+        }
+        b.deserialize(&good).unwrap();
+        // Before initialization the slots hold their start values.
+        let fresh = plant(Interface::CoSimulation).serialize();
+        let mut forged = fresh.clone();
+        let at = 48 + 8 * nvar + 8;
+        forged[at..at + 8].copy_from_slice(&1.0f64.to_le_bytes());
+        assert!(b
+            .deserialize(&forged)
+            .unwrap_err()
+            .contains("before initialization"));
     }
 
     #[test]

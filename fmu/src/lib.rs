@@ -12,6 +12,7 @@
 //! The only process-wide mutable data is the registry of live FMU states
 //! ([`component::states`]).
 
+pub mod checks;
 pub mod component;
 pub mod fmi2;
 pub mod fmi3;

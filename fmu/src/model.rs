@@ -212,6 +212,9 @@ impl Var {
         {
             return Err(format!("{} = {value} is not a 32-bit integer", self.name));
         }
+        if self.ty == VarType::Boolean && value != 0.0 && value != 1.0 {
+            return Err(format!("{} = {value} is not a Boolean (0 or 1)", self.name));
+        }
         if let Some(min) = self.min {
             if value < min {
                 return Err(format!(
@@ -322,6 +325,13 @@ pub trait Model {
     /// event, if any. Default: no discrete states, no time events.
     fn update_discrete(&self, _v: &mut Values, _t: f64) -> Option<f64> {
         None
+    }
+
+    /// Checks the internal slots of an FMU state being restored (the generic layer has
+    /// already checked every table row, the time and the flags): an error says which slot
+    /// could not have come from this unit. Default: the unit has no slots to check.
+    fn check_state(&self, _v: &Values) -> Result<(), String> {
+        Ok(())
     }
 }
 

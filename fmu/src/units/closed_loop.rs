@@ -8,6 +8,7 @@
 //! without a controller) and -1 (waypoint before the reference starts).
 
 use super::common::{self, ESTIMATOR_ROWS};
+use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::Estimator;
 use rotpen_core::blocks::{ReferenceConfig, SensorConfig, StateFeedback, SwingUpConfig};
@@ -454,6 +455,17 @@ impl Model for Loop {
             .map_err(|e| StepError::Discard(format!("closed loop from t = {t}: {e}")))?;
         Self::commit(v, &s, &row);
         Ok(())
+    }
+
+    fn check_state(&self, v: &Values) -> Result<(), String> {
+        let n = v.int(N_WAYPOINTS).clamp(1, MAX_WAYPOINTS as i32) as usize;
+        checks::closed_loop(&v.internal[LOOP..ROW], n)?;
+        // The record row: NaN where a run records none (no estimator, no controller).
+        let row = &v.internal[ROW..];
+        match row.iter().position(|x| x.is_infinite()) {
+            Some(i) => Err(format!("record row[{i}] = {} is infinite", row[i])),
+            None => Ok(()),
+        }
     }
 }
 

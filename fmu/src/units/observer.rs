@@ -9,6 +9,7 @@
 //! next step. The first output is the initial estimate (the EKF corrects it with y_0).
 
 use super::common::{self, ESTIMATOR_ROWS};
+use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{Estimator, EstimatorError};
 use std::sync::Mutex;
@@ -142,6 +143,12 @@ impl Model for Observer {
         common::store(v, STATE, &e.save());
         v.internal[DT] = h;
         Ok(())
+    }
+
+    fn check_state(&self, v: &Values) -> Result<(), String> {
+        checks::estimator("estimator", &v.internal[STATE..DT])?;
+        checks::non_negative("last step size", v.internal[DT])?;
+        checks::count("placement failures", v.internal[FAILURES], 2f64.powi(53))
     }
 }
 

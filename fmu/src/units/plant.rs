@@ -6,6 +6,7 @@
 //! Noise: Co-Simulation draws a new sample after every communication step; Model Exchange
 //! draws one every `noise_period` s (time events, only while a noise level is > 0).
 
+use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::rng::Rng;
 use rotpen_core::{
@@ -378,6 +379,16 @@ impl Model for PlantModel {
             v.internal[NEXT_SAMPLE] = next;
         }
         Some(v.internal[NEXT_SAMPLE])
+    }
+
+    fn check_state(&self, v: &Values) -> Result<(), String> {
+        let s = &v.internal;
+        checks::half_words("noise generator", &s[RNG..SAMPLE_THETA])?;
+        checks::finite(
+            "noise samples and next sample time",
+            &s[SAMPLE_THETA..CORE_RNG],
+        )?;
+        checks::rng("sensor generator", &s[CORE_RNG..])
     }
 }
 

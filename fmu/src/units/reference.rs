@@ -9,6 +9,7 @@
 //! closed loop's hand-over. It keeps running once started.
 
 use super::common::{self, state};
+use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{ReferenceConfig, ReferenceGenerator};
 
@@ -188,6 +189,12 @@ impl Model for Reference {
             v.internal[RUNNING] = 1.0;
         }
         Ok(())
+    }
+
+    fn check_state(&self, v: &Values) -> Result<(), String> {
+        let n = v.int(N_WAYPOINTS) as usize;
+        checks::reference("generator", &v.internal[GEN..RUNNING], n)?;
+        checks::flag("running", v.internal[RUNNING])
     }
 }
 

@@ -4,6 +4,7 @@
 //! V is the energy law or the balance voltage; `do_step` commits the mode.
 
 use super::common::{self, state};
+use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{Mode, SwingUp, SwingUpConfig};
 
@@ -144,6 +145,10 @@ impl Model for Switch {
     fn do_step(&self, v: &mut Values, _t: f64, _h: f64) -> Result<(), StepError> {
         v.internal[MODE_SLOT] = self.decide(v).mode() as u8 as f64;
         Ok(())
+    }
+
+    fn check_state(&self, v: &Values) -> Result<(), String> {
+        checks::flag("mode", v.internal[MODE_SLOT])
     }
 }
 
