@@ -78,14 +78,44 @@ def test_build_writes_the_ssp_files_and_they_validate(tmp_path):
     assert rotpen.fmu.main(["build", "--out", str(out)]) == 0
     for v in ("2", "3"):
         for name in cosim.SYSTEMS:
-            path = out / "ssp" / f"fmi{v}" / f"{name}.ssp"
-            with zipfile.ZipFile(path) as zf:
-                names = zf.namelist()
-            assert "SystemStructure.ssd" in names
-            ssd = read_ssd(str(path))  # validates against the SSP 1.0 schema
-            comps = {c.name for c in ssd.system.elements}
-            assert {"plant", "reference", "feedback"} <= comps
-            assert all(f"resources/{c.source.split('/')[-1]}" in names for c in ssd.system.elements)
+            for path, units in ((out / "ssp" / f"fmi{v}" / f"{name}.ssp", {"plant", "reference", "feedback"}),
+                                (out / "ssp" / f"fmi{v}" / "closed-loop" / f"{name}.ssp", {"loop"})):
+                with zipfile.ZipFile(path) as zf:
+                    names = zf.namelist()
+                assert "SystemStructure.ssd" in names
+                ssd = read_ssd(str(path))  # validates against the SSP 1.0 schema
+                comps = {c.name for c in ssd.system.elements}
+                assert units <= comps
+                assert all(f"resources/{c.source.split('/')[-1]}" in names for c in ssd.system.elements)
+                # Our reader takes the step from either annotation.
+                with zipfile.ZipFile(path) as zf:
+                    zf.extract("SystemStructure.ssd", tmp_path / "x")
+                assert cosim.read_ssd(tmp_path / "x" / "SystemStructure.ssd").step == 1e-3
+
+
+def test_the_step_is_read_from_the_osp_annotation_alone(tmp_path):
+    text = cosim.ssd_xml(cosim.system("observer"))
+    ours = text[text.index('<ssc:Annotation type="org.rotpen.cosim">'):]
+    ours = ours[:ours.index("</ssc:Annotation>") + len("</ssc:Annotation>")]
+    (tmp_path / "osp.ssd").write_text(text.replace(ours, ""))
+    assert cosim.ANNOTATION not in (tmp_path / "osp.ssd").read_text()
+    assert cosim.read_ssd(tmp_path / "osp.ssd").step == 1e-3
+
+
+def test_masters_are_checked_and_offered_on_the_command_line(fmus, tmp_path):
+    ssp = cosim.write_ssp("swing-up", fmus / "fmi2", tmp_path / "s.ssp")
+    with pytest.raises(ValueError, match="master"):
+        cosim.run(ssp, stop_time=0.01, master="jacobi")
+    r = subprocess.run([sys.executable, "-m", "rotpen", "cosim", str(ssp), "--stop", "0.3", "--master", "parallel"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    par = cosim.run(ssp, stop_time=0.3, master="parallel")
+    last = dict(line.split() for line in r.stdout.splitlines())
+    assert float(last["plant.state.theta"]) == pytest.approx(par["plant.state.theta"][-1], rel=1e-5)
+    seq = cosim.run(ssp, stop_time=0.3)
+    # Both start from the same consistent values; the parallel one lags from the first step on.
+    assert par["feedback.V"][0] == seq["feedback.V"][0]
+    assert np.max(np.abs(par["plant.state.theta"] - seq["plant.state.theta"])) > 0
 
 
 def test_diagrams_wire_as_the_paper():
@@ -130,40 +160,10 @@ def test_algebraic_loops_are_reported(fmus, tmp_path):
 
 
 def _closed_loop_start(name: str) -> tuple[dict, dict]:
-    """Start values of RotpenClosedLoop for a shipped scenario (from rotpen.scenario.build)."""
-    sc = scenario.load(name)
-    params, g, cfg = scenario.build(sc)
-    sv: dict = dict(zip(rotpen.params.PARAM_NAMES, params.values))
-    sv.update({"dt": cfg["dt"], "plant_substeps": cfg["plant_substeps"], "sensor.quantization": cfg["quantization"],
-               "sensor.seed": cfg["seed"], "feedback": {"true": 0, "measured": 1, "estimate": 2}[cfg["feedback"]],
-               "v_max": cfg["v_max"], "controller": g.K is not None})
-    sv.update({f"x0.{s}": v for s, v in zip(cosim.STATE, cfg["x0"])})
-    sv.update({f"sensor.noise_std[{i + 1}]": v for i, v in enumerate(cfg["noise_std"])})
-    if g.K is not None:
-        sv.update({f"K[{i + 1}]": k for i, k in enumerate(cfg["K"])})
-    est = cfg["estimator"]
-    sv["estimator"] = {"none": 0, "linear": 1, "nonlinear": 2, "ekf": 3}[est]
-    sv.update({f"estimator.x0.{s}": v for s, v in zip(cosim.STATE, cfg["estimator_x0"])})
-    sv["estimator.substeps"] = cfg["estimator_substeps"]
-    poles = np.asarray(g.observer_poles, dtype=complex)
-    sv.update({f"estimator.pole_re[{i + 1}]": p.real for i, p in enumerate(poles)})
-    sv.update({f"estimator.pole_im[{i + 1}]": p.imag for i, p in enumerate(poles)})
-    if est == "linear":
-        sv["estimator.gain_from_poles"] = False
-        sv.update({f"estimator.L[{r + 1},{c + 1}]": g.L[r, c] for r in range(4) for c in range(2)})
-    ref = cfg["reference"]
-    sv["reference.n_waypoints"] = len(ref["waypoints"])
-    sv.update({f"reference.waypoint[{i + 1}]": w for i, w in enumerate(ref["waypoints"])})
-    sv.update({f"reference.{k}": ref[k] for k in ("position_tol", "alpha_tol", "speed_tol", "hold_time",
-                                                  "filter_bandwidth")})
-    if cfg.get("swing_up"):
-        sv["swing_up"] = True
-        sv.update({f"swing_up.{k}": cosim._fin(v) for k, v in cfg["swing_up"].items()})
-    sv["n_pulses"] = len(cfg["pulses"])
-    for i, (start, dur, amp) in enumerate(cfg["pulses"]):
-        sv.update({f"pulse[{i + 1}].start": start, f"pulse[{i + 1}].duration": dur,
-                   f"pulse[{i + 1}].amplitude": amp})
-    return sc, sv
+    """Start values of RotpenClosedLoop for a shipped scenario (`cosim.closed_loop_system`)."""
+    sysd = cosim.closed_loop_system(name)
+    assert [c.unit for c in sysd.components] == ["RotpenClosedLoop"] and not sysd.connections
+    return scenario.load(name), sysd.components[0].parameters
 
 
 @pytest.mark.parametrize(("name", "version", "seconds"),

@@ -45,10 +45,18 @@ NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
 }
-#: The annotation carrying the fixed communication step.
+#: The annotation carrying the fixed communication step (read by `read_ssd`).
 ANNOTATION = "org.rotpen.cosim"
 ANNOTATION_NS = "urn:rotpen:cosim"
-for _p, _u in {**NS, "rotpen": ANNOTATION_NS}.items():
+#: The same step where OSP tools (libcosim) look for it: a fixed-step algorithm in an
+#: annotation of DefaultExperiment. libcosim matches the tag names literally, so the prefix
+#: must be ``osp``.
+OSP_ANNOTATION = "com.opensimulationplatform"
+OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+#: The name of every component's parameter set: a tool that applies one named set (Ecos:
+#: ``init(parameter_set=...)``, ``--parameterSet``) gets every binding of the system.
+PARAMETER_SET = "default"
+for _p, _u in {**NS, "rotpen": ANNOTATION_NS, "osp": OSP_NS}.items():
     ET.register_namespace(_p, _u)
 
 #: The system files generated from the shipped scenarios of the same name.
@@ -155,6 +163,59 @@ def system(name: str, duration: float | None = None) -> System:
     return System(name, float(cfg["dt"]), stop, comps, conns, sc["title"])
 
 
+#: Capacity of RotpenClosedLoop's waypoint and pulse rows (its variable table).
+_LOOP_WAYPOINTS, _LOOP_PULSES = 8, 4
+
+
+def closed_loop_system(name: str, duration: float | None = None) -> System:
+    """A shipped scenario as one `RotpenClosedLoop` unit (no connections): a master that steps
+    every unit at once and passes outputs afterwards (libcosim, Ecos) cannot delay a signal
+    that never leaves the unit, so it reproduces ``rotpen.run(name)`` exactly."""
+    sc = _scenario.load(name)
+    params, g, cfg = _scenario.build(sc)
+    ref = cfg["reference"]
+    if len(ref["waypoints"]) > _LOOP_WAYPOINTS or len(cfg["pulses"]) > _LOOP_PULSES:
+        raise ValueError(f"{name}: RotpenClosedLoop holds at most {_LOOP_WAYPOINTS} waypoints and "
+                         f"{_LOOP_PULSES} pulses")
+    sv: dict[str, Any] = dict(zip(PARAM_NAMES, params.values))
+    sv.update({"dt": cfg["dt"], "plant_substeps": cfg["plant_substeps"], "sensor.quantization": cfg["quantization"],
+               "sensor.seed": cfg["seed"], "feedback": {"true": 0, "measured": 1, "estimate": 2}[cfg["feedback"]],
+               "v_max": cfg["v_max"], "controller": g.K is not None})
+    sv.update({f"x0.{s}": float(v) for s, v in zip(STATE, cfg["x0"])})
+    sv.update({f"sensor.noise_std[{i + 1}]": float(v) for i, v in enumerate(cfg["noise_std"])})
+    if g.K is not None:
+        sv.update({f"K[{i + 1}]": float(k) for i, k in enumerate(cfg["K"])})
+    est = cfg["estimator"]
+    sv["estimator"] = {"none": 0, "linear": 1, "nonlinear": 2, "ekf": 3}[est]
+    if est != "none":
+        sv.update({f"estimator.x0.{s}": float(v) for s, v in zip(STATE, cfg["estimator_x0"])})
+        sv["estimator.substeps"] = cfg["estimator_substeps"]
+        poles = np.asarray(g.observer_poles, dtype=complex)
+        sv.update({f"estimator.pole_re[{i + 1}]": float(p.real) for i, p in enumerate(poles)})
+        sv.update({f"estimator.pole_im[{i + 1}]": float(p.imag) for i, p in enumerate(poles)})
+    if est == "linear":
+        sv["estimator.gain_from_poles"] = False
+        sv.update({f"estimator.L[{r + 1},{c + 1}]": float(g.L[r, c]) for r in range(4) for c in range(2)})
+    if est == "ekf":
+        for key in ("q", "r", "p0"):
+            sv.update({f"estimator.ekf_{key}[{i + 1}]": float(v) for i, v in enumerate(cfg[f"ekf_{key}"])})
+    sv["reference.n_waypoints"] = len(ref["waypoints"])
+    sv.update({f"reference.waypoint[{i + 1}]": float(w) for i, w in enumerate(ref["waypoints"])})
+    sv.update({f"reference.{k}": float(ref[k]) for k in ("position_tol", "alpha_tol", "speed_tol", "hold_time",
+                                                          "filter_bandwidth")})
+    swing = cfg.get("swing_up")
+    sv["swing_up"] = bool(swing)
+    if swing:
+        sv.update({f"swing_up.{k}": _fin(v) for k, v in swing.items()})
+    sv["n_pulses"] = len(cfg["pulses"])
+    for i, (start, dur, amp) in enumerate(cfg["pulses"]):
+        sv.update({f"pulse[{i + 1}].start": float(start), f"pulse[{i + 1}].duration": float(dur),
+                   f"pulse[{i + 1}].amplitude": float(amp)})
+    stop = float(sc["duration"] if duration is None else duration)
+    return System(name, float(cfg["dt"]), stop, [Component("loop", "RotpenClosedLoop", sv)], [],
+                  f"{sc['title']} (the whole loop as one unit)")
+
+
 # --------------------------------------------------------------------------------------------
 # SSD / SSP files
 
@@ -201,7 +262,7 @@ def ssd_xml(sysd: System, kinds: dict[str, dict[str, tuple[str, str]]] | None = 
         if c.parameters:
             pb = ET.SubElement(ET.SubElement(e, _q("ssd", "ParameterBindings")), _q("ssd", "ParameterBinding"))
             pv = ET.SubElement(pb, _q("ssd", "ParameterValues"))
-            ps = ET.SubElement(pv, _q("ssv", "ParameterSet"), {"version": "1.0", "name": c.name})
+            ps = ET.SubElement(pv, _q("ssv", "ParameterSet"), {"version": "1.0", "name": PARAMETER_SET})
             params = ET.SubElement(ps, _q("ssv", "Parameters"))
             for var, value in c.parameters.items():
                 ty = known.get(var, ("parameter", _num(value)[0]))[1]
@@ -209,14 +270,19 @@ def ssd_xml(sysd: System, kinds: dict[str, dict[str, tuple[str, str]]] | None = 
                         "Boolean": lambda x: "true" if x else "false"}[ty](value)
                 p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": var})
                 ET.SubElement(p, _q("ssv", ty), {"value": text})
-    cs = ET.SubElement(s, _q("ssd", "Connections"))
-    for a, b, c_, d in sysd.connections:
-        ET.SubElement(cs, _q("ssd", "Connection"),
-                      {"startElement": a, "startConnector": b, "endElement": c_, "endConnector": d})
+    if sysd.connections:  # the schema wants at least one Connection inside Connections
+        cs = ET.SubElement(s, _q("ssd", "Connections"))
+        for a, b, c_, d in sysd.connections:
+            ET.SubElement(cs, _q("ssd", "Connection"),
+                          {"startElement": a, "startConnector": b, "endElement": c_, "endConnector": d})
     de = ET.SubElement(root, _q("ssd", "DefaultExperiment"), {"startTime": "0.0", "stopTime": repr(sysd.stop_time)})
-    # The communication step (SSP 1.0 has no element for it): an annotation.
-    ann = ET.SubElement(ET.SubElement(de, _q("ssd", "Annotations")), _q("ssc", "Annotation"), {"type": ANNOTATION})
+    # The communication step (SSP 1.0 has no element for it): our annotation, and the OSP one.
+    anns = ET.SubElement(de, _q("ssd", "Annotations"))
+    ann = ET.SubElement(anns, _q("ssc", "Annotation"), {"type": ANNOTATION})
     ET.SubElement(ann, f"{{{ANNOTATION_NS}}}FixedStepMaster", {"stepSize": repr(sysd.step)})
+    osp = ET.SubElement(ET.SubElement(anns, _q("ssc", "Annotation"), {"type": OSP_ANNOTATION}),
+                        f"{{{OSP_NS}}}Algorithm")  # no attributes: libcosim reads every child as an algorithm
+    ET.SubElement(osp, f"{{{OSP_NS}}}FixedStepAlgorithm", {"baseStepSize": repr(sysd.step)})
     ET.indent(root)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
@@ -229,9 +295,11 @@ def _kinds(fmu: Path) -> dict[str, tuple[str, str]]:
     return {v.name: (v.causality, types.get(v.type, v.type)) for v in md.modelVariables}
 
 
-def write_ssp(name: str, fmu_dir: str | Path, out: str | Path, duration: float | None = None) -> Path:
-    """Writes ``out`` (.ssp: SystemStructure.ssd + resources/<unit>.fmu from ``fmu_dir``)."""
-    sysd = system(name, duration)
+def write_ssp(name: str, fmu_dir: str | Path, out: str | Path, duration: float | None = None, *,
+              closed_loop: bool = False) -> Path:
+    """Writes ``out`` (.ssp: SystemStructure.ssd + resources/<unit>.fmu from ``fmu_dir``): the
+    scenario's diagram, or with ``closed_loop`` the whole loop as one unit (`closed_loop_system`)."""
+    sysd = closed_loop_system(name, duration) if closed_loop else system(name, duration)
     fmu_dir = Path(fmu_dir)
     units = sorted({c.unit for c in sysd.components})
     kinds = {u: _kinds(fmu_dir / f"{u}.fmu") for u in units}
@@ -249,12 +317,16 @@ def write_ssp(name: str, fmu_dir: str | Path, out: str | Path, duration: float |
 
 
 def write_ssps(out_dir: str | Path, names: Sequence[str] = SYSTEMS) -> list[Path]:
-    """``out_dir/ssp/fmi{2,3}/<name>.ssp`` from the FMUs in ``out_dir/fmi{2,3}``."""
+    """``out_dir/ssp/fmi{2,3}/<name>.ssp`` (the diagrams) and
+    ``out_dir/ssp/fmi{2,3}/closed-loop/<name>.ssp`` (each as one unit) from the FMUs in
+    ``out_dir/fmi{2,3}``."""
     out = Path(out_dir)
     paths = []
     for v in ("2", "3"):
-        if (out / f"fmi{v}").is_dir():
-            paths += [write_ssp(n, out / f"fmi{v}", out / "ssp" / f"fmi{v}" / f"{n}.ssp") for n in names]
+        src, dst = out / f"fmi{v}", out / "ssp" / f"fmi{v}"
+        if src.is_dir():
+            paths += [write_ssp(n, src, dst / f"{n}.ssp") for n in names]
+            paths += [write_ssp(n, src, dst / "closed-loop" / f"{n}.ssp", closed_loop=True) for n in names]
     return paths
 
 
@@ -298,10 +370,17 @@ def read_ssd(path: str | Path, base: str | Path | None = None) -> Loaded:
     conns = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
              for c in s.findall("ssd:Connections/ssd:Connection", NS)]
     de = root.find("ssd:DefaultExperiment", NS)
+    step = None
     fsm = s.find("ssd:SimulationInformation/ssd:FixedStepMaster", NS)
     if fsm is None and de is not None:
         fsm = de.find(f"ssd:Annotations/ssc:Annotation[@type='{ANNOTATION}']/{{{ANNOTATION_NS}}}FixedStepMaster", NS)
-    return Loaded(root.get("name", path.stem), float(fsm.get("stepSize")) if fsm is not None else None,
+    if fsm is not None:
+        step = float(fsm.get("stepSize"))
+    elif de is not None:
+        osp = de.find(f"ssd:Annotations/ssc:Annotation[@type='{OSP_ANNOTATION}']/{{{OSP_NS}}}Algorithm/"
+                      f"{{{OSP_NS}}}FixedStepAlgorithm", NS)
+        step = float(osp.get("baseStepSize")) if osp is not None else None
+    return Loaded(root.get("name", path.stem), step,
                   float(de.get("stopTime")) if de is not None and de.get("stopTime") else None,
                   comps, params, conns)
 
@@ -388,14 +467,30 @@ def _order(units: dict[str, _Unit], conns: list[tuple[str, str, str, str]]) -> l
     return order
 
 
-def run(ssp: str | Path, stop_time: float | None = None, step: float | None = None) -> dict[str, np.ndarray]:
+#: Masters `run` offers: ``sequential`` reads outputs in feedthrough order before the steps
+#: (reproduces ``rotpen.run``); ``parallel`` steps every unit at once and passes the outputs
+#: afterwards, as libcosim's and Ecos's fixed-step algorithms do.
+MASTERS = ("sequential", "parallel")
+
+
+def run(ssp: str | Path, stop_time: float | None = None, step: float | None = None,
+        master: str = "sequential") -> dict[str, np.ndarray]:
     """Runs a system file (.ssp or .ssd) from t = 0 to ``stop_time`` (default: its
-    DefaultExperiment) at the fixed communication step ``step`` (default: its FixedStepMaster).
+    DefaultExperiment) at the fixed communication step ``step`` (default: its fixed-step
+    annotation).
 
     Returns ``{"time": t, "<component>.<output>": values}`` sampled at every communication
-    point t_k = k step, k < round(stop_time / step), after the outputs were propagated and
-    before the step from t_k (like a `rotpen.run` record row).
+    point t_k = k step, k < round(stop_time / step).
+
+    ``master="sequential"``: at t_k the outputs are read in the topological order of the
+    feedthrough graph and each is passed on at once, then every unit steps (a `rotpen.run`
+    record row). ``master="parallel"`` (Jacobi, what libcosim and Ecos do): every unit steps
+    from t_k with the inputs it was given, then all outputs are read and passed on, so a signal
+    through a unit with direct feedthrough arrives one step late. Both start from the same
+    consistent initial values, propagated in feedthrough order during initialization.
     """
+    if master not in MASTERS:
+        raise ValueError(f"master must be one of {MASTERS}, got {master!r}")
     ssp = Path(ssp)
     work = Path(tempfile.mkdtemp(prefix="rotpen-cosim-"))
     units: dict[str, _Unit] = {}
@@ -445,37 +540,57 @@ def run(ssp: str | Path, stop_time: float | None = None, step: float | None = No
             else:
                 f.enterInitializationMode(startTime=0.0)
 
+        def send(pending: dict[str, dict[str, tuple[list[int], list]]], key: tuple[str, str], value: Any) -> None:
+            for c, i in targets.get(key, ()):
+                tu = units[c]
+                slot = pending.setdefault(c, {}).setdefault(tu.type[i], ([], []))
+                slot[0].append(tu.vr(i))
+                slot[1].append(value)
+
+        def deliver(pending: dict[str, dict[str, tuple[list[int], list]]]) -> None:
+            for c, p in pending.items():
+                for pty, (pv, pval) in p.items():
+                    units[c].set(pty, pv, pval)
+
         def propagate() -> dict[tuple[str, str], Any]:
+            """Reads every output in feedthrough order, each unit's inputs set before its
+            outputs are read."""
             values: dict[tuple[str, str], Any] = {}
             pending: dict[str, dict[str, tuple[list[int], list]]] = {}
             for u, ty, vrs, names in plan:
                 p = pending.pop(u.name, None)
                 if p:
-                    for pty, (pv, pval) in p.items():
-                        u.set(pty, pv, pval)
+                    deliver({u.name: p})
                 for key, value in zip(names, u.get(ty, vrs)):
                     values[key] = value
-                    for c, i in targets.get(key, ()):
-                        tu = units[c]
-                        slot = pending.setdefault(c, {}).setdefault(tu.type[i], ([], []))
-                        slot[0].append(tu.vr(i))
-                        slot[1].append(value)
-            for c, p in pending.items():
-                for pty, (pv, pval) in p.items():
-                    units[c].set(pty, pv, pval)
+                    send(pending, key, value)
+            deliver(pending)
             return values
 
-        propagate()
+        def read_then_pass() -> dict[tuple[str, str], Any]:
+            """Reads every output first, then sets every input (no unit sees this round's values
+            before its outputs are read)."""
+            values = {key: value for u, ty, vrs, names in plan for key, value in zip(names, u.get(ty, vrs))}
+            pending: dict[str, dict[str, tuple[list[int], list]]] = {}
+            for key, value in values.items():
+                send(pending, key, value)
+            deliver(pending)
+            return values
+
+        values = propagate()
         for u in units.values():
             u.fmu.exitInitializationMode()
         cols = [key for _, _, _, names in plan for key in names]
         data = np.empty((n_steps, len(cols)))
         for k in range(n_steps):
             t = k * h
-            values = propagate()
+            if master == "sequential":
+                values = propagate()
             data[k] = [values[c] for c in cols]
             for u in units.values():
                 u.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            if master == "parallel" and k + 1 < n_steps:
+                values = read_then_pass()
         out = {"time": np.arange(n_steps) * h}
         out.update({f"{c}.{v}": data[:, j] for j, (c, v) in enumerate(cols)})
         return out
@@ -497,10 +612,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("ssp", type=Path)
     p.add_argument("--stop", type=float, default=None, help="stop time, s (default: the file's)")
     p.add_argument("--step", type=float, default=None, help="communication step, s (default: the file's)")
+    p.add_argument("--master", choices=MASTERS, default="sequential",
+                   help="sequential: outputs in feedthrough order (reproduces rotpen.run); parallel: every unit "
+                        "steps at once, outputs passed afterwards, as libcosim and Ecos (default: %(default)s)")
     p.add_argument("--out", type=Path, default=None, help="write the signals as CSV here")
     args = p.parse_args(argv)
     try:
-        res = run(args.ssp, args.stop, args.step)
+        res = run(args.ssp, args.stop, args.step, master=args.master)
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -212,7 +212,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from .cosim import write_ssps
 
                 for path in write_ssps(args.out):
-                    print(f"SSP      {path.stem:<24} {path}")
+                    name = f"{path.parent.name}/{path.stem}" if path.parent.name == "closed-loop" else path.stem
+                    print(f"SSP      {name:<24} {path}")
         elif args.cmd == "table":
             sys.stdout.write(tables())
         elif args.cmd == "list":
