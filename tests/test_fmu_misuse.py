@@ -830,6 +830,28 @@ def case_threads(h: Child) -> None:
     h.free(c)
 
 
+def case_huge_lengths(h: Child) -> None:
+    """A length no array can have: an error (the buffers are allocated fallibly), not an
+    allocation failure that aborts the process; the instance stays usable."""
+    drive = drive2 if h.prefix == "fmi2" else drive3
+    c = drive(h, "cs", "step")
+    n = 2**59
+    x, i = doubles(0.0), (ct.c_int32 * 1)()
+    if h.prefix == "fmi2":
+        calls = [("GetReal", h.f("fmi2GetReal")(c, vrs(VR_THETA), n, x)),
+                 ("SetReal", h.f("fmi2SetReal")(c, vrs(VR_V_M), n, x)),
+                 ("GetInteger", h.f("fmi2GetInteger")(c, vrs(VR_SUBSTEPS), n, i))]
+    else:
+        calls = [("GetFloat64", h.f("fmi3GetFloat64")(c, vrs(VR_THETA), n, x, n)),
+                 ("SetFloat64", h.f("fmi3SetFloat64")(c, vrs(VR_V_M), n, x, n)),
+                 ("GetInt32", h.f("fmi3GetInt32")(c, vrs(VR_SUBSTEPS), n, i, n))]
+    for what, st in calls:
+        h.expect(st, ERROR, f"{what} of 2^59 values")
+    h.check(h.logged("do not fit in memory"), "the length is not named")
+    h.expect(_step(h, c, 0.0, 0.001), OK, "step after the refused calls")
+    h.free(c)
+
+
 def case_logging(h: Child) -> None:
     c = (drive2 if h.prefix == "fmi2" else drive3)(h, "cs", "inst")
     cats = (ct.c_char_p * 2)(b"logEvents", b"nonsense")

@@ -383,6 +383,29 @@ pub unsafe fn slice<'a, T>(p: *const T, n: usize, what: &str) -> Result<&'a [T],
     Ok(std::slice::from_raw_parts(p, n))
 }
 
+/// `n` values converted from an importer's array, in a buffer allocated fallibly: a length
+/// no array can have is an error, not an allocation failure (which aborts the process).
+pub fn values<T: Copy>(src: &[T], conv: impl Fn(T) -> f64) -> Result<Vec<f64>, String> {
+    let mut v = buffer(src.len())?;
+    v.extend(src.iter().map(|&x| conv(x)));
+    Ok(v)
+}
+
+/// An empty buffer with room for `n` values (see [`values`]); [`zeroed`] fills it.
+pub fn buffer(n: usize) -> Result<Vec<f64>, String> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(n)
+        .map_err(|_| format!("{n} values do not fit in memory (is the length right?)"))?;
+    Ok(v)
+}
+
+/// `n` zeros, allocated fallibly.
+pub fn zeroed(n: usize) -> Result<Vec<f64>, String> {
+    let mut v = buffer(n)?;
+    v.resize(n, 0.0);
+    Ok(v)
+}
+
 /// Mutable counterpart of [`slice`].
 ///
 /// # Safety

@@ -8,7 +8,8 @@
 #![allow(non_snake_case, clippy::missing_safety_doc, clippy::too_many_arguments)]
 
 use crate::component::{
-    call, put, slice, slice_mut, state, string, CallResult, Component, Fmi2Logger, Logger, Status,
+    call, put, slice, slice_mut, state, string, zeroed, CallResult, Component, Fmi2Logger, Logger,
+    Status,
 };
 use crate::instance::{Instance, Interface, Mode, ANY_MODE};
 use crate::model::{StepError, VarType};
@@ -218,7 +219,7 @@ unsafe fn get<Tc: Copy>(
 ) -> CallResult {
     let vrs = slice(vr, n, "vr")?;
     let out = slice_mut(out, n, "value")?;
-    let mut buf = vec![0.0; n];
+    let mut buf = zeroed(n)?;
     c.inst.get(ty, vrs, &mut buf)?;
     for (o, x) in out.iter_mut().zip(buf) {
         *o = conv(x);
@@ -235,10 +236,7 @@ unsafe fn set<Tc: Copy>(
     conv: impl Fn(Tc) -> f64,
 ) -> CallResult {
     let vrs = slice(vr, n, "vr")?;
-    let vals: Vec<f64> = slice(values, n, "value")?
-        .iter()
-        .map(|&v| conv(v))
-        .collect();
+    let vals = crate::component::values(slice(values, n, "value")?, conv)?;
     Ok(c.inst.set(ty, vrs, &vals)?)
 }
 

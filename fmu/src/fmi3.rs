@@ -7,7 +7,8 @@
 #![allow(non_snake_case, clippy::missing_safety_doc, clippy::too_many_arguments)]
 
 use crate::component::{
-    call, put, slice, slice_mut, state, string, CallResult, Component, Fmi3Logger, Logger, Status,
+    call, put, slice, slice_mut, state, string, zeroed, CallResult, Component, Fmi3Logger, Logger,
+    Status,
 };
 use crate::instance::{Instance, Interface, Mode, ANY_MODE};
 use crate::model::VarType;
@@ -274,7 +275,7 @@ unsafe fn get<Tc: Copy>(
     }
     let vrs = slice(vr, nvr, "valueReferences")?;
     let out = slice_mut(out, n, "values")?;
-    let mut buf = vec![0.0; n];
+    let mut buf = zeroed(n)?;
     c.inst.get(ty, vrs, &mut buf)?;
     for (o, x) in out.iter_mut().zip(buf) {
         *o = conv(x);
@@ -298,10 +299,7 @@ unsafe fn set<Tc: Copy>(
         .into());
     }
     let vrs = slice(vr, nvr, "valueReferences")?;
-    let vals: Vec<f64> = slice(values, n, "values")?
-        .iter()
-        .map(|&v| conv(v))
-        .collect();
+    let vals = crate::component::values(slice(values, n, "values")?, conv)?;
     Ok(c.inst.set(ty, vrs, &vals)?)
 }
 

@@ -222,7 +222,9 @@ impl Instance {
                 values.len()
             ));
         }
-        let mut rows = Vec::with_capacity(vrs.len());
+        let mut rows = Vec::new();
+        rows.try_reserve_exact(vrs.len())
+            .map_err(|_| format!("{} values do not fit in memory", vrs.len()))?;
         for (&vr, &x) in vrs.iter().zip(values) {
             let i = self.row(vr, ty)?;
             self.settable(i)?;
