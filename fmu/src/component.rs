@@ -698,7 +698,10 @@ mod tests {
         assert_eq!(states::size(s1).unwrap(), 1);
         // Values that were never handed out, or no longer are: errors, whatever they point to.
         let local = 0u64;
-        for p in [std::ptr::addr_of!(local) as *mut c_void, 1 as *mut c_void] {
+        for p in [
+            std::ptr::addr_of!(local) as *mut c_void,
+            std::ptr::dangling_mut(),
+        ] {
             assert!(states::bytes(p).is_err() && states::free(p).is_err());
             assert!(states::store(a, p, vec![]).is_err());
         }
