@@ -95,11 +95,11 @@ def test_the_ssp_files_carry_the_osp_step_and_one_parameter_set_name(out):
 
 
 def readme_drift() -> dict[str, tuple[float, ...]]:
-    """The README's table of what a parallel master gets: system -> (theta drift, alpha drift)
+    """The README's table of what a parallel master gets: system -> (theta, alpha, u drift)
     and, for the swing-ups, (catch time, catch time of rotpen.run)."""
     text = (ROOT / "README.md").read_text()
-    rows = re.findall(r"^\| `([a-z-]+)` \| ([0-9.e-]+) rad \| ([0-9.e-]+) rad \| (?:([0-9.]+) s \(([0-9.]+) s\))?",
-                      text, re.M)
+    rows = re.findall(r"^\| `([a-z-]+)` \| ([0-9.e-]+) rad \| ([0-9.e-]+) rad \| ([0-9.e-]+) V \| "
+                      r"(?:([0-9.]+) s \(([0-9.]+) s\))?", text, re.M)
     return {name: tuple(float(x) for x in row if x) for name, *row in rows}
 
 
@@ -110,13 +110,15 @@ def test_a_parallel_master_drifts_as_the_readme_says_and_still_balances(parallel
         ref = reference(name)
         assert len(sig["time"]) == len(ref["t"])
         early = sig["time"] < WINDOW
-        drift = [float(np.max(np.abs(sig[v][early] - ref[c][early]))) for v, c in zip(STATE, ("theta", "alpha"))]
+        voltage = "swing_up.V" if "swing_up.V" in sig else "feedback.V"
+        drift = [float(np.max(np.abs(sig[v][early] - ref[c][early])))
+                 for v, c in zip(STATE + [voltage], ("theta", "alpha", "u"))]
         # Measured, not assumed: the README gives two significant digits.
-        for got, want in zip(drift, stated[name][:2]):
+        for got, want in zip(drift, stated[name][:3]):
             assert f"{got:.2g}" == f"{want:.2g}", (name, drift, stated[name])
         if "swing_up.mode" in sig:
             catch = (sig["time"][np.argmax(sig["swing_up.mode"] == 1)], ref["t"][np.argmax(ref["mode"] == 1)])
-            np.testing.assert_allclose(catch, stated[name][2:], atol=1e-9, err_msg=name)
+            np.testing.assert_allclose(catch, stated[name][3:], atol=1e-9, err_msg=name)
         # The sequential master has no drift at all (test_cosim); this one does, yet every
         # diagram ends up balanced.
         assert drift[0] > 1e-6
@@ -179,9 +181,12 @@ def test_ecos_applies_every_binding_of_the_one_parameter_set(out, parallel, vers
             assert got["swing_up.mode"][-1] == 1, f"{name}: no catch in Ecos"
 
 
-def test_ecos_reproduces_rotpen_run_with_the_closed_loop_ssp(out, tmp_path):
-    ssp = out / "ssp" / "fmi3" / "closed-loop" / "swing-up-ekf.ssp"
-    got = external("ecos", ssp, WINDOW, 1e-3, ["loop.theta", "loop.alpha"], tmp_path, parameter_set=cosim.PARAMETER_SET)
-    ref = reference("swing-up-ekf", WINDOW)
-    for c in ("theta", "alpha"):
-        np.testing.assert_array_equal(got[f"loop.{c}"][:-1], ref[c][1:], err_msg=c)
+@pytest.mark.parametrize("version", ["2", "3"])
+def test_ecos_reproduces_rotpen_run_with_the_closed_loop_ssp(out, version, tmp_path):
+    for name in cosim.SYSTEMS:
+        ssp = out / "ssp" / f"fmi{version}" / "closed-loop" / f"{name}.ssp"
+        got = external("ecos", ssp, WINDOW, 1e-3, ["loop.theta", "loop.alpha"], tmp_path,
+                       parameter_set=cosim.PARAMETER_SET)
+        ref = reference(name, WINDOW)
+        for c in ("theta", "alpha"):
+            np.testing.assert_array_equal(got[f"loop.{c}"][:-1], ref[c][1:], err_msg=f"{name} {c}")
