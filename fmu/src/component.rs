@@ -220,7 +220,9 @@ impl Component {
         };
         slot.magic.store(0, Ordering::Release);
         states::release_owner((*slot.comp.get()).id);
-        drop(busy);
+        // Never released: a call that read the magic just before it was cleared finds the
+        // instance busy rather than getting it while it is dropped.
+        std::mem::forget(busy);
         drop(Box::from_raw(p as *mut Slot));
     }
 
