@@ -32,8 +32,9 @@ SECONDS, WINDOW = 6.0, 5.0
 STATE = ["plant.state.theta", "plant.state.alpha"]
 #: Where libcosimpy, ecospy and tbb have wheels (the test extra installs them there).
 INSTALLABLE = sys.platform == "linux" and platform.machine() == "x86_64"
-#: libcosim runs its steps in worker threads whose floating-point environment differs from
-#: the test's in the last bit; 5 s of swing-up grow that to ~1e-12.
+#: With the same inputs, libcosim's plant steps differ from ours in the last bit after a few
+#: steps (it steps in worker threads, probably with other floating-point settings); 5 s of
+#: swing-up grow that to ~1e-12.
 TOL = 1e-9
 
 
