@@ -212,6 +212,9 @@ impl Var {
         {
             return Err(format!("{} = {value} is not a 32-bit integer", self.name));
         }
+        if self.ty == VarType::Boolean && value != 0.0 && value != 1.0 {
+            return Err(format!("{} = {value} is not a Boolean (0 or 1)", self.name));
+        }
         if let Some(min) = self.min {
             if value < min {
                 return Err(format!(
@@ -323,7 +326,18 @@ pub trait Model {
     fn update_discrete(&self, _v: &mut Values, _t: f64) -> Option<f64> {
         None
     }
+
+    /// Checks the internal slots of an FMU state being restored (the generic layer has
+    /// already checked every table row, the time and the flags): an error says which slot
+    /// could not have come from this unit. Default: the unit has no slots to check.
+    fn check_state(&self, _v: &Values) -> Result<(), String> {
+        Ok(())
+    }
 }
+
+/// The DefaultExperiment of every unit (start, stop, step size): the step is the scenarios'
+/// 1 ms control period, so an importer that takes the default steps every unit alike.
+pub const DEFAULT_EXPERIMENT: (f64, f64, f64) = (0.0, 30.0, 0.001);
 
 /// Everything that defines a unit; the registry in `units` lists one per unit.
 pub struct UnitDef {
@@ -340,6 +354,6 @@ pub struct UnitDef {
     pub n_internal: usize,
     /// Builds the model cache from validated values; errors name the offending parameter.
     pub create: fn(&Values) -> Result<Box<dyn Model>, String>,
-    /// DefaultExperiment: start, stop, step size.
+    /// DefaultExperiment: start, stop, step size ([`DEFAULT_EXPERIMENT`] for every unit).
     pub default_experiment: (f64, f64, f64),
 }

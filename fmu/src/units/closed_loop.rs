@@ -10,8 +10,8 @@
 //! without a controller) and -1 (waypoint before the reference starts).
 
 use super::common::{self, Block, Table};
-use super::DEFAULT_EXPERIMENT;
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::checks;
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::closed_loop::{col, LoopConfig, Snapshot, COLUMN_INFO, NCOL};
 use rotpen_core::ClosedLoop;
 use std::sync::{Mutex, OnceLock};
@@ -169,6 +169,24 @@ impl Model for Loop {
             .map_err(|e| StepError::Discard(format!("closed loop from t = {t}: {e}")))?;
         Self::commit(v, &s, &row);
         Ok(())
+    }
+
+    fn check_state(&self, v: &Values) -> Result<(), String> {
+        let n = self
+            .cl
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .config
+            .reference
+            .waypoints
+            .len();
+        checks::closed_loop(&v.internal[LOOP..ROW], n)?;
+        // The record row: NaN where a run records none (no estimator, no controller).
+        let row = &v.internal[ROW..];
+        match row.iter().position(|x| x.is_infinite()) {
+            Some(i) => Err(format!("record row[{i}] = {} is infinite", row[i])),
+            None => Ok(()),
+        }
     }
 }
 

@@ -5,10 +5,6 @@
 
 use crate::model::UnitDef;
 
-/// Every unit's DefaultExperiment (start, stop, step): 30 s at the core's default control
-/// period (a test checks the period against `LoopConfig::default().dt`).
-pub const DEFAULT_EXPERIMENT: (f64, f64, f64) = (0.0, 30.0, 0.001);
-
 pub mod closed_loop;
 mod common;
 pub mod observer;

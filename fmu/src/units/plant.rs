@@ -10,8 +10,8 @@
 //! `noise_period` s (time events, only while a noise level is > 0).
 
 use super::common::{self, Block, Table};
-use super::DEFAULT_EXPERIMENT;
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::checks;
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{Sensor, SensorConfig};
 use rotpen_core::closed_loop::PlantConfig;
 use rotpen_core::rng::Rng;
@@ -300,6 +300,12 @@ impl Model for PlantModel {
             v.internal[NEXT_SAMPLE] = next;
         }
         Some(v.internal[NEXT_SAMPLE])
+    }
+
+    fn check_state(&self, v: &Values) -> Result<(), String> {
+        let s = &v.internal;
+        checks::finite("noise samples and next sample time", &s[SAMPLE..RNG])?;
+        checks::rng("sensor generator", &s[RNG..])
     }
 }
 

@@ -10,8 +10,8 @@
 //! closed loop's hand-over. It keeps running once started.
 
 use super::common::{self, state, Block, Table};
-use super::DEFAULT_EXPERIMENT;
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::checks;
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{ReferenceConfig, ReferenceGenerator};
 use std::sync::OnceLock;
 
@@ -164,6 +164,12 @@ impl Model for Reference {
             v.internal[RUNNING] = 1.0;
         }
         Ok(())
+    }
+
+    fn check_state(&self, v: &Values) -> Result<(), String> {
+        let n = self.proto.config.waypoints.len();
+        checks::reference("generator", &v.internal[GEN..RUNNING], n)?;
+        checks::flag("running", v.internal[RUNNING])
     }
 }
 

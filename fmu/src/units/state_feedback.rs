@@ -5,8 +5,7 @@
 //! below, exactly as a scenario does. Stateless, direct feedthrough.
 
 use super::common::{self, state, Block, Table};
-use super::DEFAULT_EXPERIMENT;
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{StateFeedback, StateFeedbackConfig};
 use std::sync::OnceLock;
 

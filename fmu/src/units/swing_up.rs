@@ -6,8 +6,8 @@
 //! motor's V_max.
 
 use super::common::{self, state, Block, Table};
-use super::DEFAULT_EXPERIMENT;
-use crate::model::{Model, StepError, UnitDef, Values, Var};
+use crate::checks;
+use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{Mode, SwingUp, SwingUpConfig};
 use std::sync::OnceLock;
 
@@ -120,6 +120,10 @@ impl Model for Switch {
     fn do_step(&self, v: &mut Values, _t: f64, _h: f64) -> Result<(), StepError> {
         v.internal[MODE_SLOT] = self.decide(v).mode() as u8 as f64;
         Ok(())
+    }
+
+    fn check_state(&self, v: &Values) -> Result<(), String> {
+        checks::flag("mode", v.internal[MODE_SLOT])
     }
 }
 
