@@ -1,5 +1,5 @@
 """An independent NumPy statement of the paper's corrected equations (Eq. 13-19), written
-from the paper and paper-notes.md without the Rust code, to check the Rust plant against."""
+from the paper and docs/paper-notes.md without the Rust code, to check the Rust plant against."""
 
 from __future__ import annotations
 

@@ -212,7 +212,7 @@ def test_cli_run_and_list(tmp_path):
 
 
 def test_papers_swing_up_gains_never_swing_up():
-    # paper-notes: mu = 1, u_max = 0.6 m/s^2 never swing up (even with the corrected sign).
+    # docs/paper-notes.md: mu = 1, u_max = 0.6 m/s^2 never swing up (even with the corrected sign).
     sc = scenario.load("swing-up")
     sc.update(duration=20.0)
     sc["swing_up"].update(mu=1.0, u_max=0.6)

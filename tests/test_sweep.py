@@ -295,3 +295,11 @@ def test_cli_sweep(tmp_path, capsys):
     # The figure's path is checked before anything runs.
     rc = main(["sweep", "swing-up", "--vary", "swing_up.mu=[500]", "--no-progress", "--plot", str(tmp_path)])
     assert rc == 2 and "directory" in capsys.readouterr().err
+
+
+def test_a_scalar_grid_on_a_vector_field_is_one_column():
+    df = S.sweep("tracking-noise", vary={"sensor.noise_std": [0.0, 1e-3], "duration": 0.5}, progress=False)
+    assert "sensor.noise_std" in df and df["sensor.noise_std"].tolist() == [0.0, 1e-3]
+    per = S.sweep("tracking-noise", vary={"sensor.noise_std": {"uniform": [0.0, 1e-3]}, "duration": 0.5}, n=2,
+                  progress=False)
+    assert {"sensor.noise_std[0]", "sensor.noise_std[1]"} <= set(per.columns)

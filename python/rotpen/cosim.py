@@ -555,7 +555,7 @@ def run(ssp: str | Path, stop_time: float | None = None, step: float | None = No
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="rotpen cosim", description="Run a system structure file (.ssp/.ssd).")
-    p.add_argument("ssp", type=Path)
+    p.add_argument("ssp", type=Path, help="a .ssp (or SystemStructure.ssd) file, e.g. from rotpen fmu build")
     p.add_argument("--stop", type=float, default=None, help="stop time, s (default: the file's)")
     p.add_argument("--step", type=float, default=None, help="communication step, s (default: the file's)")
     p.add_argument("--master", choices=MASTERS, default="sequential",
@@ -565,9 +565,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         res = run(args.ssp, args.stop, args.step, master=args.master)
-    except (ValueError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
+    except zipfile.BadZipFile:
+        print(f"rotpen cosim: error: {args.ssp} is not an .ssp file (a zip with SystemStructure.ssd)", file=sys.stderr)
+        return 2
+    except ET.ParseError as e:
+        print(f"rotpen cosim: error: {args.ssp}: the system structure is not valid XML ({e})", file=sys.stderr)
+        return 2
+    except (ValueError, OSError, KeyError) as e:
+        print(f"rotpen cosim: error: {e}", file=sys.stderr)
+        return 2
     if args.out:
         with open(args.out, "w", newline="") as f:
             w = csv.writer(f)

@@ -143,7 +143,10 @@ def build(
     Layout: ``out_dir/fmi2/<unit>.fmu`` and ``out_dir/fmi3/<unit>.fmu``. Returns
     ``{(unit, "2" | "3"): path}`` and prints where the files are unless ``quiet``.
     """
-    artifacts = build_library(release=release)
+    if not quiet:
+        print("building the FMU library with cargo (a cold build takes a few minutes; cargo's progress follows)",
+              file=sys.stderr, flush=True)
+    artifacts = build_library(release=release, quiet=quiet)
     known = list_units(artifacts)
     chosen = list(units) if units is not None else known
     unknown = sorted(set(chosen) - set(known))
@@ -192,7 +195,8 @@ def tables(artifacts: Artifacts | None = None) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m rotpen.fmu", description="Build the rotpen FMUs.")
+    parser = argparse.ArgumentParser(prog="rotpen fmu", description="Build the rotpen FMUs (FMI 2.0 and 3.0) and "
+                                     "the SSP files of the paper's diagrams.")
     sub = parser.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("build", help="build the .fmu files")
     b.add_argument("--out", required=True, help="output directory (fmi2/ and fmi3/ are created in it)")
@@ -202,8 +206,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub.add_parser("list", help="list the units")
     sub.add_parser("table", help="print every unit's variable table (Markdown, as in README.md)")
     x = sub.add_parser("xml", help="print a generated modelDescription.xml")
-    x.add_argument("unit")
-    x.add_argument("version", choices=VERSIONS)
+    x.add_argument("unit", help="unit name (rotpen fmu list)")
+    x.add_argument("version", choices=VERSIONS, help="FMI version")
     args = parser.parse_args(argv)
     try:
         if args.cmd == "build":

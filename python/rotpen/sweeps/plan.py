@@ -76,6 +76,7 @@ class Field:
             raise ValueError(f"{where}: a {self.kind} field takes a grid of values, not a distribution")
 
     regular = True
+    broadcast = False
 
     @property
     def bulk(self) -> bool:
@@ -89,6 +90,8 @@ class Field:
             self.regular = False
             return None
         size = int(np.size(self.vector_default)) if self.vector_default is not None and self.index is None else None
+        # A grid of scalars on a vector field: each broadcast to every element, one column.
+        self.broadcast = size is not None and all(np.ndim(g) == 0 for g in self.spec.grid)
         rows = []
         for g in self.spec.grid:
             a = np.asarray(g, dtype=float)
@@ -140,6 +143,8 @@ class Field:
         if self.column_kind == "text":
             return {self.path: [v if isinstance(v, str) else repr(v) for v in values]}
         if isinstance(values, np.ndarray) and values.ndim == 2:
+            if self.broadcast:
+                return {self.path: values[:, 0]}
             return {f"{self.path}[{i}]": values[:, i] for i in range(values.shape[1])}
         if isinstance(values, list) and values and isinstance(values[0], (list, tuple)):
             k = len(values[0])
