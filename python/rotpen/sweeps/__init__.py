@@ -30,7 +30,7 @@ import numpy as np
 from . import backends
 from .plan import MAX_CASES, Field, Plan
 from .plots import label, plot_hist, plot_map, plot_study, plot_success
-from .store import Store, concat, pandas, typed
+from .store import Store, concat, frame, pandas
 from .studies import STUDY_DIR, is_study, load_study, studies, study_args
 
 __all__ = ["MAX_CASES", "STUDY_DIR", "Field", "Plan", "is_study", "label", "load_study", "plot_hist", "plot_map",
@@ -66,7 +66,7 @@ def sweep(
     threads: Rust threads per core call (default: all cores locally, 1 per Dask task).
     Every specification error raises ValueError before any case runs.
     """
-    pd = pandas()
+    pandas()
     plan = Plan(scenario, vary, n, seed, redesign)
     for name, v, lo in (("chunk_size", chunk_size, 1), ("threads", threads, 0)):
         if v is not None and (not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo):
@@ -89,7 +89,7 @@ def sweep(
         stream = (backends.local(plan, todo, chunk_size, threads) if client is None
                   else backends.dask(client, plan, todo, chunk_size, threads))
         for cols, chunk_kinds in stream:
-            df = typed(pd.DataFrame(cols), chunk_kinds)
+            df = frame(cols, chunk_kinds)
             kinds.update(chunk_kinds)
             if store is not None:
                 store.add(df, chunk_kinds)

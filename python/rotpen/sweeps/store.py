@@ -78,19 +78,36 @@ def _text_dtype():
     return pandas().Series(["a"]).dtype
 
 
+def column(values, kind: str):
+    """One column's values as its kind's pandas array."""
+    pd = pandas()
+    if kind == "flag":
+        return pd.array(list(values), dtype="boolean")
+    if kind == "text":
+        return pd.array([None if v is None or v is pd.NA or (isinstance(v, float) and math.isnan(v)) else v
+                         for v in values], dtype=_text_dtype())
+    return np.asarray(values, dtype=DTYPES[kind])
+
+
+def frame(cols: dict, kinds: dict[str, str]):
+    """A DataFrame of columns, each in its kind's dtype."""
+    return pandas().DataFrame({c: column(v, kinds[c]) if c in kinds else v for c, v in cols.items()})
+
+
 def typed(df, kinds: dict[str, str]):
-    """Each column of `kinds` in its kind's dtype, whatever values a chunk happens to hold."""
+    """Each column of `kinds` in its kind's dtype, whatever values a chunk (or a file read
+    back) happens to hold."""
     text = _text_dtype()
+    dtypes = df.dtypes
     for c, k in kinds.items():
-        if c not in df.columns:
+        if c not in dtypes:
             continue
-        if k == "text":
-            if df[c].dtype != text:
-                df[c] = df[c].astype(object).where(df[c].notna(), None).astype(text)
-        elif str(df[c].dtype) != DTYPES[k]:
-            if k == "integer" and df[c].isna().any():
-                continue
-            df[c] = df[c].astype(DTYPES[k])
+        want = text if k == "text" else DTYPES[k]
+        if str(dtypes[c]) == str(want):
+            continue
+        if k == "integer" and df[c].isna().any():
+            continue
+        df[c] = column(df[c].tolist(), k)
     return df
 
 
