@@ -26,3 +26,10 @@ def test_native_stub_covers_every_native_name():
     stub = (Path(__file__).parents[1] / "python" / "rotpen" / "_core.pyi").read_text()
     for name in (n for n in dir(core) if not n.startswith("_")):
         assert re.search(rf"\b(def|class) {name}\b|^{name}\s*:", stub, re.M), name
+
+
+def test_the_scenario_field_reference_is_the_generated_one():
+    from rotpen.scenario import fields_table
+
+    text = (Path(__file__).parents[1] / "docs" / "scenario-fields.md").read_text()
+    assert fields_table() in text, "docs/scenario-fields.md is stale: regenerate it from rotpen.scenario.fields_table()"

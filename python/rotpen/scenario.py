@@ -43,6 +43,36 @@ _TEXT = ("name", "title", "description")
 PRESETS = ("paper", "table1")
 
 
+def fields_table() -> str:
+    """Every loop field of a scenario as Markdown (docs/scenario-fields.md is this table):
+    path, unit, default, check, meaning; from the core's schema."""
+    def show(v: Any) -> str:
+        if isinstance(v, list):
+            return "[" + ", ".join(show(x) for x in v) + "]"
+        if isinstance(v, complex):
+            return f"{v.real:g}{v.imag:+g}j" if v.imag else f"{v.real:g}"
+        if isinstance(v, float):
+            return f"{v:g}"
+        return "absent" if v is None else str(v).lower() if isinstance(v, bool) else str(v)
+
+    lines = ["| field | unit | default | allowed | meaning |", "|---|---|---|---|---|"]
+    for e in LOOP_SCHEMA:
+        if e["kind"] in ("table", "tables"):
+            continue
+        allowed = e["check"]
+        if e["kind"] == "choice":
+            allowed = " / ".join(f"`{c}`" for c in e["choices"])
+        elif e.get("len"):
+            allowed = (allowed + ", " if allowed else "") + f"{e['len'][0]} to {e['len'][1]} entries"
+        doc = e["doc"].replace("|", "/")
+        if e["kind"] == "choice":
+            doc += " " + "; ".join(f"`{c}`: {d}" for c, d in zip(e["choices"], e["choice_docs"]))
+        unit = e["unit"].replace("|", ", ")
+        default = f"`{e['default']}`" if e["kind"] == "choice" else show(e["default"])
+        lines.append(f"| `{e['path']}` | {unit} | {default} | {allowed} | {doc} |")
+    return "\n".join(lines) + "\n"
+
+
 def available() -> list[str]:
     """Names of the shipped scenarios."""
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
