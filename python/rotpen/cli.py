@@ -19,6 +19,7 @@ EPILOG = "Scenarios are names from `rotpen list` or paths to TOML files; see REA
 def _run(args) -> int:
     from . import report, scenario
 
+    args.out.mkdir(parents=True, exist_ok=True)  # an output folder that cannot be made fails first
     r = scenario.run(args.scenario)
     paths = report.save(r, args.out, figures=not args.no_figures)
     for p in paths:
@@ -221,6 +222,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (ValueError, ImportError) as e:
         print(f"rotpen: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # an output folder that cannot be written, a full disk
+        where = f" {e.filename}" if getattr(e, "filename", None) else ""
+        print(f"rotpen: error: cannot write{where}: {e.strerror or e}", file=sys.stderr)
         return 2
 
 
