@@ -128,17 +128,9 @@ impl Sensor {
     }
 
     fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
-        let py = slf.py();
         let b = slf.borrow();
-        let args = PyTuple::new(py, [to_dict(py, &b.inner.config)?])?;
-        PyTuple::new(
-            py,
-            [
-                slf.get_type().into_any(),
-                args.into_any(),
-                b.get_state().into_pyobject(py)?.into_any(),
-            ],
-        )
+        let args = vec![to_dict(slf.py(), &b.inner.config)?.into_any()];
+        reduce(slf.as_any(), args, Some(b.get_state()))
     }
 
     fn __setstate__(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
@@ -238,22 +230,31 @@ impl Reference {
     }
 
     fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
-        let py = slf.py();
         let b = slf.borrow();
-        let args = PyTuple::new(py, [to_dict(py, &b.inner.config)?])?;
-        PyTuple::new(
-            py,
-            [
-                slf.get_type().into_any(),
-                args.into_any(),
-                b.get_state().into_pyobject(py)?.into_any(),
-            ],
-        )
+        let args = vec![to_dict(slf.py(), &b.inner.config)?.into_any()];
+        reduce(slf.as_any(), args, Some(b.get_state()))
     }
 
     fn __setstate__(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
         self.set_state(s)
     }
+}
+
+/// `(type(self), args, state)`, what pickle calls back as `type(self)(*args).__setstate__(state)`.
+fn reduce<'py>(
+    slf: &Bound<'py, PyAny>,
+    args: Vec<Bound<'py, PyAny>>,
+    state: Option<Vec<f64>>,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let py = slf.py();
+    let mut items = vec![
+        slf.get_type().into_any(),
+        PyTuple::new(py, args)?.into_any(),
+    ];
+    if let Some(s) = state {
+        items.push(s.into_pyobject(py)?.into_any());
+    }
+    PyTuple::new(py, items)
 }
 
 /// Keeps the model's parameters object for pickling.
@@ -326,16 +327,12 @@ impl StateFeedback {
     fn reset(&self) {}
 
     fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
-        let py = slf.py();
-        let b = slf.borrow();
-        let args = PyTuple::new(
-            py,
-            [
-                b.params.clone_ref(py).into_bound(py),
-                to_dict(py, &b.config)?.into_any(),
-            ],
-        )?;
-        PyTuple::new(py, [slf.get_type().into_any(), args.into_any()])
+        let (py, b) = (slf.py(), slf.borrow());
+        let args = vec![
+            b.params.clone_ref(py).into_bound(py),
+            to_dict(py, &b.config)?.into_any(),
+        ];
+        reduce(slf.as_any(), args, None)
     }
 
     fn __repr__(&self) -> String {
@@ -434,24 +431,13 @@ impl SwingUp {
     }
 
     fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
-        let py = slf.py();
-        let b = slf.borrow();
-        let args = PyTuple::new(
-            py,
-            [
-                b.params.clone_ref(py).into_bound(py),
-                to_dict(py, &b.inner.config)?.into_any(),
-                b.balance_v_max.into_pyobject(py)?.into_any(),
-            ],
-        )?;
-        PyTuple::new(
-            py,
-            [
-                slf.get_type().into_any(),
-                args.into_any(),
-                b.get_state().into_pyobject(py)?.into_any(),
-            ],
-        )
+        let (py, b) = (slf.py(), slf.borrow());
+        let args = vec![
+            b.params.clone_ref(py).into_bound(py),
+            to_dict(py, &b.inner.config)?.into_any(),
+            b.balance_v_max.into_pyobject(py)?.into_any(),
+        ];
+        reduce(slf.as_any(), args, Some(b.get_state()))
     }
 
     fn __setstate__(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
@@ -515,23 +501,13 @@ impl EstimatorBlock {
 
     fn reduce<'py>(&self, slf: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
         let py = slf.py();
-        let args = PyTuple::new(
-            py,
-            [
-                self.params.clone_ref(py).into_bound(py),
-                to_dict(py, &self.config)?.into_any(),
-            ],
-        )?;
+        let args = vec![
+            self.params.clone_ref(py).into_bound(py),
+            to_dict(py, &self.config)?.into_any(),
+        ];
         let mut st = self.inner.save().to_vec();
         st.push(self.place_failures as f64);
-        PyTuple::new(
-            py,
-            [
-                slf.get_type().into_any(),
-                args.into_any(),
-                st.into_pyobject(py)?.into_any(),
-            ],
-        )
+        reduce(slf, args, Some(st))
     }
 
     fn load(&mut self, s: &Bound<'_, PyAny>) -> PyResult<()> {
