@@ -3,13 +3,41 @@
 
 use std::fmt;
 
-/// What a parameter must satisfy besides being finite.
+/// What a parameter must satisfy besides being finite (derived from its [`Range`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Constraint {
     /// Strictly positive (masses, lengths, inertias, resistance, gear ratio, efficiencies).
     Positive,
     /// Zero or positive (damping and back-EMF, which the energy invariant tests switch off).
     NonNegative,
+}
+
+/// The physical range of a parameter: `min <= v <= max`, or `min < v <= max` when
+/// `min_open`. Wide enough for any bench-top or toy rig, narrow enough that every derived
+/// constant of the model and every derivative at a valid state is finite.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Range {
+    pub min: f64,
+    pub max: f64,
+    pub min_open: bool,
+}
+
+impl Range {
+    pub fn contains(&self, v: f64) -> bool {
+        (if self.min_open {
+            v > self.min
+        } else {
+            v >= self.min
+        }) && v <= self.max
+    }
+}
+
+impl fmt::Display for Range {
+    /// Interval notation, e.g. `[1e-06, 1000]` or `(0, 1]`.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let open = if self.min_open { '(' } else { '[' };
+        write!(f, "{open}{:?}, {:?}]", self.min, self.max)
+    }
 }
 
 /// One row of the parameter table.
@@ -23,6 +51,7 @@ pub struct ParamInfo {
     /// Value of the `table1` preset (Table I exactly as printed).
     pub table1: f64,
     pub constraint: Constraint,
+    pub range: Range,
 }
 
 /// A parameter that failed validation, named as in the table.
@@ -30,7 +59,7 @@ pub struct ParamInfo {
 pub struct ParamError {
     pub name: String,
     pub value: f64,
-    pub reason: &'static str,
+    pub reason: String,
 }
 
 impl fmt::Display for ParamError {
@@ -45,8 +74,35 @@ impl fmt::Display for ParamError {
 
 impl std::error::Error for ParamError {}
 
+/// min <= v <= max.
+const fn closed(min: f64, max: f64) -> Range {
+    Range {
+        min,
+        max,
+        min_open: false,
+    }
+}
+
+/// min < v <= max.
+const fn above(min: f64, max: f64) -> Range {
+    Range {
+        min,
+        max,
+        min_open: true,
+    }
+}
+
+const fn constraint_of(r: Range) -> Constraint {
+    if r.min > 0.0 || r.min_open {
+        Constraint::Positive
+    } else {
+        Constraint::NonNegative
+    }
+}
+
 macro_rules! param_table {
-    ($( $field:ident : $unit:literal, $desc:literal, $paper:expr, $table1:expr, $rule:ident; )*) => {
+    ($( $field:ident : $unit:literal, $desc:literal, $paper:expr, $table1:expr,
+        $kind:ident($min:expr, $max:expr); )*) => {
         /// Physical constants of the Quanser SRV02 rotary pendulum, SI units.
         #[allow(non_snake_case)]
         #[derive(Debug, Clone, Copy, PartialEq)]
@@ -55,7 +111,9 @@ macro_rules! param_table {
         /// The parameter table, in the order of [`Params::to_array`].
         pub const PARAM_TABLE: &[ParamInfo] = &[
             $( ParamInfo { name: stringify!($field), unit: $unit, description: $desc,
-                           paper: $paper, table1: $table1, constraint: Constraint::$rule }, )*
+                           paper: $paper, table1: $table1,
+                           constraint: constraint_of($kind($min, $max)),
+                           range: $kind($min, $max) }, )*
         ];
 
         impl Params {
@@ -78,23 +136,24 @@ macro_rules! param_table {
     };
 }
 
+// name: unit, description, paper, table1, physical range (closed: [min, max]; above: (min, max]).
 param_table! {
-    m_r:   "kg",      "Mass of the rotary arm",                          0.257,  0.257,  Positive;
-    m_p:   "kg",      "Mass of the pendulum",                            0.127,  0.127,  Positive;
-    L_r:   "m",       "Length of the rotary arm (pivot to pendulum axis)", 0.085, 0.085, Positive;
-    L_p:   "m",       "Length of the pendulum",                          0.129,  0.129,  Positive;
-    J_r:   "kg m^2",  "Moment of inertia of the arm about its pivot",     0.0020, 0.0020, Positive;
-    J_p:   "kg m^2",  "Moment of inertia of the pendulum about its centre of mass", 0.0012, 0.0012, Positive;
-    k_t:   "N m/A",   "Motor current-torque constant",                   7.68e-3, 0.042, Positive;
-    k_m:   "V s/rad", "Motor back-EMF constant (0 switches back-EMF off)", 7.68e-3, 0.042, NonNegative;
-    K_g:   "1",       "Gearbox ratio",                                   70.0,   70.0,   Positive;
-    eta_m: "1",       "Motor efficiency",                                0.69,   0.69,   Positive;
-    eta_g: "1",       "Gearbox efficiency",                              0.90,   0.90,   Positive;
-    R_m:   "Ohm",     "Motor armature resistance",                       8.40,   8.40,   Positive;
-    B_r:   "N m s/rad", "Viscous damping of the arm",                    0.0015, 0.0015, NonNegative;
-    B_p:   "N m s/rad", "Viscous damping of the pendulum",               0.0005, 0.0005, NonNegative;
-    g:     "m/s^2",   "Gravitational acceleration",                      9.81,   9.81,   Positive;
-    V_max: "V",       "Motor input voltage limit",                       6.0,    6.0,    Positive;
+    m_r:   "kg",      "Mass of the rotary arm",                          0.257,  0.257,  closed(1e-6, 1e3);
+    m_p:   "kg",      "Mass of the pendulum",                            0.127,  0.127,  closed(1e-6, 1e3);
+    L_r:   "m",       "Length of the rotary arm (pivot to pendulum axis)", 0.085, 0.085, closed(1e-4, 1e2);
+    L_p:   "m",       "Length of the pendulum",                          0.129,  0.129,  closed(1e-4, 1e2);
+    J_r:   "kg m^2",  "Moment of inertia of the arm about its pivot",     0.0020, 0.0020, closed(1e-12, 1e4);
+    J_p:   "kg m^2",  "Moment of inertia of the pendulum about its centre of mass", 0.0012, 0.0012, closed(1e-12, 1e4);
+    k_t:   "N m/A",   "Motor current-torque constant",                   7.68e-3, 0.042, closed(1e-6, 1e2);
+    k_m:   "V s/rad", "Motor back-EMF constant (0 switches back-EMF off)", 7.68e-3, 0.042, closed(0.0, 1e2);
+    K_g:   "1",       "Gearbox ratio",                                   70.0,   70.0,   closed(1e-3, 1e4);
+    eta_m: "1",       "Motor efficiency",                                0.69,   0.69,   above(0.0, 1.0);
+    eta_g: "1",       "Gearbox efficiency",                              0.90,   0.90,   above(0.0, 1.0);
+    R_m:   "Ohm",     "Motor armature resistance",                       8.40,   8.40,   closed(1e-6, 1e6);
+    B_r:   "N m s/rad", "Viscous damping of the arm",                    0.0015, 0.0015, closed(0.0, 1e3);
+    B_p:   "N m s/rad", "Viscous damping of the pendulum",               0.0005, 0.0005, closed(0.0, 1e3);
+    g:     "m/s^2",   "Gravitational acceleration",                      9.81,   9.81,   closed(1e-3, 1e3);
+    V_max: "V",       "Motor input voltage limit",                       6.0,    6.0,    closed(1e-3, 1e4);
 }
 
 /// Number of physical parameters.
@@ -118,25 +177,22 @@ impl Params {
         Self::preset(false)
     }
 
-    /// Checks every value against its table constraint; the error names the first bad field.
+    /// Checks every value against its table range; the error names the first bad field.
+    /// (The constants derived from them are checked by [`crate::model::ModelConstants::new`].)
     pub fn validate(&self) -> Result<(), ParamError> {
         for (info, value) in PARAM_TABLE.iter().zip(self.to_array()) {
             let reason = if !value.is_finite() {
-                Some("must be finite")
+                "must be finite".to_string()
+            } else if !info.range.contains(value) {
+                format!("must be in {} {}", info.range, info.unit)
             } else {
-                match info.constraint {
-                    Constraint::Positive if value <= 0.0 => Some("must be > 0"),
-                    Constraint::NonNegative if value < 0.0 => Some("must be >= 0"),
-                    _ => None,
-                }
+                continue;
             };
-            if let Some(reason) = reason {
-                return Err(ParamError {
-                    name: info.name.to_string(),
-                    value,
-                    reason,
-                });
-            }
+            return Err(ParamError {
+                name: info.name.to_string(),
+                value,
+                reason,
+            });
         }
         Ok(())
     }
@@ -156,7 +212,7 @@ impl Params {
         let i = Self::index_of(name).ok_or_else(|| ParamError {
             name: name.to_string(),
             value,
-            reason: "unknown parameter",
+            reason: "unknown parameter".to_string(),
         })?;
         let mut v = self.to_array();
         v[i] = value;
