@@ -65,6 +65,7 @@ fn batch(c: &mut Criterion) {
     g.sample_size(10);
     g.throughput(Throughput::Elements((n * steps) as u64));
     for (name, kernel) in [
+        ("avx512", Kernel::Avx512),
         ("avx2", Kernel::Avx2),
         ("x8", Kernel::X8),
         ("x4", Kernel::X4),

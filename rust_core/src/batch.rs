@@ -1,42 +1,62 @@
 //! A batch of N independent pendulums, each with its own parameters, state and input,
-//! stepped together: explicit SIMD across pendulums (`wide` lanes, a vectorized sin/cos)
-//! and rayon across cores.
+//! stepped together: explicit SIMD across pendulums (lanes, a vectorized sin/cos) and
+//! threads across cores.
 //!
-//! The dynamics are exactly those of [`Pendulum::derivatives`], evaluated with the same
-//! precomputed constants and the same sequence of IEEE operations (no FMA contraction), and
-//! the integrator is the same RK4 with integer substeps and a zero-order-held input as
-//! [`crate::Plant::step`]. The only difference is sin/cos: the fast path uses [`sin_cos`]
-//! below (error bound documented and tested there); `exact` batches call `f64::sin_cos` per
-//! lane and are bit-identical to N single plants.
+//! The dynamics are exactly those of the scalar plant: the same generic
+//! [`crate::model::rk4`] over [`ModelConstants::derivatives_sc`], evaluated on lanes instead
+//! of `f64` (the same sequence of IEEE operations, no FMA contraction), with integer
+//! substeps and a zero-order-held input as [`crate::Plant::step`]. The only difference is
+//! where each substep's first sin/cos comes from (and that of a later stage whose angle is
+//! more than [`SHIFT_MAX`] from it): the fast kernels use [`sin_cos_lanes`] below (error
+//! bound documented and tested there); `exact` batches call `f64::sin_cos` per lane and are
+//! bit-identical to N single plants. The other stages' sin/cos are shifted from the first by
+//! [`crate::model::sin_cos_shifted`] in every kernel, as in the scalar plant.
 //!
 //! Layout: the state is stored as numpy would (`n x 4`, row-major), so it crosses into
 //! Python without reshuffling; the kernel transposes each pack of `W` pendulums into lanes,
 //! keeps them in registers over all steps of a run, and writes back. The model constants are
 //! stored structure-of-arrays (8 values per pendulum), padded to whole packs.
 
-use crate::model::Pendulum;
+use crate::model::{
+    out_of_range, rk4, ModelConstants, Pendulum, Real, StageTrig, StepSizes, ANGLE_MAX, RATE_MAX,
+    SHIFT_MAX, STATE_BOUNDS,
+};
 use crate::plant::{check_dt, StepError};
-use rayon::prelude::*;
 use std::fmt;
 use std::ops::{Add, Div, Mul, Neg, Sub};
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 use wide::{f64x4, f64x8};
 
-/// Why a batch step or run was refused; the batch is unchanged when this is returned.
+/// Why a batch was not built, or a step or run refused; the batch is unchanged when this is
+/// returned.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BatchError {
     /// dt must be finite and > 0.
     BadStep(f64),
     /// An input is not finite: flat index into the inputs (`step * n + pendulum`) and value.
     BadInput { index: usize, value: f64 },
+    /// An initial state is outside the model's valid range (or not finite): flat index into
+    /// x0 (`4 * pendulum + component`) and value.
+    BadState { index: usize, value: f64 },
     /// The inputs or the output buffer do not have the size the call needs.
     BadLength {
         what: &'static str,
         expected: usize,
         got: usize,
     },
-    /// A pendulum's state became non-finite at a step (the first such step over the batch).
+    /// A pendulum's state left the model's valid range at a step (the first such step over
+    /// the batch): it diverged.
     Diverged { step: usize, pendulum: usize },
+    /// dt / substeps exceeds RK4's stability limit of a pendulum's model (the pendulum with
+    /// the smallest limit is named).
+    TooLong { h: f64, h_max: f64, pendulum: usize },
+    /// The kernel needs an instruction set this CPU lacks.
+    UnsupportedKernel(Kernel),
+    /// A buffer sized by the caller's arguments could not be allocated.
+    OutOfMemory { what: &'static str, bytes: usize },
+    /// The worker threads could not be started.
+    Threads { threads: usize, reason: String },
 }
 
 impl fmt::Display for BatchError {
@@ -44,6 +64,13 @@ impl fmt::Display for BatchError {
         match self {
             Self::BadStep(dt) => write!(f, "dt must be finite and > 0, got {dt}"),
             Self::BadInput { index, value } => write!(f, "input [{index}] = {value} is not finite"),
+            Self::BadState { index, value } => write!(
+                f,
+                "x0[{}, {}] = {value} is outside the model's valid range (|angles| <= \
+                 {ANGLE_MAX:e} rad, |rates| <= {RATE_MAX:e} rad/s)",
+                index / 4,
+                index % 4
+            ),
             Self::BadLength {
                 what,
                 expected,
@@ -51,11 +78,30 @@ impl fmt::Display for BatchError {
             } => {
                 write!(f, "{what} must have {expected} values, got {got}")
             }
-            Self::Diverged { step, pendulum } => {
-                write!(
-                    f,
-                    "step {step}: pendulum {pendulum}: the step made the state non-finite"
-                )
+            Self::Diverged { step, pendulum } => write!(
+                f,
+                "step {step}: pendulum {pendulum}: {}",
+                StepError::Diverged
+            ),
+            Self::TooLong { h, h_max, pendulum } => write!(
+                f,
+                "pendulum {pendulum}: {}",
+                StepError::TooLong {
+                    h: *h,
+                    h_max: *h_max
+                }
+            ),
+            Self::UnsupportedKernel(k) => write!(
+                f,
+                "kernel {:?} needs {}, which this CPU does not have",
+                k.name(),
+                k.requires()
+            ),
+            Self::OutOfMemory { what, bytes } => {
+                write!(f, "cannot allocate {bytes} bytes for {what}")
+            }
+            Self::Threads { threads, reason } => {
+                write!(f, "cannot start {threads} worker threads: {reason}")
             }
         }
     }
@@ -72,7 +118,39 @@ impl From<StepError> for BatchError {
                 step: 0,
                 pendulum: 0,
             },
+            StepError::TooLong { h, h_max } => Self::TooLong {
+                h,
+                h_max,
+                pendulum: 0,
+            },
         }
+    }
+}
+
+/// A zeroed vector of `len` values, or `OutOfMemory` naming `what`.
+pub fn try_zeros(len: usize, what: &'static str) -> Result<Vec<f64>, BatchError> {
+    let mut v = Vec::new();
+    let oom = BatchError::OutOfMemory {
+        what,
+        bytes: len.saturating_mul(8),
+    };
+    v.try_reserve_exact(len).map_err(|_| oom)?;
+    v.resize(len, 0.0);
+    Ok(v)
+}
+
+/// The first index whose value fails `ok`: one vectorizable pass when all pass (the common
+/// case), the search only after a failure.
+#[inline]
+fn first_failing(v: &[f64], ok: impl Fn(usize, f64) -> bool + Copy) -> Option<usize> {
+    let all = v
+        .iter()
+        .enumerate()
+        .fold(true, |acc, (i, &x)| acc & ok(i, x));
+    if all {
+        None
+    } else {
+        v.iter().enumerate().position(|(i, &x)| !ok(i, x))
     }
 }
 
@@ -81,8 +159,8 @@ impl From<StepError> for BatchError {
 // ---------------------------------------------------------------------------------------------
 
 /// Arguments with |x| above this are handed to the scalar `f64::sin_cos` (so are NaN and inf):
-/// below it the quadrant n = round(x 2/pi) satisfies |n| < 2^19 and n times each 33-bit piece
-/// of pi/2 is exact.
+/// below it the quadrant n = round(x 2/pi) satisfies |n| < 2^19 (8e5 2/pi = 509,296 <
+/// 524,288), so n times each 33-bit piece of pi/2 has at most 52 bits and is exact.
 pub const SIMD_TRIG_MAX_ARG: f64 = 8.0e5;
 
 /// Error bound of [`sin_cos`] against the correctly rounded sin and cos, for every argument:
@@ -133,7 +211,7 @@ pub fn sin_cos_lanes<L: Lane>(x: L) -> (L, L) {
     let splat = L::splat;
     let t = x * splat(FRAC_2_PI) + splat(ROUND_MAGIC);
     let n = t - splat(ROUND_MAGIC);
-    // Exact: |n| < 2^20 and each piece has 33 bits; x - n P1 is exact by Sterbenz.
+    // Exact: |n| < 2^19 and each piece has 33 bits; x - n P1 is exact by Sterbenz.
     let a = x - n * splat(PIO2_1);
     let b = -(n * splat(PIO2_2));
     let r0 = a + b;
@@ -180,21 +258,58 @@ pub fn sin_cos(x: f64x4) -> (f64x4, f64x4) {
     sin_cos_lanes(x)
 }
 
+/// `f64::sin_cos` lane by lane: bit-identical to the scalar plant.
+#[inline(always)]
+fn sin_cos_libm<L: Lane>(x: L) -> (L, L) {
+    let (mut xa, mut s, mut c) = ([0.0; PAD], [0.0; PAD], [0.0; PAD]);
+    x.store(&mut xa);
+    for j in 0..L::W {
+        (s[j], c[j]) = xa[j].sin_cos();
+    }
+    (L::load(&s), L::load(&c))
+}
+
+/// The stage trig of the fast kernels: [`sin_cos_lanes`] where the scalar plant calls libm.
+#[derive(Clone, Copy)]
+struct FastTrig;
+/// The stage trig of the exact kernel: libm per lane where the scalar plant calls libm.
+#[derive(Clone, Copy)]
+struct ExactTrig;
+
+macro_rules! lane_trig {
+    ($t:ty, $full:ident) => {
+        impl<L: Lane> StageTrig<L> for $t {
+            #[inline(always)]
+            fn sin_cos(&self, a: L) -> (L, L) {
+                $full(a)
+            }
+            #[inline(always)]
+            fn shifted(&self, a: L, alpha: L, s: L, c: L) -> (L, L) {
+                // The lane image of `model::Libm::shifted`: the series in every lane, the full
+                // sin/cos only in the lanes (if any) whose shift is too large.
+                let d = a - alpha;
+                let (ss, cs) = crate::model::sin_cos_shifted(s, c, d);
+                let far = d.out_of_range(SHIFT_MAX);
+                if far == 0 {
+                    (ss, cs)
+                } else {
+                    let (fs, fc) = $full(a);
+                    (ss.blend(fs, far), cs.blend(fc, far))
+                }
+            }
+        }
+    };
+}
+lane_trig!(FastTrig, sin_cos_lanes);
+lane_trig!(ExactTrig, sin_cos_libm);
+
 // ---------------------------------------------------------------------------------------------
 // Lanes.
 // ---------------------------------------------------------------------------------------------
 
-/// A SIMD vector of `W` (<= 8) f64 lanes the batch kernel is written over.
-pub trait Lane:
-    Copy
-    + Add<Output = Self>
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + Div<Output = Self>
-    + Neg<Output = Self>
-{
+/// A SIMD vector of `W` (<= [`PAD`]) f64 lanes the batch kernel is written over.
+pub trait Lane: Real {
     const W: usize;
-    fn splat(v: f64) -> Self;
     /// The first `W` values of `s`.
     fn load(s: &[f64]) -> Self;
     /// Into the first `W` values of `s`.
@@ -204,32 +319,60 @@ pub trait Lane:
     fn quadrant(t: Self, s: Self, c: Self) -> (Self, Self);
     /// Bit mask of the lanes with |x| > bound or NaN.
     fn out_of_range(self, bound: f64) -> u32;
-    /// Bit mask of the non-finite lanes.
-    fn nonfinite_mask(self) -> u32;
+    /// `other` in the lanes whose bit is set in `mask`, `self` elsewhere.
     #[inline(always)]
-    fn sin_cos_fast(self) -> (Self, Self) {
-        sin_cos_lanes(self)
-    }
-    /// `f64::sin_cos` lane by lane: bit-identical to the scalar plant.
-    #[inline(always)]
-    fn sin_cos_exact(self) -> (Self, Self) {
-        let (mut x, mut s, mut c) = ([0.0; PAD], [0.0; PAD], [0.0; PAD]);
-        self.store(&mut x);
+    fn blend(self, other: Self, mask: u32) -> Self {
+        let (mut a, mut b) = ([0.0; PAD], [0.0; PAD]);
+        self.store(&mut a);
+        other.store(&mut b);
         for j in 0..Self::W {
-            (s[j], c[j]) = x[j].sin_cos();
+            if mask & (1 << j) != 0 {
+                a[j] = b[j];
+            }
         }
-        (Self::load(&s), Self::load(&c))
+        Self::load(&a)
+    }
+    /// The 4 state columns of `W` consecutive pendulums from their rows (`4 W` values).
+    #[inline(always)]
+    fn load_rows(rows: &[f64]) -> [Self; 4] {
+        let mut buf = [[0.0f64; PAD]; 4];
+        for (j, row) in rows[..4 * Self::W].chunks_exact(4).enumerate() {
+            for (c, b) in buf.iter_mut().enumerate() {
+                b[j] = row[c];
+            }
+        }
+        [
+            Self::load(&buf[0]),
+            Self::load(&buf[1]),
+            Self::load(&buf[2]),
+            Self::load(&buf[3]),
+        ]
+    }
+    /// The inverse of [`Self::load_rows`]: `W` rows of 4 values into `rows`.
+    #[inline(always)]
+    fn store_rows(x: &[Self; 4], rows: &mut [f64]) {
+        let mut buf = [[0.0f64; PAD]; 4];
+        for (c, b) in buf.iter_mut().enumerate() {
+            x[c].store(b);
+        }
+        for (j, row) in rows[..4 * Self::W].chunks_exact_mut(4).enumerate() {
+            for (c, b) in buf.iter().enumerate() {
+                row[c] = b[j];
+            }
+        }
     }
 }
 
 macro_rules! impl_wide_lane {
     ($f:ty, $u:ty, $w:literal) => {
-        impl Lane for $f {
-            const W: usize = $w;
+        impl Real for $f {
             #[inline(always)]
             fn splat(v: f64) -> Self {
                 <$f>::splat(v)
             }
+        }
+        impl Lane for $f {
+            const W: usize = $w;
             #[inline(always)]
             fn load(s: &[f64]) -> Self {
                 let a: [f64; $w] = s[..$w].try_into().unwrap_or([0.0; $w]);
@@ -252,10 +395,6 @@ macro_rules! impl_wide_lane {
             #[inline(always)]
             fn out_of_range(self, bound: f64) -> u32 {
                 (!self.abs().simd_le(<$f>::splat(bound))).to_bitmask()
-            }
-            #[inline(always)]
-            fn nonfinite_mask(self) -> u32 {
-                !self.is_finite().to_bitmask() & ((1u32 << $w) - 1)
             }
         }
     };
@@ -292,12 +431,15 @@ impl<L: Lane> Neg for Pair<L> {
     }
 }
 
-impl<L: Lane> Lane for Pair<L> {
-    const W: usize = 2 * L::W;
+impl<L: Lane> Real for Pair<L> {
     #[inline(always)]
     fn splat(v: f64) -> Self {
         Pair(L::splat(v), L::splat(v))
     }
+}
+
+impl<L: Lane> Lane for Pair<L> {
+    const W: usize = 2 * L::W;
     #[inline(always)]
     fn load(s: &[f64]) -> Self {
         Pair(L::load(s), L::load(&s[L::W..]))
@@ -318,8 +460,27 @@ impl<L: Lane> Lane for Pair<L> {
         self.0.out_of_range(bound) | (self.1.out_of_range(bound) << L::W)
     }
     #[inline(always)]
-    fn nonfinite_mask(self) -> u32 {
-        self.0.nonfinite_mask() | (self.1.nonfinite_mask() << L::W)
+    fn blend(self, other: Self, mask: u32) -> Self {
+        Pair(
+            self.0.blend(other.0, mask),
+            self.1.blend(other.1, mask >> L::W),
+        )
+    }
+    #[inline(always)]
+    fn load_rows(rows: &[f64]) -> [Self; 4] {
+        let a = L::load_rows(rows);
+        let b = L::load_rows(&rows[4 * L::W..]);
+        [
+            Pair(a[0], b[0]),
+            Pair(a[1], b[1]),
+            Pair(a[2], b[2]),
+            Pair(a[3], b[3]),
+        ]
+    }
+    #[inline(always)]
+    fn store_rows(x: &[Self; 4], rows: &mut [f64]) {
+        L::store_rows(&[x[0].0, x[1].0, x[2].0, x[3].0], rows);
+        L::store_rows(&[x[0].1, x[1].1, x[2].1, x[3].1], &mut rows[4 * L::W..]);
     }
 }
 
@@ -327,7 +488,7 @@ impl<L: Lane> Lane for Pair<L> {
 /// build targets baseline x86-64 (SSE2), where `wide` can only use 128-bit registers.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::Lane;
+    use super::{Lane, Real};
     use core::arch::x86_64::*;
     use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -364,13 +525,16 @@ mod avx2 {
         }
     }
 
-    impl Lane for Avx4 {
-        const W: usize = 4;
+    impl Real for Avx4 {
         #[inline(always)]
         fn splat(v: f64) -> Self {
             // SAFETY: as above.
             Avx4(unsafe { _mm256_set1_pd(v) })
         }
+    }
+
+    impl Lane for Avx4 {
+        const W: usize = 4;
         #[inline(always)]
         fn load(s: &[f64]) -> Self {
             assert!(s.len() >= 4);
@@ -414,154 +578,246 @@ mod avx2 {
             }
         }
         #[inline(always)]
-        fn nonfinite_mask(self) -> u32 {
-            // SAFETY: as above. x - x is 0 for finite x and NaN otherwise.
+        fn blend(self, other: Self, mask: u32) -> Self {
+            // SAFETY: as above. Lane j of the blend mask: bit j of `mask` spread to all bits.
             unsafe {
-                let d = _mm256_sub_pd(self.0, self.0);
-                _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NEQ_UQ>(d, _mm256_setzero_pd())) as u32
+                let bits = _mm256_set1_epi64x(i64::from(mask as u8));
+                let sel = _mm256_and_si256(bits, _mm256_setr_epi64x(1, 2, 4, 8));
+                let m = _mm256_cmpeq_epi64(sel, _mm256_setr_epi64x(1, 2, 4, 8));
+                Avx4(_mm256_blendv_pd(self.0, other.0, _mm256_castsi256_pd(m)))
+            }
+        }
+        #[inline(always)]
+        fn load_rows(rows: &[f64]) -> [Self; 4] {
+            assert!(rows.len() >= 16);
+            // SAFETY: as above; 16 values in bounds (asserted). A 4 x 4 transpose.
+            unsafe {
+                let p = rows.as_ptr();
+                let (r0, r1) = (_mm256_loadu_pd(p), _mm256_loadu_pd(p.add(4)));
+                let (r2, r3) = (_mm256_loadu_pd(p.add(8)), _mm256_loadu_pd(p.add(12)));
+                let t = transpose(r0, r1, r2, r3);
+                [Avx4(t[0]), Avx4(t[1]), Avx4(t[2]), Avx4(t[3])]
+            }
+        }
+        #[inline(always)]
+        fn store_rows(x: &[Self; 4], rows: &mut [f64]) {
+            assert!(rows.len() >= 16);
+            // SAFETY: as above; 16 values in bounds (asserted). The transpose is an involution.
+            unsafe {
+                let t = transpose(x[0].0, x[1].0, x[2].0, x[3].0);
+                let p = rows.as_mut_ptr();
+                _mm256_storeu_pd(p, t[0]);
+                _mm256_storeu_pd(p.add(4), t[1]);
+                _mm256_storeu_pd(p.add(8), t[2]);
+                _mm256_storeu_pd(p.add(12), t[3]);
+            }
+        }
+    }
+
+    /// Rows r_i = [a_i, b_i, c_i, d_i] to columns [a_0..a_3], [b_..], [c_..], [d_..].
+    #[inline(always)]
+    unsafe fn transpose(r0: __m256d, r1: __m256d, r2: __m256d, r3: __m256d) -> [__m256d; 4] {
+        // SAFETY: the caller runs with AVX enabled (see `Avx4`).
+        unsafe {
+            let t0 = _mm256_unpacklo_pd(r0, r1);
+            let t1 = _mm256_unpackhi_pd(r0, r1);
+            let t2 = _mm256_unpacklo_pd(r2, r3);
+            let t3 = _mm256_unpackhi_pd(r2, r3);
+            [
+                _mm256_permute2f128_pd::<0x20>(t0, t2),
+                _mm256_permute2f128_pd::<0x20>(t1, t3),
+                _mm256_permute2f128_pd::<0x31>(t0, t2),
+                _mm256_permute2f128_pd::<0x31>(t1, t3),
+            ]
+        }
+    }
+}
+
+/// AVX-512 lanes (`__m512d`), used only after `is_x86_feature_detected!("avx512f")`.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{Lane, Real};
+    use core::arch::x86_64::*;
+    use std::ops::{Add, Div, Mul, Neg, Sub};
+
+    /// Eight f64 in a zmm register. As for `Avx4`: values exist only inside functions compiled
+    /// with `#[target_feature(enable = "avx512f")]` entered after runtime detection, and
+    /// every method is `#[inline(always)]`; that makes the intrinsics sound. AVX512F only
+    /// (integer ops for the bit manipulation, mask registers for compares and blends).
+    #[derive(Clone, Copy)]
+    pub struct Avx8(__m512d);
+
+    macro_rules! avx_op {
+        ($tr:ident, $m:ident, $intr:ident) => {
+            impl $tr for Avx8 {
+                type Output = Self;
+                #[inline(always)]
+                fn $m(self, o: Self) -> Self {
+                    // SAFETY: see the type's docs (AVX-512F detected at runtime).
+                    Avx8(unsafe { $intr(self.0, o.0) })
+                }
+            }
+        };
+    }
+    avx_op!(Add, add, _mm512_add_pd);
+    avx_op!(Sub, sub, _mm512_sub_pd);
+    avx_op!(Mul, mul, _mm512_mul_pd);
+    avx_op!(Div, div, _mm512_div_pd);
+
+    #[inline(always)]
+    unsafe fn xor(a: __m512d, b: __m512d) -> __m512d {
+        // SAFETY: AVX-512F (see `Avx8`).
+        unsafe {
+            _mm512_castsi512_pd(_mm512_xor_si512(
+                _mm512_castpd_si512(a),
+                _mm512_castpd_si512(b),
+            ))
+        }
+    }
+
+    impl Neg for Avx8 {
+        type Output = Self;
+        #[inline(always)]
+        fn neg(self) -> Self {
+            // SAFETY: as above. Flips the sign bit, like scalar negation.
+            Avx8(unsafe { xor(self.0, _mm512_set1_pd(-0.0)) })
+        }
+    }
+
+    impl Real for Avx8 {
+        #[inline(always)]
+        fn splat(v: f64) -> Self {
+            // SAFETY: as above.
+            Avx8(unsafe { _mm512_set1_pd(v) })
+        }
+    }
+
+    /// Lane indices for `_mm512_permutex2var_pd` (0-7: first operand, 8-15: second).
+    #[inline(always)]
+    unsafe fn idx(i: [i64; 8]) -> __m512i {
+        // SAFETY: AVX-512F (see `Avx8`).
+        unsafe { _mm512_setr_epi64(i[0], i[1], i[2], i[3], i[4], i[5], i[6], i[7]) }
+    }
+
+    impl Lane for Avx8 {
+        const W: usize = 8;
+        #[inline(always)]
+        fn load(s: &[f64]) -> Self {
+            assert!(s.len() >= 8);
+            // SAFETY: as above; 8 values are in bounds (asserted; unaligned load).
+            Avx8(unsafe { _mm512_loadu_pd(s.as_ptr()) })
+        }
+        #[inline(always)]
+        fn store(self, s: &mut [f64]) {
+            assert!(s.len() >= 8);
+            // SAFETY: as above; 8 values are in bounds (asserted).
+            unsafe { _mm512_storeu_pd(s.as_mut_ptr(), self.0) }
+        }
+        #[inline(always)]
+        fn quadrant(t: Self, s: Self, c: Self) -> (Self, Self) {
+            // SAFETY: as above (AVX-512F integer ops on the bit patterns).
+            unsafe {
+                let q = _mm512_castpd_si512(t.0);
+                let one = _mm512_set1_epi64(1);
+                let two = _mm512_set1_epi64(2);
+                let odd = _mm512_test_epi64_mask(q, one);
+                let sin_sign =
+                    _mm512_castsi512_pd(_mm512_slli_epi64::<62>(_mm512_and_si512(q, two)));
+                let cos_sign = _mm512_castsi512_pd(_mm512_slli_epi64::<62>(_mm512_and_si512(
+                    _mm512_add_epi64(q, one),
+                    two,
+                )));
+                let sin = xor(_mm512_mask_blend_pd(odd, s.0, c.0), sin_sign);
+                let cos = xor(_mm512_mask_blend_pd(odd, c.0, s.0), cos_sign);
+                (Avx8(sin), Avx8(cos))
+            }
+        }
+        #[inline(always)]
+        fn out_of_range(self, bound: f64) -> u32 {
+            // SAFETY: as above. NLE_UQ: true for NaN and for |x| > bound.
+            unsafe {
+                let a = _mm512_castsi512_pd(_mm512_and_si512(
+                    _mm512_castpd_si512(self.0),
+                    _mm512_set1_epi64(i64::MAX),
+                ));
+                u32::from(_mm512_cmp_pd_mask::<_CMP_NLE_UQ>(a, _mm512_set1_pd(bound)))
+            }
+        }
+        #[inline(always)]
+        fn blend(self, other: Self, mask: u32) -> Self {
+            // SAFETY: as above.
+            Avx8(unsafe { _mm512_mask_blend_pd(mask as u8, self.0, other.0) })
+        }
+        #[inline(always)]
+        fn load_rows(rows: &[f64]) -> [Self; 4] {
+            assert!(rows.len() >= 32);
+            // SAFETY: as above; 32 values in bounds (asserted). An 8 x 4 transpose in two
+            // rounds of two-source permutes: pendulums (0-3, 4-7) x (columns 0-1, 2-3), then
+            // the halves joined.
+            unsafe {
+                let p = rows.as_ptr();
+                let z = [
+                    _mm512_loadu_pd(p),
+                    _mm512_loadu_pd(p.add(8)),
+                    _mm512_loadu_pd(p.add(16)),
+                    _mm512_loadu_pd(p.add(24)),
+                ];
+                let lo01 = idx([0, 4, 8, 12, 1, 5, 9, 13]);
+                let lo23 = idx([2, 6, 10, 14, 3, 7, 11, 15]);
+                let w0 = _mm512_permutex2var_pd(z[0], lo01, z[1]);
+                let w1 = _mm512_permutex2var_pd(z[0], lo23, z[1]);
+                let x0 = _mm512_permutex2var_pd(z[2], lo01, z[3]);
+                let x1 = _mm512_permutex2var_pd(z[2], lo23, z[3]);
+                let first = idx([0, 1, 2, 3, 8, 9, 10, 11]);
+                let second = idx([4, 5, 6, 7, 12, 13, 14, 15]);
+                [
+                    Avx8(_mm512_permutex2var_pd(w0, first, x0)),
+                    Avx8(_mm512_permutex2var_pd(w0, second, x0)),
+                    Avx8(_mm512_permutex2var_pd(w1, first, x1)),
+                    Avx8(_mm512_permutex2var_pd(w1, second, x1)),
+                ]
+            }
+        }
+        #[inline(always)]
+        fn store_rows(x: &[Self; 4], rows: &mut [f64]) {
+            assert!(rows.len() >= 32);
+            // SAFETY: as above; 32 values in bounds (asserted). The inverse of `load_rows`.
+            unsafe {
+                let (c0, c1, c2, c3) = (x[0].0, x[1].0, x[2].0, x[3].0);
+                let lo = idx([0, 8, 1, 9, 2, 10, 3, 11]);
+                let hi = idx([4, 12, 5, 13, 6, 14, 7, 15]);
+                let u0 = _mm512_permutex2var_pd(c0, lo, c1);
+                let v0 = _mm512_permutex2var_pd(c0, hi, c1);
+                let u1 = _mm512_permutex2var_pd(c2, lo, c3);
+                let v1 = _mm512_permutex2var_pd(c2, hi, c3);
+                let a = idx([0, 1, 8, 9, 2, 3, 10, 11]);
+                let b = idx([4, 5, 12, 13, 6, 7, 14, 15]);
+                let p = rows.as_mut_ptr();
+                _mm512_storeu_pd(p, _mm512_permutex2var_pd(u0, a, u1));
+                _mm512_storeu_pd(p.add(8), _mm512_permutex2var_pd(u0, b, u1));
+                _mm512_storeu_pd(p.add(16), _mm512_permutex2var_pd(v0, a, v1));
+                _mm512_storeu_pd(p.add(24), _mm512_permutex2var_pd(v0, b, v1));
             }
         }
     }
 }
 
 // ---------------------------------------------------------------------------------------------
-// Model constants, structure-of-arrays.
+// Kernels.
 // ---------------------------------------------------------------------------------------------
 
 /// Number of model constants per pendulum.
 const NC: usize = 8;
 /// Packs are padded to this many pendulums (the widest lane type).
-const PAD: usize = 8;
+pub const PAD: usize = 32;
 
-/// The constants of [`Pendulum`] for one pendulum, computed by the same expressions (so the
-/// same bits) as `Pendulum::new`; `consts_match_pendulum_derivatives` checks that.
-fn constants(m: &Pendulum) -> [f64; NC] {
-    let p = m.params();
-    let kv = p.eta() * p.K_g * p.k_t / p.R_m;
-    [
-        p.J_r + p.m_p * p.L_r * p.L_r,        // a1
-        0.25 * p.m_p * p.L_p * p.L_p,         // c1
-        0.5 * p.m_p * p.L_p * p.L_r,          // h12
-        p.J_p + 0.25 * p.m_p * p.L_p * p.L_p, // h22
-        0.5 * p.m_p * p.g * p.L_p,            // gt
-        kv,                                   // kv
-        kv * p.K_g * p.k_m + p.B_r,           // br_eff
-        p.B_p,                                // bp
-    ]
-}
-
-/// A pack's constants as lanes.
-#[derive(Clone, Copy)]
-struct PackConsts<L> {
-    a1: L,
-    c1: L,
-    h12: L,
-    h22: L,
-    gt: L,
-    kv: L,
-    br_eff: L,
-    bp: L,
-}
-
-/// x_dot for a pack: the statement-for-statement vector image of `Pendulum::derivatives`.
-#[inline(always)]
-fn derivatives<L: Lane, const EXACT: bool>(k: &PackConsts<L>, x: &[L; 4], u: L) -> [L; 4] {
-    let (s, c) = if EXACT {
-        x[1].sin_cos_exact()
-    } else {
-        x[1].sin_cos_fast()
-    };
-    let (td, ad) = (x[2], x[3]);
-    let s2 = L::splat(2.0) * s * c;
-    let r1 = k.kv * u - k.br_eff * td - k.c1 * s2 * ad * td - k.h12 * s * ad * ad;
-    let r2 = L::splat(0.5) * k.c1 * s2 * td * td - k.bp * ad + k.gt * s;
-    let h11 = k.a1 + k.c1 * s * s;
-    let h12 = -k.h12 * c;
-    let inv_det = L::splat(1.0) / (h11 * k.h22 - h12 * h12);
-    [
-        td,
-        ad,
-        (k.h22 * r1 - h12 * r2) * inv_det,
-        (h11 * r2 - h12 * r1) * inv_det,
-    ]
-}
-
-#[inline(always)]
-fn axpy<L: Lane>(x: &[L; 4], k: &[L; 4], h: L) -> [L; 4] {
-    [
-        x[0] + k[0] * h,
-        x[1] + k[1] * h,
-        x[2] + k[2] * h,
-        x[3] + k[3] * h,
-    ]
-}
-
-/// `substeps` RK4 steps of size h with u held: the image of `integrate::rk4`.
-#[inline(always)]
-fn rk4<L: Lane, const EXACT: bool>(
-    k: &PackConsts<L>,
-    x: [L; 4],
-    u: L,
-    h: &StepSizes<L>,
-    substeps: u32,
-) -> [L; 4] {
-    let mut y = x;
-    for _ in 0..substeps {
-        let k1 = derivatives::<L, EXACT>(k, &y, u);
-        let k2 = derivatives::<L, EXACT>(k, &axpy(&y, &k1, h.half), u);
-        let k3 = derivatives::<L, EXACT>(k, &axpy(&y, &k2, h.half), u);
-        let k4 = derivatives::<L, EXACT>(k, &axpy(&y, &k3, h.full), u);
-        let two = L::splat(2.0);
-        y = [
-            y[0] + (k1[0] + (k2[0] + k3[0]) * two + k4[0]) * h.sixth,
-            y[1] + (k1[1] + (k2[1] + k3[1]) * two + k4[1]) * h.sixth,
-            y[2] + (k1[2] + (k2[2] + k3[2]) * two + k4[2]) * h.sixth,
-            y[3] + (k1[3] + (k2[3] + k3[3]) * two + k4[3]) * h.sixth,
-        ];
-    }
-    y
-}
-
-#[derive(Clone, Copy)]
-struct StepSizes<L> {
-    full: L,
-    half: L,
-    sixth: L,
-}
-
-impl<L: Lane> StepSizes<L> {
-    /// The same scalars as `integrate::rk4`: h = dt / substeps, 0.5 h and h / 6.
-    fn new(dt: f64, substeps: u32) -> Self {
-        let h = dt / f64::from(substeps.max(1));
-        Self {
-            full: L::splat(h),
-            half: L::splat(0.5 * h),
-            sixth: L::splat(h / 6.0),
-        }
-    }
-}
-
-/// Where a run writes: every step (`steps x n x 4`) or only the final state (`n x 4`).
-#[derive(Clone, Copy)]
-struct OutPtr {
-    ptr: *mut f64,
-    record: bool,
-}
-
-// SAFETY: the pointer is only written through by pack workers at disjoint pendulum indices
-// (see `run_packs`), while the `&mut [f64]` it came from is borrowed for the whole run.
-unsafe impl Send for OutPtr {}
-unsafe impl Sync for OutPtr {}
-
-/// The arguments of one run, shared by its tiles.
-#[derive(Clone, Copy)]
-struct Job<'a> {
-    inputs: &'a [f64],
-    steps: usize,
-    dt: f64,
-    out: OutPtr,
-    stop: &'a AtomicUsize,
-}
+/// The lanes of the AVX-512 kernel: two zmm vectors per pack (16 pendulums) hide the latency
+/// of the dependent chain of a stage better than one.
+#[cfg(target_arch = "x86_64")]
+type Avx512Lanes = Pair<Pair<avx512::Avx8>>;
+/// The lanes of the AVX2 kernel: two ymm vectors per pack (8 pendulums).
+#[cfg(target_arch = "x86_64")]
+type Avx2Lanes = Pair<avx2::Avx4>;
 
 /// Which lanes and sin/cos the kernel uses. All fast kernels give the same bits as each other
 /// (same operations lane by lane); they differ in speed only.
@@ -573,18 +829,54 @@ pub enum Kernel {
     X8,
     /// AVX2, two ymm vectors per pack (8 pendulums), selected at runtime.
     Avx2,
-    /// f64x4 lanes with scalar `f64::sin_cos`: bit-identical to [`crate::Plant`].
+    /// AVX-512F, two zmm vectors per pack (16 pendulums), selected at runtime.
+    Avx512,
+    /// libm `f64::sin_cos` per lane where the scalar plant calls it: bit-identical to
+    /// [`crate::Plant`] (on the widest lanes available for the rest of the arithmetic).
     Exact,
 }
 
 impl Kernel {
+    /// Every kernel, fastest first.
+    pub const ALL: [Kernel; 5] = [
+        Kernel::Avx512,
+        Kernel::Avx2,
+        Kernel::X8,
+        Kernel::X4,
+        Kernel::Exact,
+    ];
+
     /// The fastest fast kernel this CPU runs.
     pub fn best() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
-            return Self::Avx2;
+        Self::ALL
+            .into_iter()
+            .find(|k| k.available())
+            .unwrap_or(Self::X8)
+    }
+
+    /// The kernel's name as users pass and see it: "avx512", "avx2", "x8", "x4", "exact".
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::X4 => "x4",
+            Self::X8 => "x8",
+            Self::Avx2 => "avx2",
+            Self::Avx512 => "avx512",
+            Self::Exact => "exact",
         }
-        Self::X8
+    }
+
+    /// The kernel of a name (see [`Self::name`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// The instruction set it needs ("" for the portable kernels).
+    pub fn requires(self) -> &'static str {
+        match self {
+            Self::Avx2 => "AVX2",
+            Self::Avx512 => "AVX-512F",
+            _ => "",
+        }
     }
 
     /// Whether this CPU can run the kernel.
@@ -592,34 +884,88 @@ impl Kernel {
         match self {
             #[cfg(target_arch = "x86_64")]
             Self::Avx2 => std::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512 => std::is_x86_feature_detected!("avx512f"),
             #[cfg(not(target_arch = "x86_64"))]
-            Self::Avx2 => false,
+            Self::Avx2 | Self::Avx512 => false,
             _ => true,
         }
     }
+}
+
+/// Where a run writes: every step (`steps x n x 4`) or only the final state (`n x 4`), and
+/// optionally the final state a second time (`mirror`, `n x 4`; null for none).
+#[derive(Clone, Copy)]
+struct OutPtr {
+    ptr: *mut f64,
+    record: bool,
+    mirror: *mut f64,
+}
+
+// SAFETY: the pointers are only written through by tile workers at disjoint pendulum indices
+// (see `tile`), while the `&mut [f64]`s they came from are borrowed for the whole run.
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+
+impl OutPtr {
+    /// The rows of pendulums `first .. first + count` in slot `slot` (`slot * n + first ..`).
+    ///
+    /// # Safety
+    /// `(slot * n + first + count) * 4` values must lie within the buffer behind `ptr` (or
+    /// `mirror`), and no other live reference may cover those rows.
+    #[inline(always)]
+    unsafe fn rows<'a>(
+        ptr: *mut f64,
+        n: usize,
+        slot: usize,
+        first: usize,
+        count: usize,
+    ) -> &'a mut [f64] {
+        // SAFETY: see the function's contract.
+        unsafe { std::slice::from_raw_parts_mut(ptr.add((slot * n + first) * 4), count * 4) }
+    }
+}
+
+/// The arguments of one run, shared by its tiles.
+#[derive(Clone, Copy)]
+struct Job<'a> {
+    inputs: &'a [f64],
+    steps: usize,
+    dt: f64,
+    out: OutPtr,
+    stop: &'a AtomicUsize,
 }
 
 /// N pendulums stepped together. See the module docs.
 #[derive(Debug)]
 pub struct BatchPlant {
     n: usize,
-    /// Constants, `NC` rows of `n` rounded up to `PAD`, row-major: consts[c * npad + i]; one
-    /// pack (npad = PAD) when all pendulums share one model (`shared`).
+    /// Constants, `NC` rows of `npad` (n rounded up to `PAD`), row-major: consts[c * npad + i];
+    /// one pack (npad = PAD) when all pendulums share one model (`shared`).
     consts: Vec<f64>,
+    npad: usize,
     shared: bool,
+    /// The smallest RK4 stability limit over the models, and the first pendulum with it.
+    h_max: (f64, usize),
     /// n x 4 row-major: [theta, alpha, theta_dot, alpha_dot] per pendulum.
     pub state: Vec<f64>,
     pub t: f64,
     substeps: u32,
     kernel: Kernel,
+    /// Workers besides the calling thread (None: the calling thread only).
     pool: Option<rayon::ThreadPool>,
     threads: usize,
+    /// The next state of [`Self::step`] and [`Self::step_into`], swapped with `state` (empty
+    /// until the first step).
+    scratch: Vec<f64>,
 }
 
-/// Pendulum-steps below which a call runs on the calling thread (a rayon fork costs ~10 us).
-const PARALLEL_MIN_WORK: usize = 4096;
-/// Pendulums per tile: one tile's states, constants and input row fit in L1.
-const TILE: usize = 128;
+/// Pendulum-steps below which a call runs on the calling thread alone: waking a worker costs
+/// about as much as a thousand pendulum-steps.
+const PARALLEL_MIN_WORK: usize = 1024;
+/// Packs per tile: a tile's states stay in registers and L1, and enough tiles remain for the
+/// threads to share a 1024-pendulum step.
+const TILE_PACKS: usize = 8;
 
 impl BatchPlant {
     /// A batch from one model per pendulum (`models.len() == 1` broadcasts) and the stacked
@@ -636,7 +982,8 @@ impl BatchPlant {
     }
 
     /// As [`Self::new`], the `n_models` models (1: broadcast, or one per pendulum) produced
-    /// by `model(i)` in order, so no intermediate list of models is held.
+    /// by `model(i)` in order, so no intermediate list of models is held. Every buffer is
+    /// allocated fallibly (`OutOfMemory`, never an abort).
     pub fn from_models(
         n_models: usize,
         mut model: impl FnMut(usize) -> Pendulum,
@@ -654,11 +1001,7 @@ impl BatchPlant {
         }
         let n = x0.len() / 4;
         if !kernel.available() {
-            return Err(BatchError::BadLength {
-                what: "kernel (not supported by this CPU)",
-                expected: 0,
-                got: 1,
-            });
+            return Err(BatchError::UnsupportedKernel(kernel));
         }
         if n_models != 1 && n_models != n {
             return Err(BatchError::BadLength {
@@ -667,26 +1010,26 @@ impl BatchPlant {
                 got: n_models,
             });
         }
-        if let Some(i) = x0.iter().position(|v| !v.is_finite()) {
-            return Err(BatchError::BadInput {
-                index: i,
-                value: x0[i],
-            });
-        }
+        check_states(&x0)?;
         let npad = if n_models == 1 {
             PAD
         } else {
             n.div_ceil(PAD).max(1) * PAD
         };
-        let mut consts = vec![0.0; NC * npad];
+        let mut consts = try_zeros(NC * npad, "the model constants")?;
         let mut fill = |i: usize, c: &[f64; NC]| {
             for (j, v) in c.iter().enumerate() {
                 consts[j * npad + i] = *v;
             }
         };
         let mut last = [0.0; NC];
+        let mut h_max = (f64::INFINITY, 0);
         for i in 0..n_models {
-            last = constants(&model(i));
+            let m = model(i);
+            if m.h_max() < h_max.0 {
+                h_max = (m.h_max(), i);
+            }
+            last = m.constants().to_array();
             fill(i, &last);
         }
         // Broadcast, and padding lanes copy the last pendulum so they stay finite.
@@ -697,12 +1040,12 @@ impl BatchPlant {
         let pool = if threads > 1 {
             Some(
                 rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
+                    .num_threads(threads - 1)
+                    .thread_name(|i| format!("rotpen-batch-{i}"))
                     .build()
-                    .map_err(|_| BatchError::BadLength {
-                        what: "threads",
-                        expected: 1,
-                        got: threads,
+                    .map_err(|e| BatchError::Threads {
+                        threads,
+                        reason: e.to_string(),
                     })?,
             )
         } else {
@@ -711,13 +1054,16 @@ impl BatchPlant {
         Ok(Self {
             n,
             consts,
+            npad,
             shared: n_models == 1,
+            h_max,
             state: x0,
             t: 0.0,
             substeps: substeps.max(1),
             kernel,
             pool,
             threads,
+            scratch: Vec::new(),
         })
     }
 
@@ -737,6 +1083,11 @@ impl BatchPlant {
         self.kernel
     }
 
+    /// The smallest RK4 stability limit over the batch's models, in s.
+    pub fn h_max(&self) -> f64 {
+        self.h_max.0
+    }
+
     /// Bytes held for the model constants (8 per pendulum, padded).
     pub fn constants_bytes(&self) -> usize {
         self.consts.len() * std::mem::size_of::<f64>()
@@ -751,20 +1102,24 @@ impl BatchPlant {
                 got: x0.len(),
             });
         }
-        if let Some(i) = x0.iter().position(|v| !v.is_finite()) {
-            return Err(BatchError::BadInput {
-                index: i,
-                value: x0[i],
-            });
-        }
+        check_states(x0)?;
         self.state.copy_from_slice(x0);
         self.t = 0.0;
         Ok(())
     }
 
-    /// Checks a run's arguments: dt, the input count and every input finite.
+    /// Checks a run's arguments: dt (finite, > 0, and a substep within every model's
+    /// stability limit), the input count and every input finite.
     pub fn check(&self, inputs: &[f64], dt: f64) -> Result<usize, BatchError> {
         check_dt(dt)?;
+        let h = dt / f64::from(self.substeps);
+        if !(h <= self.h_max.0) {
+            return Err(BatchError::TooLong {
+                h,
+                h_max: self.h_max.0,
+                pendulum: self.h_max.1,
+            });
+        }
         if self.n == 0 {
             return Ok(0);
         }
@@ -775,7 +1130,7 @@ impl BatchPlant {
                 got: inputs.len(),
             });
         }
-        if let Some(i) = inputs.iter().position(|v| !v.is_finite()) {
+        if let Some(i) = first_failing(inputs, |_, v| v.is_finite()) {
             return Err(BatchError::BadInput {
                 index: i,
                 value: inputs[i],
@@ -795,6 +1150,18 @@ impl BatchPlant {
         record: bool,
         out: &mut [f64],
     ) -> Result<usize, BatchError> {
+        self.advance(inputs, dt, record, out, None)
+    }
+
+    /// [`Self::advance_into`], also writing the final state into `mirror` (`n x 4`) if given.
+    fn advance(
+        &self,
+        inputs: &[f64],
+        dt: f64,
+        record: bool,
+        out: &mut [f64],
+        mirror: Option<&mut [f64]>,
+    ) -> Result<usize, BatchError> {
         let steps = self.check(inputs, dt)?;
         let need = if record {
             steps * self.n * 4
@@ -808,15 +1175,26 @@ impl BatchPlant {
                 got: out.len(),
             });
         }
+        if mirror.as_ref().is_some_and(|m| m.len() != self.n * 4) {
+            return Err(BatchError::BadLength {
+                what: "mirror",
+                expected: self.n * 4,
+                got: mirror.as_ref().map_or(0, |m| m.len()),
+            });
+        }
         if steps == 0 || self.n == 0 {
             if !record {
                 out.copy_from_slice(&self.state);
+            }
+            if let Some(m) = mirror {
+                m.copy_from_slice(&self.state);
             }
             return Ok(steps);
         }
         let out = OutPtr {
             ptr: out.as_mut_ptr(),
             record,
+            mirror: mirror.map_or(std::ptr::null_mut(), |m| m.as_mut_ptr()),
         };
         let stop = AtomicUsize::new(usize::MAX);
         let job = Job {
@@ -827,17 +1205,40 @@ impl BatchPlant {
             stop: &stop,
         };
         let work = self.n * steps * self.substeps as usize;
-        match self.kernel {
-            Kernel::X4 => self.run_tiles(4, work, |p| self.tile::<f64x4, false>(p, &job)),
-            Kernel::X8 => self.run_tiles(8, work, |p| self.tile::<f64x8, false>(p, &job)),
-            Kernel::Exact => self.run_tiles(4, work, |p| self.tile::<f64x4, true>(p, &job)),
+        let result = match self.kernel {
+            Kernel::X4 => self.run_tiles(4, work, |p| self.tile::<f64x4, _>(p, &job, &FastTrig)),
+            Kernel::X8 => self.run_tiles(8, work, |p| self.tile::<f64x8, _>(p, &job, &FastTrig)),
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `new` refused Avx2 unless the CPU has AVX2.
-            Kernel::Avx2 => self.run_tiles(8, work, |p| unsafe { self.tile_avx2(p, &job) }),
+            Kernel::Avx2 => self.run_tiles(Avx2Lanes::W, work, |p| unsafe {
+                self.tile_avx2(p, &job, &FastTrig)
+            }),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `new` refused Avx512 unless the CPU has AVX-512F.
+            Kernel::Avx512 => self.run_tiles(Avx512Lanes::W, work, |p| unsafe {
+                self.tile_avx512(p, &job, &FastTrig)
+            }),
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Exact if Kernel::Avx512.available() => {
+                // SAFETY: AVX-512F detected on the line above.
+                self.run_tiles(Avx512Lanes::W, work, |p| unsafe {
+                    self.tile_avx512(p, &job, &ExactTrig)
+                })
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Exact if Kernel::Avx2.available() => {
+                // SAFETY: AVX2 detected on the line above.
+                self.run_tiles(Avx2Lanes::W, work, |p| unsafe {
+                    self.tile_avx2(p, &job, &ExactTrig)
+                })
+            }
+            Kernel::Exact => {
+                self.run_tiles(4, work, |p| self.tile::<f64x4, _>(p, &job, &ExactTrig))
+            }
             #[cfg(not(target_arch = "x86_64"))]
-            Kernel::Avx2 => unreachable!("refused by new"),
-        }
-        .map(|_| steps)
+            Kernel::Avx2 | Kernel::Avx512 => unreachable!("refused by new"),
+        };
+        result.map(|_| steps)
     }
 
     /// Applies the result of [`Self::advance_into`]: `final_state` (4 n values) after `steps`.
@@ -846,44 +1247,105 @@ impl BatchPlant {
         self.t += steps as f64 * dt;
     }
 
-    /// One step of every pendulum (`u.len() == n`); on error nothing changes.
+    /// One step of every pendulum (`u.len() == n`); on error nothing changes. Allocates only
+    /// on the first call (the next state is built in a buffer swapped with the state).
     pub fn step(&mut self, u: &[f64], dt: f64) -> Result<&[f64], BatchError> {
-        let mut next = vec![0.0; self.state.len()];
-        self.advance_into(u, dt, false, &mut next)?;
-        self.commit(&next, 1, dt);
+        let mut next = self.take_scratch()?;
+        let r = self.advance(u, dt, false, &mut next, None);
+        self.finish_step(next, r, dt)?;
         Ok(&self.state)
+    }
+
+    /// One step of every pendulum, the new state (`n x 4`) also written into `out`: the
+    /// kernel stores it twice, so no copy follows. On error nothing changes (`out` may have
+    /// been written).
+    pub fn step_into(&mut self, u: &[f64], dt: f64, out: &mut [f64]) -> Result<(), BatchError> {
+        let mut next = self.take_scratch()?;
+        let r = self.advance(u, dt, false, out, Some(&mut next));
+        self.finish_step(next, r, dt)
+    }
+
+    fn take_scratch(&mut self) -> Result<Vec<f64>, BatchError> {
+        let next = std::mem::take(&mut self.scratch);
+        if next.len() == self.state.len() {
+            Ok(next)
+        } else {
+            try_zeros(self.state.len(), "the next state")
+        }
+    }
+
+    fn finish_step(
+        &mut self,
+        next: Vec<f64>,
+        r: Result<usize, BatchError>,
+        dt: f64,
+    ) -> Result<(), BatchError> {
+        match r {
+            Ok(_) => {
+                self.scratch = std::mem::replace(&mut self.state, next);
+                self.t += dt;
+                Ok(())
+            }
+            Err(e) => {
+                self.scratch = next;
+                Err(e)
+            }
+        }
     }
 
     /// Runs `inputs.len() / n` steps, returning all states (`steps x n x 4`); on error nothing
     /// changes.
     pub fn run(&mut self, inputs: &[f64], dt: f64) -> Result<Vec<f64>, BatchError> {
         let steps = self.check(inputs, dt)?;
-        let mut out = vec![0.0; steps * self.n * 4];
+        let mut out = try_zeros(steps * self.n * 4, "the recorded states")?;
         self.advance_into(inputs, dt, true, &mut out)?;
         if steps > 0 {
-            let last = out[(steps - 1) * self.n * 4..].to_vec();
-            self.commit(&last, steps, dt);
+            let (n4, state) = (self.n * 4, &mut self.state);
+            state.copy_from_slice(&out[(steps - 1) * n4..]);
+            self.t += steps as f64 * dt;
         }
         Ok(out)
     }
 
-    /// Runs `tile` over every tile of `w`-pendulum packs, in parallel when worth it; the
-    /// first divergence by (step, pendulum).
+    /// Runs `tile` over every tile of `w`-pendulum packs: on the calling thread, and on the
+    /// workers when the call is worth sharing (the tiles are claimed one at a time, so a
+    /// busy core just takes fewer). The first divergence by (step, pendulum).
     fn run_tiles<F>(&self, w: usize, work: usize, tile: F) -> Result<(), BatchError>
     where
         F: Fn(std::ops::Range<usize>) -> Option<(usize, usize)> + Sync,
     {
         let npacks = self.n.div_ceil(w);
-        let tile_packs = (TILE / w).max(1);
-        let ntiles = npacks.div_ceil(tile_packs);
-        let packs = |t: usize| t * tile_packs..((t + 1) * tile_packs).min(npacks);
+        let ntiles = npacks.div_ceil(TILE_PACKS);
+        let packs = |t: usize| t * TILE_PACKS..((t + 1) * TILE_PACKS).min(npacks);
         let first = match &self.pool {
-            Some(pool) if work >= PARALLEL_MIN_WORK && ntiles > 1 => pool.install(|| {
-                (0..ntiles)
-                    .into_par_iter()
-                    .filter_map(|t| tile(packs(t)))
-                    .min()
-            }),
+            Some(pool) if work >= PARALLEL_MIN_WORK && ntiles > 1 => {
+                let next = AtomicUsize::new(0);
+                let first = Mutex::new(None::<(usize, usize)>);
+                let share = || {
+                    let mut mine = None;
+                    loop {
+                        let t = next.fetch_add(1, Ordering::Relaxed);
+                        if t >= ntiles {
+                            break;
+                        }
+                        if let Some(e) = tile(packs(t)) {
+                            mine = Some(mine.map_or(e, |m: (usize, usize)| m.min(e)));
+                        }
+                    }
+                    if let Some(e) = mine {
+                        let mut f = first.lock().unwrap_or_else(|p| p.into_inner());
+                        *f = Some(f.map_or(e, |m| m.min(e)));
+                    }
+                };
+                let helpers = (self.threads - 1).min(ntiles - 1);
+                pool.in_place_scope(|s| {
+                    for _ in 0..helpers {
+                        s.spawn(|_| share());
+                    }
+                    share();
+                });
+                first.into_inner().unwrap_or_else(|p| p.into_inner())
+            }
             _ => (0..ntiles).filter_map(|t| tile(packs(t))).min(),
         };
         match first {
@@ -898,23 +1360,58 @@ impl BatchPlant {
     /// The CPU must support AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn tile_avx2(
+    unsafe fn tile_avx2<G: StageTrig<Avx2Lanes>>(
         &self,
         packs: std::ops::Range<usize>,
         job: &Job<'_>,
+        trig: &G,
     ) -> Option<(usize, usize)> {
-        self.tile::<Pair<avx2::Avx4>, false>(packs, job)
+        self.tile::<Avx2Lanes, G>(packs, job, trig)
     }
 
-    /// All steps of a tile of packs (pendulums `packs.start * W ..`): steps outer, packs inner,
-    /// so each step reads one contiguous stretch of an input row and writes one of an output
-    /// row, and the tile's states and constants stay in L1. Returns the first (step, pendulum)
-    /// that became non-finite; then this tile stops, and every tile stops after that step.
-    #[inline(always)]
-    fn tile<L: Lane, const EXACT: bool>(
+    /// [`Self::tile`] on AVX-512 lanes, compiled with AVX-512F enabled.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn tile_avx512<G: StageTrig<Avx512Lanes>>(
         &self,
         packs: std::ops::Range<usize>,
         job: &Job<'_>,
+        trig: &G,
+    ) -> Option<(usize, usize)> {
+        self.tile::<Avx512Lanes, G>(packs, job, trig)
+    }
+
+    /// Pack `p`'s model constants as lanes.
+    #[inline(always)]
+    fn pack_consts<L: Lane>(&self, p: usize) -> ModelConstants<L> {
+        let off = if self.shared { 0 } else { p * L::W };
+        let row = |c: usize| L::load(&self.consts[c * self.npad + off..]);
+        ModelConstants {
+            a1: row(0),
+            c1: row(1),
+            h12: row(2),
+            h22: row(3),
+            gt: row(4),
+            kv: row(5),
+            br_eff: row(6),
+            bp: row(7),
+        }
+    }
+
+    /// All steps of a tile of at most [`TILE_PACKS`] packs (pendulums `packs.start * W ..`):
+    /// steps outer, packs inner, so each step reads one contiguous stretch of an input row
+    /// and writes one of an output row, and the tile's states stay in registers and L1.
+    /// Allocates nothing. Returns the first (step, pendulum) that left the valid range; then
+    /// this tile stops, and every tile stops after that step.
+    #[inline(always)]
+    fn tile<L: Lane, G: StageTrig<L>>(
+        &self,
+        packs: std::ops::Range<usize>,
+        job: &Job<'_>,
+        trig: &G,
     ) -> Option<(usize, usize)> {
         let Job {
             inputs,
@@ -924,65 +1421,21 @@ impl BatchPlant {
             stop,
         } = *job;
         let (n, w) = (self.n, L::W);
-        let npad = self.consts.len() / NC;
         let h = StepSizes::<L>::new(dt, self.substeps);
         let valid = |p: usize| w.min(n - p * w);
-        let consts: Vec<PackConsts<L>> = packs
-            .clone()
-            .map(|p| {
-                let off = if self.shared { 0 } else { p * w };
-                let row = |c: usize| L::load(&self.consts[c * npad + off..]);
-                PackConsts {
-                    a1: row(0),
-                    c1: row(1),
-                    h12: row(2),
-                    h22: row(3),
-                    gt: row(4),
-                    kv: row(5),
-                    br_eff: row(6),
-                    bp: row(7),
-                }
-            })
-            .collect();
-        // Transpose each pack's rows of the n x 4 state into 4 lanes (padding lanes: zeros).
-        let mut xs: Vec<[L; 4]> = packs
-            .clone()
-            .map(|p| {
-                let mut buf = [[0.0f64; PAD]; 4];
-                for j in 0..valid(p) {
-                    for (c, b) in buf.iter_mut().enumerate() {
-                        b[j] = self.state[4 * (p * w + j) + c];
-                    }
-                }
-                [
-                    L::load(&buf[0]),
-                    L::load(&buf[1]),
-                    L::load(&buf[2]),
-                    L::load(&buf[3]),
-                ]
-            })
-            .collect();
-        let store = |x: &[L; 4], slot: usize, p: usize| {
-            let mut b = [[0.0f64; PAD]; 4];
-            for (c, bc) in b.iter_mut().enumerate() {
-                x[c].store(bc);
-            }
-            let base = (slot * n + p * w) * 4;
-            for j in 0..valid(p) {
-                for (c, bc) in b.iter().enumerate() {
-                    // SAFETY: base + 4 j + c < (slot + 1) n 4 <= out.len() (checked by the
-                    // caller), and pendulums p w .. p w + valid belong to this tile alone.
-                    unsafe { *out.ptr.add(base + 4 * j + c) = bc[j] };
-                }
-            }
-        };
+        let shared = self.pack_consts::<L>(0);
+        let np = packs.len().min(TILE_PACKS);
+        let mut xs = [[L::splat(0.0); 4]; TILE_PACKS];
+        for (x, p) in xs.iter_mut().zip(packs.clone()) {
+            *x = load_pack(&self.state[4 * p * w..], valid(p));
+        }
         let mut ubuf = [0.0f64; PAD];
         for s in 0..steps {
             if s > stop.load(Ordering::Relaxed) {
                 return None;
             }
             let urow = &inputs[s * n..(s + 1) * n];
-            for ((p, x), k) in packs.clone().zip(xs.iter_mut()).zip(&consts) {
+            for (x, p) in xs[..np].iter_mut().zip(packs.clone()) {
                 let v = valid(p);
                 let u = if v == w {
                     L::load(&urow[p * w..])
@@ -990,27 +1443,89 @@ impl BatchPlant {
                     ubuf[..v].copy_from_slice(&urow[p * w..]);
                     L::load(&ubuf)
                 };
-                let next = rk4::<L, EXACT>(k, *x, u, &h, self.substeps);
-                let bad = next.iter().fold(0u32, |m, v| m | v.nonfinite_mask()) & ((1u32 << v) - 1);
+                let k = if self.shared {
+                    shared
+                } else {
+                    self.pack_consts(p)
+                };
+                let next = rk4(&k, *x, u, &h, self.substeps, trig);
+                let bad = (0..4).fold(0u32, |m, c| m | next[c].out_of_range(STATE_BOUNDS[c]))
+                    & ((1u32 << v) - 1);
                 if bad != 0 {
                     stop.fetch_min(s, Ordering::Relaxed);
                     return Some((s, p * w + bad.trailing_zeros() as usize));
                 }
                 *x = next;
                 if out.record {
-                    store(x, s, p);
+                    // SAFETY: see `store_pack`; `advance` checked out.len() = steps n 4.
+                    unsafe { store_pack(out.ptr, x, n, s, p, v) };
                 }
             }
         }
-        if !out.record {
-            for (p, x) in packs.zip(&xs) {
-                store(x, 0, p);
+        for (x, p) in xs[..np].iter().zip(packs) {
+            // SAFETY: see `store_pack`; `advance` checked that out (without record) and
+            // mirror hold n 4 values.
+            if !out.record {
+                unsafe { store_pack(out.ptr, x, n, 0, p, valid(p)) };
+            }
+            if !out.mirror.is_null() {
+                unsafe { store_pack(out.mirror, x, n, 0, p, valid(p)) };
             }
         }
         None
     }
 }
 
+/// The state columns of pack rows (`4 v` values, `v <= W` pendulums; padding lanes zero).
+#[inline(always)]
+fn load_pack<L: Lane>(rows: &[f64], v: usize) -> [L; 4] {
+    if v == L::W {
+        L::load_rows(rows)
+    } else {
+        let mut buf = [0.0f64; 4 * PAD];
+        buf[..4 * v].copy_from_slice(&rows[..4 * v]);
+        L::load_rows(&buf)
+    }
+}
+
+/// Writes the `v` valid pendulums of pack `p` into slot `slot` of the `n`-pendulum buffer.
+///
+/// # Safety
+/// `ptr` must hold at least `(slot + 1) n 4` values, and pendulums `p W .. p W + v` of that
+/// slot must be written by this caller alone while the buffer is borrowed for the run.
+#[inline(always)]
+unsafe fn store_pack<L: Lane>(
+    ptr: *mut f64,
+    x: &[L; 4],
+    n: usize,
+    slot: usize,
+    p: usize,
+    v: usize,
+) {
+    // SAFETY: the function's contract.
+    let rows = unsafe { OutPtr::rows(ptr, n, slot, p * L::W, v) };
+    if v == L::W {
+        L::store_rows(x, rows);
+    } else {
+        let mut buf = [0.0f64; 4 * PAD];
+        L::store_rows(x, &mut buf);
+        rows.copy_from_slice(&buf[..4 * v]);
+    }
+}
+
+/// x0 within the model's valid range (finite included), or the first value outside it.
+fn check_states(x0: &[f64]) -> Result<(), BatchError> {
+    match first_failing(x0, |i, v| v.abs() <= STATE_BOUNDS[i % 4]) {
+        Some(i) => Err(BatchError::BadState {
+            index: i,
+            value: x0[i],
+        }),
+        None => {
+            debug_assert!(out_of_range(x0).is_none());
+            Ok(())
+        }
+    }
+}
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1147,7 +1662,13 @@ mod tests {
             .unwrap()
             .run(&u, 1e-3)
             .unwrap();
-        for kernel in [Kernel::X4, Kernel::X8, Kernel::Avx2, Kernel::best()] {
+        for kernel in [
+            Kernel::X4,
+            Kernel::X8,
+            Kernel::Avx2,
+            Kernel::Avx512,
+            Kernel::best(),
+        ] {
             if !kernel.available() {
                 continue;
             }
@@ -1213,7 +1734,7 @@ mod tests {
         ));
         // A huge input diverges pendulum 1 only: refused, nothing advanced.
         assert_eq!(
-            b.run(&[0.0, 1e308, 0.0, 0.0], 1.0),
+            b.run(&[0.0, 1e308, 0.0, 0.0], 0.1),
             Err(BatchError::Diverged {
                 step: 0,
                 pendulum: 1

@@ -6,6 +6,7 @@
 
 use crate::params::{ParamError, Params};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
+use std::ops::{Add, Div, Mul, Neg, Sub};
 
 /// State [theta, alpha, theta_dot, alpha_dot] in rad and rad/s.
 pub type State = SVector<f64, 4>;
@@ -15,35 +16,83 @@ pub type Mat4 = SMatrix<f64, 4, 4>;
 /// Index names of the state vector.
 pub const STATE_NAMES: [&str; 4] = ["theta", "alpha", "theta_dot", "alpha_dot"];
 
-/// The plant with its parameter-derived constants precomputed (the hot loop reads only these).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Pendulum {
-    params: Params,
-    /// J_r + m_p L_r^2: arm inertia seen at the pivot with the pendulum mass at its tip.
-    a1: f64,
-    /// m_p L_p^2 / 4.
-    c1: f64,
-    /// m_p L_p L_r / 2: coupling between arm and pendulum.
-    h12: f64,
-    /// J_p + m_p L_p^2 / 4: pendulum inertia about its pivot.
-    h22: f64,
-    /// m_p g L_p / 2: gravity torque amplitude.
-    gt: f64,
-    /// eta K_g k_t / R_m: volts to arm torque.
-    kv: f64,
-    /// eta K_g^2 k_t k_m / R_m + B_r: back-EMF plus viscous damping of the arm.
-    br_eff: f64,
-    bp: f64,
+/// The model's valid state range: |theta|, |alpha| <= ANGLE_MAX (rad). Far beyond any real
+/// motion (160,000 turns), and where the angles still carry sub-nanoradian precision.
+pub const ANGLE_MAX: f64 = 1e6;
+/// The model's valid state range: |theta_dot|, |alpha_dot| <= RATE_MAX (rad/s), about 100
+/// times what a motor or a falling pendulum reaches. Within both bounds (and parameters in
+/// their table ranges) every derivative, Jacobian and energy is finite.
+pub const RATE_MAX: f64 = 1e4;
+/// Bound on |x[i]|, per state component.
+pub const STATE_BOUNDS: [f64; 4] = [ANGLE_MAX, ANGLE_MAX, RATE_MAX, RATE_MAX];
+
+/// The first state component outside the valid range (NaN included), if any.
+#[inline]
+pub fn out_of_range(x: &[f64]) -> Option<usize> {
+    x.iter()
+        .zip(STATE_BOUNDS.iter().cycle())
+        .position(|(v, b)| !(v.abs() <= *b))
 }
 
-impl Pendulum {
-    /// Validates the parameters and precomputes the model constants.
-    pub fn new(params: Params) -> Result<Self, ParamError> {
-        params.validate()?;
-        let p = &params;
+/// RK4's stability limit on the negative real axis is h |lambda| = 2.785 (2.828 on the
+/// imaginary axis); a substep beyond 2.8 / rho is refused (see [`ModelConstants::h_max`]).
+const RK4_STABILITY: f64 = 2.8;
+
+/// Arithmetic the model is written over: `f64` for one pendulum, SIMD lanes for a batch
+/// (`crate::batch::Lane`). Both run the same functions below, so the same bits per lane.
+pub trait Real:
+    Copy
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+{
+    fn splat(v: f64) -> Self;
+}
+
+impl Real for f64 {
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        v
+    }
+}
+
+/// The model's constants derived from [`Params`]: the only place they are computed (the
+/// plant, the batch kernels and, through the binding, the benchmark's contenders read them).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelConstants<T = f64> {
+    /// J_r + m_p L_r^2: arm inertia seen at the pivot with the pendulum mass at its tip.
+    pub a1: T,
+    /// m_p L_p^2 / 4.
+    pub c1: T,
+    /// m_p L_p L_r / 2: coupling between arm and pendulum.
+    pub h12: T,
+    /// J_p + m_p L_p^2 / 4: pendulum inertia about its pivot.
+    pub h22: T,
+    /// m_p g L_p / 2: gravity torque amplitude.
+    pub gt: T,
+    /// eta K_g k_t / R_m: volts to arm torque.
+    pub kv: T,
+    /// eta K_g^2 k_t k_m / R_m + B_r: back-EMF plus viscous damping of the arm.
+    pub br_eff: T,
+    /// B_p.
+    pub bp: T,
+}
+
+/// Names of [`ModelConstants`] in the order of [`ModelConstants::to_array`].
+pub const MODEL_CONSTANT_NAMES: [&str; 8] = ["a1", "c1", "h12", "h22", "gt", "kv", "br_eff", "bp"];
+
+/// Smallest accepted det(H) / (H11 H22) over all angles: below it the mass matrix is singular
+/// to working precision (inertias negligible against m_p L^2), and its inverse meaningless.
+const MIN_MASS_CONDITION: f64 = 1e-6;
+
+impl ModelConstants<f64> {
+    /// The constants of a validated parameter set; refuses a set whose constants are not
+    /// finite or whose mass matrix is numerically singular (the error names the parameters).
+    pub fn new(p: &Params) -> Result<Self, ParamError> {
         let kv = p.eta() * p.K_g * p.k_t / p.R_m;
-        Ok(Self {
-            params,
+        let k = Self {
             a1: p.J_r + p.m_p * p.L_r * p.L_r,
             c1: 0.25 * p.m_p * p.L_p * p.L_p,
             h12: 0.5 * p.m_p * p.L_p * p.L_r,
@@ -52,6 +101,259 @@ impl Pendulum {
             kv,
             br_eff: kv * p.K_g * p.k_m + p.B_r,
             bp: p.B_p,
+        };
+        if let Some(i) = k.to_array().iter().position(|v| !v.is_finite()) {
+            return Err(ParamError {
+                name: MODEL_CONSTANT_NAMES[i].to_string(),
+                value: k.to_array()[i],
+                reason: "this derived constant is not finite".to_string(),
+            });
+        }
+        // det H(alpha) is smallest at sin(alpha) = 0.
+        let det = k.a1 * k.h22 - k.h12 * k.h12;
+        let cond = det / (k.a1 * k.h22);
+        if !(cond >= MIN_MASS_CONDITION) {
+            return Err(ParamError {
+                name: "J_r, J_p".to_string(),
+                value: cond,
+                reason: format!(
+                    "the mass matrix is singular to working precision: det H / (H11 H22) \
+                     must be >= {MIN_MASS_CONDITION:e} (inertias J_r, J_p too small against \
+                     m_p L_r^2, m_p L_p^2)"
+                ),
+            });
+        }
+        Ok(k)
+    }
+
+    /// Values in the order of [`MODEL_CONSTANT_NAMES`].
+    pub fn to_array(&self) -> [f64; 8] {
+        [
+            self.a1,
+            self.c1,
+            self.h12,
+            self.h22,
+            self.gt,
+            self.kv,
+            self.br_eff,
+            self.bp,
+        ]
+    }
+
+    /// The same constants as lanes (or any [`Real`]).
+    #[inline(always)]
+    pub fn splat<T: Real>(&self) -> ModelConstants<T> {
+        ModelConstants {
+            a1: T::splat(self.a1),
+            c1: T::splat(self.c1),
+            h12: T::splat(self.h12),
+            h22: T::splat(self.h22),
+            gt: T::splat(self.gt),
+            kv: T::splat(self.kv),
+            br_eff: T::splat(self.br_eff),
+            bp: T::splat(self.bp),
+        }
+    }
+
+    /// Largest RK4 substep h = dt / substeps that [`crate::Plant`] and the batch accept:
+    /// 2.8 / rho, with rho >= the spectral radius of the Jacobian at rest, upright or hanging
+    /// (where the mass matrix is smallest): the scaled infinity norm
+    /// max(s, |J21| / s + |J22|) of [[0, I], [J21, J22]] at its best s. Beyond it RK4 is
+    /// unstable already for the linearization (for the paper's set about 0.22 s; Table I's,
+    /// with its 5.5 times stronger back-EMF, about 0.012 s). Faster motion adds Coriolis
+    /// terms; a step that then blows up leaves the valid range and is refused as a divergence.
+    pub fn h_max(&self) -> f64 {
+        let det = self.a1 * self.h22 - self.h12 * self.h12;
+        // H^-1 = [[h22, h12], [h12, a1]] / det up to the sign of the off-diagonal.
+        let j22 = ((self.h22 * self.br_eff + self.h12 * self.bp)
+            .max(self.h12 * self.br_eff + self.a1 * self.bp))
+            / det;
+        let j21 = self.h12.max(self.a1) * self.gt / det;
+        let rho = 0.5 * (j22 + (j22 * j22 + 4.0 * j21).sqrt());
+        RK4_STABILITY / rho
+    }
+}
+
+impl<T: Real> ModelConstants<T> {
+    /// x_dot = f(x, u) given (s, c) = (sin x[1], cos x[1]): the model's arithmetic, written
+    /// out once for one pendulum and for SIMD lanes (no FMA contraction: the same IEEE
+    /// operations in the same order, so the same bits in every lane type).
+    #[inline(always)]
+    pub fn derivatives_sc(&self, x: &[T; 4], u: T, s: T, c: T) -> [T; 4] {
+        let (td, ad) = (x[2], x[3]);
+        let s2 = T::splat(2.0) * s * c;
+        // r = B u - C q_d - G
+        let r1 = self.kv * u - self.br_eff * td - self.c1 * s2 * ad * td - self.h12 * s * ad * ad;
+        let r2 = T::splat(0.5) * self.c1 * s2 * td * td - self.bp * ad + self.gt * s;
+        let h11 = self.a1 + self.c1 * s * s;
+        let h12 = -self.h12 * c;
+        let inv_det = T::splat(1.0) / (h11 * self.h22 - h12 * h12);
+        [
+            td,
+            ad,
+            (self.h22 * r1 - h12 * r2) * inv_det,
+            (h11 * r2 - h12 * r1) * inv_det,
+        ]
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// RK4 with the stage sin/cos from the first stage's.
+// ---------------------------------------------------------------------------------------------
+
+/// Stage angles within this of the step's angle take their sin/cos from the first stage's by
+/// the angle-addition formulas; farther ones (|alpha_dot| h above ~1/16) call the full sin/cos.
+pub const SHIFT_MAX: f64 = 1.0 / 16.0;
+
+/// Error bound of [`sin_cos_shifted`] against libm's `sin_cos(alpha + d)`, tested in
+/// `shifted_sin_cos_is_within_its_bound`: |err| <= SHIFT_REL_BOUND (|f(alpha + d)| + |d|).
+/// The |d| term is the absolute error that s = sin(alpha) (within 0.5 ulp) carries into a
+/// result that nearly cancels (sin(alpha + d) ~ 0 with |alpha| ~ |d|).
+pub const SHIFT_REL_BOUND: f64 = 2.0 * f64::EPSILON;
+
+/// Taylor coefficients of sin d = d (1 + z (S1 + z (S2 + z (S3 + z S4)))) and
+/// cos d - 1 = z (C1 + z (C2 + z (C3 + z C4))), z = d^2: for |d| <= 1/16 the first omitted
+/// terms are below 2e-21 |d| and 3e-19 (a thousandth of an ulp).
+mod shift {
+    pub const S1: f64 = -1.0 / 6.0;
+    pub const S2: f64 = 1.0 / 120.0;
+    pub const S3: f64 = -1.0 / 5040.0;
+    pub const S4: f64 = 1.0 / 362_880.0;
+    pub const C1: f64 = -0.5;
+    pub const C2: f64 = 1.0 / 24.0;
+    pub const C3: f64 = -1.0 / 720.0;
+    pub const C4: f64 = 1.0 / 40_320.0;
+}
+
+/// sin and cos of alpha + d from s = sin(alpha), c = cos(alpha), for |d| <= [`SHIFT_MAX`]:
+/// s + (s (cos d - 1) + c sin d) and c + (c (cos d - 1) - s sin d), the corrections being
+/// small so that each result is rounded about once. Only +, - and *: one source of the bits
+/// for the scalar plant and every batch kernel.
+#[inline(always)]
+pub fn sin_cos_shifted<T: Real>(s: T, c: T, d: T) -> (T, T) {
+    use shift::*;
+    let sp = T::splat;
+    let z = d * d;
+    let sd = d + d * (z * (sp(S1) + z * (sp(S2) + z * (sp(S3) + z * sp(S4)))));
+    let cm = z * (sp(C1) + z * (sp(C2) + z * (sp(C3) + z * sp(C4))));
+    (s + (s * cm + c * sd), c + (c * cm - s * sd))
+}
+
+/// Where the sin/cos of each RK4 stage come from.
+pub trait StageTrig<T> {
+    /// sin and cos of a step's (or substep's) angle: the first stage.
+    fn sin_cos(&self, a: T) -> (T, T);
+    /// sin and cos of a later stage's angle `a`, given (s, c) of the step's angle `alpha`:
+    /// [`sin_cos_shifted`] with d = a - alpha (exact: a is alpha plus a smaller increment,
+    /// rounded), or [`Self::sin_cos`] of `a` where |d| > [`SHIFT_MAX`] or is NaN.
+    fn shifted(&self, a: T, alpha: T, s: T, c: T) -> (T, T);
+}
+
+/// The scalar plant's trig: libm's `f64::sin_cos` for the first stage (and far stages).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Libm;
+
+impl StageTrig<f64> for Libm {
+    #[inline(always)]
+    fn sin_cos(&self, a: f64) -> (f64, f64) {
+        a.sin_cos()
+    }
+    #[inline(always)]
+    fn shifted(&self, a: f64, alpha: f64, s: f64, c: f64) -> (f64, f64) {
+        let d = a - alpha;
+        if d.abs() <= SHIFT_MAX {
+            sin_cos_shifted(s, c, d)
+        } else {
+            a.sin_cos()
+        }
+    }
+}
+
+/// The step sizes of [`rk4`]: h = dt / substeps, h / 2 and h / 6.
+#[derive(Debug, Clone, Copy)]
+pub struct StepSizes<T> {
+    pub full: T,
+    pub half: T,
+    pub sixth: T,
+}
+
+impl<T: Real> StepSizes<T> {
+    pub fn new(dt: f64, substeps: u32) -> Self {
+        let h = dt / f64::from(substeps.max(1));
+        Self {
+            full: T::splat(h),
+            half: T::splat(0.5 * h),
+            sixth: T::splat(h / 6.0),
+        }
+    }
+}
+
+#[inline(always)]
+fn axpy<T: Real>(x: &[T; 4], k: &[T; 4], h: T) -> [T; 4] {
+    [
+        x[0] + k[0] * h,
+        x[1] + k[1] * h,
+        x[2] + k[2] * h,
+        x[3] + k[3] * h,
+    ]
+}
+
+/// `substeps` classical RK4 steps of the plant with u held, the same operations as
+/// [`crate::integrate::rk4`] on [`Pendulum::derivatives`] except where the stage sin/cos
+/// come from (`trig`, see [`StageTrig`]): the first stage's from `trig.sin_cos`, the others
+/// shifted from it. That takes three of the four sin/cos calls off the serial chain of stages.
+#[inline(always)]
+pub fn rk4<T: Real, G: StageTrig<T>>(
+    k: &ModelConstants<T>,
+    x: [T; 4],
+    u: T,
+    h: &StepSizes<T>,
+    substeps: u32,
+    trig: &G,
+) -> [T; 4] {
+    let mut y = x;
+    for _ in 0..substeps.max(1) {
+        let alpha = y[1];
+        let (s, c) = trig.sin_cos(alpha);
+        let k1 = k.derivatives_sc(&y, u, s, c);
+        let y2 = axpy(&y, &k1, h.half);
+        let (s2, c2) = trig.shifted(y2[1], alpha, s, c);
+        let k2 = k.derivatives_sc(&y2, u, s2, c2);
+        let y3 = axpy(&y, &k2, h.half);
+        let (s3, c3) = trig.shifted(y3[1], alpha, s, c);
+        let k3 = k.derivatives_sc(&y3, u, s3, c3);
+        let y4 = axpy(&y, &k3, h.full);
+        let (s4, c4) = trig.shifted(y4[1], alpha, s, c);
+        let k4 = k.derivatives_sc(&y4, u, s4, c4);
+        let two = T::splat(2.0);
+        y = [
+            y[0] + (k1[0] + (k2[0] + k3[0]) * two + k4[0]) * h.sixth,
+            y[1] + (k1[1] + (k2[1] + k3[1]) * two + k4[1]) * h.sixth,
+            y[2] + (k1[2] + (k2[2] + k3[2]) * two + k4[2]) * h.sixth,
+            y[3] + (k1[3] + (k2[3] + k3[3]) * two + k4[3]) * h.sixth,
+        ];
+    }
+    y
+}
+
+/// The plant with its parameter-derived constants precomputed (the hot loop reads only these).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pendulum {
+    params: Params,
+    k: ModelConstants,
+    h_max: f64,
+}
+
+impl Pendulum {
+    /// Validates the parameters (each in its table range, the derived constants finite and
+    /// the mass matrix regular) and precomputes the model constants.
+    pub fn new(params: Params) -> Result<Self, ParamError> {
+        params.validate()?;
+        let k = ModelConstants::new(&params)?;
+        Ok(Self {
+            params,
+            k,
+            h_max: k.h_max(),
         })
     }
 
@@ -65,105 +367,115 @@ impl Pendulum {
         &self.params
     }
 
+    /// The derived constants the dynamics are computed from.
+    pub fn constants(&self) -> &ModelConstants {
+        &self.k
+    }
+
+    /// Largest RK4 substep accepted for this model (see [`ModelConstants::h_max`]).
+    pub fn h_max(&self) -> f64 {
+        self.h_max
+    }
+
     /// Pendulum inertia about its pivot, J_p + m_p L_p^2 / 4 (used by the swing-up energy).
     pub fn pendulum_pivot_inertia(&self) -> f64 {
-        self.h22
+        self.k.h22
     }
 
     /// Gravity torque amplitude (1/2) m_p g L_p; also the upright energy E_r of the swing-up.
     pub fn gravity_torque(&self) -> f64 {
-        self.gt
+        self.k.gt
     }
 
     /// Motor torque for a voltage and arm speed: eta K_g k_t (V - K_g k_m theta_dot) / R_m.
     pub fn motor_torque(&self, volts: f64, theta_dot: f64) -> f64 {
         let p = &self.params;
-        self.kv * (volts - p.K_g * p.k_m * theta_dot)
+        self.k.kv * (volts - p.K_g * p.k_m * theta_dot)
     }
 
     /// Inertia matrix H(q).
     pub fn mass_matrix(&self, alpha: f64) -> Matrix2<f64> {
+        let k = &self.k;
         let (s, c) = alpha.sin_cos();
-        Matrix2::new(
-            self.a1 + self.c1 * s * s,
-            -self.h12 * c,
-            -self.h12 * c,
-            self.h22,
-        )
+        Matrix2::new(k.a1 + k.c1 * s * s, -k.h12 * c, -k.h12 * c, k.h22)
     }
 
     /// C(q, q_d) as the paper writes it: Coriolis/centrifugal terms plus damping and back-EMF.
     pub fn coriolis_matrix(&self, x: &State) -> Matrix2<f64> {
+        let k = &self.k;
         let (s, c) = x[1].sin_cos();
         let s2 = 2.0 * s * c;
         Matrix2::new(
-            self.c1 * s2 * x[3] + self.br_eff,
-            self.h12 * s * x[3],
-            -0.5 * self.c1 * s2 * x[2],
-            self.bp,
+            k.c1 * s2 * x[3] + k.br_eff,
+            k.h12 * s * x[3],
+            -0.5 * k.c1 * s2 * x[2],
+            k.bp,
         )
     }
 
     /// G(q).
     pub fn gravity_vector(&self, alpha: f64) -> Vector2<f64> {
-        Vector2::new(0.0, -self.gt * alpha.sin())
+        Vector2::new(0.0, -self.k.gt * alpha.sin())
     }
 
     /// B of the manipulator form: volts to generalized forces.
     pub fn input_vector(&self) -> Vector2<f64> {
-        Vector2::new(self.kv, 0.0)
+        Vector2::new(self.k.kv, 0.0)
     }
 
-    /// x_dot = f(x, u): the hot path, written out so it compiles to straight-line code.
+    /// x_dot = f(x, u) (libm sin/cos of alpha).
     #[inline]
     pub fn derivatives(&self, x: &State, u: f64) -> State {
         let (s, c) = x[1].sin_cos();
-        let (td, ad) = (x[2], x[3]);
-        let s2 = 2.0 * s * c;
-        // r = B u - C q_d - G
-        let r1 = self.kv * u - self.br_eff * td - self.c1 * s2 * ad * td - self.h12 * s * ad * ad;
-        let r2 = 0.5 * self.c1 * s2 * td * td - self.bp * ad + self.gt * s;
-        let h11 = self.a1 + self.c1 * s * s;
-        let h12 = -self.h12 * c;
-        let inv_det = 1.0 / (h11 * self.h22 - h12 * h12);
-        State::new(
-            td,
-            ad,
-            (self.h22 * r1 - h12 * r2) * inv_det,
-            (h11 * r2 - h12 * r1) * inv_det,
-        )
+        State::from(self.k.derivatives_sc(&[x[0], x[1], x[2], x[3]], u, s, c))
+    }
+
+    /// The state after `substeps` RK4 steps covering `dt` with u held: [`rk4`] with libm for
+    /// each substep's first stage (within [`SHIFT_REL_BOUND`] of calling libm at every stage).
+    #[inline]
+    pub fn rk4(&self, x: &State, u: f64, dt: f64, substeps: u32) -> State {
+        let h = StepSizes::new(dt, substeps);
+        State::from(rk4(
+            &self.k,
+            [x[0], x[1], x[2], x[3]],
+            u,
+            &h,
+            substeps,
+            &Libm,
+        ))
     }
 
     /// Analytic Jacobians (df/dx, df/du) at any (x, u):
     /// d q_dd / dz = H^-1 (dr/dz - dH/dz q_dd).
     pub fn jacobians(&self, x: &State, u: f64) -> (Mat4, State) {
+        let k = &self.k;
         let (s, c) = x[1].sin_cos();
         let (td, ad) = (x[2], x[3]);
         let s2 = 2.0 * s * c;
         let c2 = c * c - s * s;
-        let h11 = self.a1 + self.c1 * s * s;
-        let h12 = -self.h12 * c;
-        let inv_det = 1.0 / (h11 * self.h22 - h12 * h12);
-        let hinv = Matrix2::new(self.h22, -h12, -h12, h11) * inv_det;
+        let h11 = k.a1 + k.c1 * s * s;
+        let h12 = -k.h12 * c;
+        let inv_det = 1.0 / (h11 * k.h22 - h12 * h12);
+        let hinv = Matrix2::new(k.h22, -h12, -h12, h11) * inv_det;
 
         let r = Vector2::new(
-            self.kv * u - self.br_eff * td - self.c1 * s2 * ad * td - self.h12 * s * ad * ad,
-            0.5 * self.c1 * s2 * td * td - self.bp * ad + self.gt * s,
+            k.kv * u - k.br_eff * td - k.c1 * s2 * ad * td - k.h12 * s * ad * ad,
+            0.5 * k.c1 * s2 * td * td - k.bp * ad + k.gt * s,
         );
         let qdd = hinv * r;
 
-        let dh_dalpha = Matrix2::new(self.c1 * s2, self.h12 * s, self.h12 * s, 0.0);
+        let dh_dalpha = Matrix2::new(k.c1 * s2, k.h12 * s, k.h12 * s, 0.0);
         let dr_dalpha = Vector2::new(
-            -2.0 * self.c1 * c2 * ad * td - self.h12 * c * ad * ad,
-            self.c1 * c2 * td * td + self.gt * c,
+            -2.0 * k.c1 * c2 * ad * td - k.h12 * c * ad * ad,
+            k.c1 * c2 * td * td + k.gt * c,
         );
-        let dr_dtd = Vector2::new(-self.br_eff - self.c1 * s2 * ad, self.c1 * s2 * td);
-        let dr_dad = Vector2::new(-self.c1 * s2 * td - 2.0 * self.h12 * s * ad, -self.bp);
+        let dr_dtd = Vector2::new(-k.br_eff - k.c1 * s2 * ad, k.c1 * s2 * td);
+        let dr_dad = Vector2::new(-k.c1 * s2 * td - 2.0 * k.h12 * s * ad, -k.bp);
 
         let d_alpha = hinv * (dr_alpha_minus(dr_dalpha, dh_dalpha, qdd));
         let d_td = hinv * dr_dtd;
         let d_ad = hinv * dr_dad;
-        let d_u = hinv * Vector2::new(self.kv, 0.0);
+        let d_u = hinv * Vector2::new(k.kv, 0.0);
 
         let a = Mat4::new(
             0.0, 0.0, 1.0, 0.0, //
@@ -177,19 +489,13 @@ impl Pendulum {
     /// Total mechanical energy (1/2) q_d^T H q_d + (1/2) m_p g L_p cos(alpha), in J.
     pub fn energy(&self, x: &State) -> f64 {
         let qd = Vector2::new(x[2], x[3]);
-        0.5 * qd.dot(&(self.mass_matrix(x[1]) * qd)) + self.gt * x[1].cos()
+        0.5 * qd.dot(&(self.mass_matrix(x[1]) * qd)) + self.k.gt * x[1].cos()
     }
 
-    /// Power dissipated by damping and back-EMF, minus the power the input delivers
-    /// (d E / dt = -this); used to check energy balance with damping on.
+    /// dE/dt: the power the input delivers minus what back-EMF and damping dissipate
+    /// (used to check the energy balance with damping on).
     pub fn power_in(&self, x: &State, u: f64) -> f64 {
-        self.motor_torque(u, x[2]) * x[2] - self.params.B_r * x[2] * x[2] - self.bp * x[3] * x[3]
-    }
-
-    /// Pendulum energy in the pivot frame (Eq. 39 with the pivot inertia), zero when hanging at rest
-    /// is -E_r and upright at rest is +E_r with E_r = (1/2) m_p g L_p.
-    pub fn pendulum_energy(&self, alpha: f64, alpha_dot: f64) -> f64 {
-        0.5 * self.h22 * alpha_dot * alpha_dot + self.gt * alpha.cos()
+        self.motor_torque(u, x[2]) * x[2] - self.params.B_r * x[2] * x[2] - self.k.bp * x[3] * x[3]
     }
 }
 

@@ -1,8 +1,7 @@
 //! A stateful plant: the model, its state and time, stepped at a control period with the
 //! input held over each step (zero-order hold), integrated by RK4 substeps.
 
-use crate::integrate::rk4;
-use crate::model::{Pendulum, State};
+use crate::model::{out_of_range, Pendulum, State, ANGLE_MAX, RATE_MAX};
 use std::fmt;
 
 /// Why a step was refused; the plant state is unchanged when this is returned.
@@ -12,8 +11,12 @@ pub enum StepError {
     BadStep(f64),
     /// The input must be finite.
     BadInput(f64),
-    /// The step produced a non-finite state (diverged); the state is kept as before the step.
+    /// The step left the model's valid state range ([`ANGLE_MAX`], [`RATE_MAX`]; NaN
+    /// included): it diverged. The state is kept as before the step.
     Diverged,
+    /// The RK4 substep h = dt / substeps exceeds the model's stability limit
+    /// [`Pendulum::h_max`]: refused rather than silently wrong (use more substeps).
+    TooLong { h: f64, h_max: f64 },
 }
 
 impl fmt::Display for StepError {
@@ -21,7 +24,17 @@ impl fmt::Display for StepError {
         match self {
             Self::BadStep(dt) => write!(f, "dt must be finite and > 0, got {dt}"),
             Self::BadInput(u) => write!(f, "input voltage must be finite, got {u}"),
-            Self::Diverged => write!(f, "the step made the state non-finite"),
+            Self::Diverged => write!(
+                f,
+                "the step diverged: the state left the model's valid range \
+                 (|angles| <= {ANGLE_MAX:e} rad, |rates| <= {RATE_MAX:e} rad/s)"
+            ),
+            Self::TooLong { h, h_max } => write!(
+                f,
+                "dt / substeps = {h} s is beyond RK4's stability limit for this model \
+                 ({h_max:.3e} s): use at least {} substeps for this dt",
+                (h / h_max).ceil()
+            ),
         }
     }
 }
@@ -37,6 +50,20 @@ pub fn check_dt(dt: f64) -> Result<(), StepError> {
     }
 }
 
+/// Checks a step size and its RK4 substep against the model's stability limit.
+pub fn check_step(model: &Pendulum, dt: f64, substeps: u32) -> Result<(), StepError> {
+    check_dt(dt)?;
+    let h = dt / f64::from(substeps.max(1));
+    if h <= model.h_max() {
+        Ok(())
+    } else {
+        Err(StepError::TooLong {
+            h,
+            h_max: model.h_max(),
+        })
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plant {
     pub model: Pendulum,
@@ -44,6 +71,9 @@ pub struct Plant {
     pub t: f64,
     /// RK4 substeps per control step.
     pub substeps: u32,
+    /// Clamp the input to [-V_max, V_max] before it reaches the motor (off by default:
+    /// the voltage is applied as given).
+    pub saturate: bool,
 }
 
 impl Plant {
@@ -53,20 +83,32 @@ impl Plant {
             state: x0,
             t: 0.0,
             substeps: substeps.max(1),
+            saturate: false,
         }
     }
 
-    /// The state after holding `u` for `dt`, without changing the plant.
+    /// The input as the motor sees it (clamped when `saturate`).
+    #[inline]
+    pub fn applied(&self, u: f64) -> f64 {
+        if self.saturate {
+            let v = self.model.params().V_max;
+            u.clamp(-v, v)
+        } else {
+            u
+        }
+    }
+
+    /// The state after holding `u` for `dt`, without changing the plant (no checks).
     #[inline]
     pub fn peek(&self, u: f64, dt: f64) -> State {
-        let m = &self.model;
-        rk4(|x| m.derivatives(x, u), &self.state, dt, self.substeps)
+        self.model
+            .rk4(&self.state, self.applied(u), dt, self.substeps)
     }
 
     /// Advances one control step; on error nothing changes.
     #[inline]
     pub fn step(&mut self, u: f64, dt: f64) -> Result<&State, StepError> {
-        check_dt(dt)?;
+        check_step(&self.model, dt, self.substeps)?;
         if !u.is_finite() {
             return Err(StepError::BadInput(u));
         }
@@ -77,7 +119,7 @@ impl Plant {
     #[inline]
     fn advance(&mut self, u: f64, dt: f64) -> Result<&State, StepError> {
         let next = self.peek(u, dt);
-        if !next.iter().all(|v| v.is_finite()) {
+        if out_of_range(next.as_slice()).is_some() {
             return Err(StepError::Diverged);
         }
         self.state = next;
@@ -93,7 +135,7 @@ impl Plant {
         dt: f64,
         out: &mut [f64],
     ) -> Result<usize, (usize, StepError)> {
-        check_dt(dt).map_err(|e| (0, e))?;
+        check_step(&self.model, dt, self.substeps).map_err(|e| (0, e))?;
         if let Some(i) = inputs.iter().position(|u| !u.is_finite()) {
             return Err((i, StepError::BadInput(inputs[i])));
         }
