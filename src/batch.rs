@@ -1,46 +1,24 @@
 //! `BatchPlant`: N pendulums (own parameters, state and input each) stepped together by the
-//! SIMD + rayon kernel of `rotpen_core::batch`. Arrays cross without copies when they are
-//! C-contiguous float64 already; the GIL is released while the kernel runs.
+//! SIMD + thread kernel of `rotpen_core::batch`. Arrays cross without copies when they are
+//! C-contiguous float64 already; the GIL is released while the kernel runs (when the call is
+//! long enough for that to pay).
 
-use crate::{pendulum, value_error};
-use numpy::{
-    PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
+use crate::plant::MAX_SUBSTEPS;
+use crate::{
+    boolean, empty_array, integer, memory_error, pendulum, real, real_array, value_error, RealArray,
 };
+use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList, PyTuple};
+use pyo3::types::{PyList, PyString, PyTuple};
 use rotpen_core::batch::{BatchError, BatchPlant as CoreBatch, Kernel};
 use rotpen_core::{Params, Pendulum, NUM_PARAMS};
 
-/// `obj` as a C-contiguous float64 array: itself when it already is one (no copy), else
-/// `numpy.ascontiguousarray(obj, dtype=float64)`.
-fn f64_array<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyArrayDyn<'py, f64>> {
-    if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
-        if a.is_c_contiguous() {
-            return Ok(a.readonly());
-        }
-    }
-    let py = obj.py();
-    let kw = PyDict::new(py);
-    kw.set_item("dtype", "float64")?;
-    let arr = py
-        .import("numpy")?
-        .getattr("ascontiguousarray")?
-        .call((obj,), Some(&kw))
-        .map_err(|e| value_error(format!("{name} must be an array of numbers: {e}")))?;
-    let arr = arr
-        .cast_into::<PyArrayDyn<f64>>()
-        .map_err(|_| value_error(format!("{name} must be an array of numbers")))?;
-    Ok(arr.readonly())
-}
+/// Pendulum-substeps below which a call keeps the GIL: releasing and taking it back costs
+/// more than the work.
+const DETACH_MIN_WORK: usize = 256;
 
 /// The array's shape must equal `want` (None: any extent).
-fn check_shape(
-    a: &PyReadonlyArrayDyn<'_, f64>,
-    want: &[Option<usize>],
-    name: &str,
-    spec: &str,
-) -> PyResult<()> {
-    let shape = a.shape();
+fn check_shape(shape: &[usize], want: &[Option<usize>], name: &str, spec: &str) -> PyResult<()> {
     let ok = shape.len() == want.len()
         && shape
             .iter()
@@ -55,68 +33,72 @@ fn check_shape(
     }
 }
 
-fn first_nonfinite(v: &[f64]) -> Option<usize> {
-    v.iter().position(|x| !x.is_finite())
-}
-
-fn check_dt(dt: f64) -> PyResult<()> {
-    if dt.is_finite() && dt > 0.0 {
-        Ok(())
-    } else {
-        Err(value_error(format!("dt must be finite and > 0, got {dt}")))
-    }
-}
-
-/// A run's error as a ValueError naming the argument (u is `steps x n`, or `n` for a step).
+/// An error of the core as a ValueError naming the argument (u is `steps x n`, or `n` for a
+/// step), or a MemoryError.
 fn batch_error(e: BatchError, n: usize, one_step: bool) -> PyErr {
+    let n = n.max(1);
     match e {
-        BatchError::BadStep(dt) => value_error(format!("dt must be finite and > 0, got {dt}")),
-        BatchError::BadInput { index, value } if one_step => value_error(format!("u[{index}] = {value} is not finite")),
-        BatchError::BadInput { index, value } => {
-            value_error(format!("u[{}, {}] = {value} is not finite", index / n.max(1), index % n.max(1)))
+        BatchError::BadStep(dt) => value_error(format!("dt must be finite and > 0, got {dt:?}")),
+        BatchError::BadInput { index, value } if one_step => {
+            value_error(format!("u[{index}] = {value:?} is not finite"))
         }
-        BatchError::Diverged { step, pendulum } => value_error(format!(
-            "step {step}: pendulum {pendulum}: the step made the state non-finite; nothing was advanced"
+        BatchError::BadInput { index, value } => value_error(format!(
+            "u[{}, {}] = {value:?} is not finite",
+            index / n,
+            index % n
         )),
+        e @ BatchError::Diverged { .. } => {
+            value_error(format!("{e} (u, dt); nothing was advanced"))
+        }
+        e @ BatchError::TooLong { .. } => value_error(format!("dt, substeps: {e}")),
+        BatchError::OutOfMemory { what, bytes } => memory_error(what, bytes),
+        e @ BatchError::UnsupportedKernel(_) => value_error(format!("kernel: {e}")),
+        e @ BatchError::Threads { .. } => value_error(format!("threads: {e}")),
         e => value_error(e.to_string()),
     }
 }
 
+/// A copy of the caller's values, allocated fallibly.
+fn copy_of(v: &[f64], what: &str) -> PyResult<Vec<f64>> {
+    let mut out = Vec::new();
+    out.try_reserve_exact(v.len())
+        .map_err(|_| memory_error(what, v.len().saturating_mul(8)))?;
+    out.extend_from_slice(v);
+    Ok(out)
+}
+
 /// A validated model from one row of a (N, 16) parameter array.
-fn model_row(row: &[f64], i: usize) -> PyResult<Pendulum> {
+fn model_row(row: &[f64]) -> Result<Pendulum, String> {
     let arr: [f64; NUM_PARAMS] = row
         .try_into()
-        .map_err(|_| value_error("params rows must have 16 values"))?;
+        .map_err(|_| "params rows must have 16 values".to_string())?;
     Params::from_array(&arr)
         .and_then(Pendulum::new)
-        .map_err(|e| value_error(format!("params[{i}]: {e}")))
+        .map_err(|e| e.to_string())
 }
 
 /// The models: one `rotpen.Params` (or 16 numbers) for all, a sequence of N of them, or a
-/// (N, 16) array in table order. Returned as (count, rows of 16 values) to be streamed.
+/// (N, 16) array in table order (streamed from the array, validated up front).
 enum Models<'py> {
     One(Pendulum),
     List(Vec<Pendulum>),
-    Rows(PyReadonlyArrayDyn<'py, f64>),
+    Rows(RealArray<'py>),
 }
 
 fn models<'py>(obj: &Bound<'py, PyAny>, n: usize) -> PyResult<Models<'py>> {
     if matches!(obj.getattr("values"), Ok(v) if !v.is_callable()) {
         return Ok(Models::One(pendulum(obj)?));
     }
-    if let Ok(a) = obj.cast::<numpy::PyUntypedArray>() {
+    if let Ok(a) = obj.cast::<PyUntypedArray>() {
         if a.ndim() == 2 {
-            let arr = f64_array(obj, "params")?;
+            let arr = real_array(obj, "params")?;
             check_shape(
-                &arr,
+                &arr.shape(),
                 &[Some(n), Some(NUM_PARAMS)],
                 "params",
                 &format!("({n}, {NUM_PARAMS})"),
             )?;
-            let rows = arr.as_slice().map_err(|e| value_error(e.to_string()))?;
-            for (i, row) in rows.chunks_exact(NUM_PARAMS).enumerate() {
-                model_row(row, i)?;
-            }
+            // Validated row by row as the batch is built.
             return Ok(Models::Rows(arr));
         }
         return Ok(Models::One(pendulum(obj)?));
@@ -129,7 +111,7 @@ fn models<'py>(obj: &Bound<'py, PyAny>, n: usize) -> PyResult<Models<'py>> {
         return Ok(Models::One(pendulum(obj)?));
     };
     // A flat sequence of numbers is one parameter set in table order.
-    if seq.first().is_some_and(|x| x.extract::<f64>().is_ok()) {
+    if seq.first().is_some_and(|x| real(x, "params").is_ok()) {
         return Ok(Models::One(pendulum(obj)?));
     }
     if seq.len() != n {
@@ -138,19 +120,101 @@ fn models<'py>(obj: &Bound<'py, PyAny>, n: usize) -> PyResult<Models<'py>> {
             seq.len()
         )));
     }
-    let list = seq
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            pendulum(p).map_err(|e| value_error(format!("params[{i}]: {}", e.value(obj.py()))))
-        })
-        .collect::<PyResult<Vec<_>>>()?;
+    let mut list = Vec::new();
+    list.try_reserve_exact(n).map_err(|_| {
+        memory_error(
+            "the models",
+            n.saturating_mul(std::mem::size_of::<Pendulum>()),
+        )
+    })?;
+    for (i, p) in seq.iter().enumerate() {
+        list.push(
+            pendulum(p).map_err(|e| value_error(format!("params[{i}]: {}", e.value(obj.py()))))?,
+        );
+    }
     Ok(Models::List(list))
+}
+
+/// The kernel from `kernel=` (a name) and `exact=`.
+fn kernel_arg(kernel: Option<&Bound<'_, PyAny>>, exact: bool) -> PyResult<Kernel> {
+    let names = || {
+        Kernel::ALL
+            .iter()
+            .map(|k| format!("{:?}", k.name()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let k = match kernel.filter(|k| !k.is_none()) {
+        None => {
+            return Ok(if exact { Kernel::Exact } else { Kernel::best() });
+        }
+        Some(k) => {
+            let name = k.cast::<PyString>().map_err(|_| {
+                value_error(format!(
+                    "kernel must be None or one of {}, got {k}",
+                    names()
+                ))
+            })?;
+            let name = name.to_cow()?;
+            Kernel::from_name(&name).ok_or_else(|| {
+                value_error(format!(
+                    "kernel must be None or one of {}, got {name:?}",
+                    names()
+                ))
+            })?
+        }
+    };
+    if exact && k != Kernel::Exact {
+        return Err(value_error(format!(
+            "kernel = {:?} contradicts exact=True (which is kernel=\"exact\")",
+            k.name()
+        )));
+    }
+    if !k.available() {
+        return Err(batch_error(BatchError::UnsupportedKernel(k), 0, false));
+    }
+    Ok(k)
+}
+
+/// An `out=` argument: a writable C-contiguous float64 array of the given shape.
+fn out_arg<'py>(out: &Bound<'py, PyAny>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let spec = format!("{shape:?}");
+    let a = out.cast::<PyArrayDyn<f64>>().map_err(|_| {
+        value_error(format!(
+            "out must be a float64 numpy array of shape {spec}, got {}",
+            out.get_type().name().map_or("?".into(), |n| n.to_string())
+        ))
+    })?;
+    check_shape(
+        a.shape(),
+        &shape.iter().map(|&s| Some(s)).collect::<Vec<_>>(),
+        "out",
+        &spec,
+    )?;
+    if !a.is_c_contiguous() {
+        return Err(value_error("out must be C-contiguous"));
+    }
+    Ok(a.clone())
 }
 
 /// N rotary pendulums, each with its own parameters, state and input, integrated exactly as
 /// `Plant` does (RK4, integer substeps, input held over each step), vectorized across
 /// pendulums (SIMD lanes, a vectorized sin/cos) and across cores (`threads`).
+///
+/// Arguments:
+///     params: one rotpen.Params for all, a list of N, or an (N, 16) array in table order.
+///     x0: (N, 4) initial states [theta, alpha, theta_dot, alpha_dot] (rad, rad/s).
+///     substeps: RK4 steps per step, 1..=10000.
+///     threads: worker threads (None: one per core; 1: the calling thread only). Results do
+///         not depend on it.
+///     exact: libm sin/cos, bit-identical to N `Plant`s (the same as kernel="exact").
+///     kernel: force a kernel: "avx512", "avx2", "x8", "x4" (vectorized sin/cos within
+///         2 eps of libm; all four give the same bits) or "exact"; None picks the fastest
+///         this CPU runs. A kernel the CPU lacks is a ValueError.
+///
+/// Inputs are volts, applied as given (not clamped to V_max). Bad input (a ValueError naming
+/// the argument), a substep beyond a model's RK4 stability limit, or a divergence (a state
+/// leaving the valid range) advance nothing.
 #[pyclass(module = "rotpen._core", name = "BatchPlant")]
 pub struct BatchPlant {
     inner: CoreBatch,
@@ -160,172 +224,173 @@ pub struct BatchPlant {
 #[pymethods]
 impl BatchPlant {
     #[new]
-    #[pyo3(signature = (params, x0, substeps = 1, threads = None, exact = false))]
+    #[pyo3(signature = (params, x0, substeps = None, threads = None, exact = None, kernel = None),
+           text_signature = "(params, x0, substeps=1, threads=None, exact=False, kernel=None)")]
     fn new(
         py: Python<'_>,
         params: &Bound<'_, PyAny>,
         x0: &Bound<'_, PyAny>,
-        substeps: i64,
-        threads: Option<i64>,
-        exact: bool,
+        substeps: Option<&Bound<'_, PyAny>>,
+        threads: Option<&Bound<'_, PyAny>>,
+        exact: Option<&Bound<'_, PyAny>>,
+        kernel: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let x = f64_array(x0, "x0")?;
-        check_shape(&x, &[None, Some(4)], "x0", "(N, 4)")?;
-        let x0v = x
-            .as_slice()
-            .map_err(|e| value_error(e.to_string()))?
-            .to_vec();
-        if let Some(i) = first_nonfinite(&x0v) {
-            return Err(value_error(format!(
-                "x0[{}, {}] = {} is not finite",
-                i / 4,
-                i % 4,
-                x0v[i]
-            )));
-        }
-        let n = x0v.len() / 4;
-        if !(1..=10_000).contains(&substeps) {
-            return Err(value_error(format!(
-                "substeps must be in 1..=10000, got {substeps}"
-            )));
-        }
-        let threads = match threads {
-            None => None,
-            Some(t) if (1..=1024).contains(&t) => Some(t as usize),
-            Some(t) => {
-                return Err(value_error(format!(
-                    "threads must be None or in 1..=1024, got {t}"
-                )))
-            }
+        let substeps = match substeps {
+            Some(s) => integer(s, "substeps", 1, MAX_SUBSTEPS)? as u32,
+            None => 1,
         };
-        let kernel = if exact { Kernel::Exact } else { Kernel::best() };
+        let threads = match threads.filter(|t| !t.is_none()) {
+            None => None,
+            Some(t) => Some(integer(t, "threads", 1, 1024)? as usize),
+        };
+        let exact = exact.map_or(Ok(false), |e| boolean(e, "exact"))?;
+        let kernel = kernel_arg(kernel, exact)?;
+        let x = real_array(x0, "x0")?;
+        check_shape(&x.shape(), &[None, Some(4)], "x0", "(N, 4)")?;
+        let n = x.shape()[0];
         let ms = models(params, n)?;
-        let x0c = x0v.clone();
+        // Two copies: the batch's state, and the initial state kept for reset().
+        let state = copy_of(x.as_slice(), "the batch state")?;
+        let x0v = copy_of(x.as_slice(), "the initial state")?;
+        drop(x);
         let (one, list, rows) = match &ms {
             Models::One(m) => (Some(*m), None, None),
             Models::List(l) => (None, Some(l.as_slice()), None),
-            Models::Rows(r) => (
-                None,
-                None,
-                Some(r.as_slice().map_err(|e| value_error(e.to_string()))?),
-            ),
+            Models::Rows(r) => (None, None, Some(r.as_slice())),
         };
         let built = py.detach(move || match (one, list, rows) {
-            (Some(m), _, _) => {
-                CoreBatch::from_models(1, |_| m, x0c, substeps as u32, threads, kernel)
-            }
-            (_, Some(l), _) => CoreBatch::new(l, x0c, substeps as u32, threads, kernel),
+            (Some(m), _, _) => CoreBatch::from_models(1, |_| m, state, substeps, threads, kernel),
+            (_, Some(l), _) => CoreBatch::new(l, state, substeps, threads, kernel),
             (_, _, r) => {
                 let r = r.unwrap_or_default();
-                CoreBatch::from_models(
+                CoreBatch::try_from_models(
                     n,
-                    // Validated in `models`.
-                    |i| {
-                        model_row(&r[i * NUM_PARAMS..(i + 1) * NUM_PARAMS], i)
-                            .unwrap_or_else(|_| Pendulum::paper())
-                    },
-                    x0c,
-                    substeps as u32,
+                    |i| model_row(&r[i * NUM_PARAMS..(i + 1) * NUM_PARAMS]),
+                    state,
+                    substeps,
                     threads,
                     kernel,
                 )
             }
         });
-        let inner = built.map_err(|e| value_error(e.to_string()))?;
+        let inner = built.map_err(|e| match e {
+            BatchError::BadState { .. } => value_error(e.to_string()),
+            e => batch_error(e, n, false),
+        })?;
         Ok(Self { inner, x0: x0v })
     }
 
     /// Holds u[i] volts on pendulum i for dt seconds (u of shape (N,)); returns the new (N, 4)
-    /// state (a fresh array). On bad input or divergence nothing is advanced.
+    /// state: a fresh array, or `out` (a C-contiguous float64 (N, 4) array, written in place,
+    /// no allocation). On bad input or divergence nothing is advanced.
+    #[pyo3(signature = (u, dt, out = None))]
     fn step<'py>(
         &mut self,
         py: Python<'py>,
         u: &Bound<'py, PyAny>,
-        dt: f64,
-    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        dt: &Bound<'py, PyAny>,
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let n = self.inner.n();
-        let ua = f64_array(u, "u")?;
-        check_shape(&ua, &[Some(n)], "u", &format!("({n},)"))?;
-        check_dt(dt)?;
-        let us = ua.as_slice().map_err(|e| value_error(e.to_string()))?;
-        // SAFETY: a fresh, C-contiguous array: no other reference to its memory exists, and the
-        // kernel writes all of it before it is returned (it is dropped on error).
-        let out = unsafe { PyArray2::<f64>::new(py, [n, 4], false) };
-        let slice = unsafe { out.as_slice_mut() }.map_err(|e| value_error(e.to_string()))?;
-        let inner = &self.inner;
-        py.detach(|| inner.advance_into(us, dt, false, slice))
-            .map_err(|e| batch_error(e, n, true))?;
-        self.inner.commit(slice, 1, dt);
-        Ok(out)
+        let dt = real(dt, "dt")?;
+        let ua = real_array(u, "u")?;
+        check_shape(&ua.shape(), &[Some(n)], "u", &format!("({n},)"))?;
+        let target = match out.filter(|o| !o.is_none()) {
+            Some(o) => out_arg(o, &[n, 4])?,
+            // SAFETY: the kernel writes every element before the array is returned; on error
+            // it is dropped unseen.
+            None => unsafe { empty_array(py, &[n, 4])? },
+        };
+        let mut rw = target.try_readwrite().map_err(|e| {
+            value_error(format!(
+                "out must be writable and not share memory with u: {e}"
+            ))
+        })?;
+        let slice = rw
+            .as_slice_mut()
+            .map_err(|e| value_error(format!("out: {e}")))?;
+        let us = ua.as_slice();
+        let inner = &mut self.inner;
+        let r = if n * inner.substeps() as usize >= DETACH_MIN_WORK {
+            py.detach(|| inner.step_into(us, dt, slice))
+        } else {
+            inner.step_into(us, dt, slice)
+        };
+        r.map_err(|e| batch_error(e, n, true))?;
+        drop(rw);
+        Ok(target.into_any())
     }
 
     /// Applies u[k, i] on pendulum i over step k for each of the steps rows of u (shape
     /// (steps, N)) in one call with the GIL released. Returns every state, shape
     /// (steps, N, 4), or with record=False only the final state (N, 4) (faster, less memory).
     /// On bad input or divergence nothing is advanced.
-    #[pyo3(signature = (u, dt, record = true))]
+    #[pyo3(signature = (u, dt, record = None), text_signature = "($self, u, dt, record=True)")]
     fn run<'py>(
         &mut self,
         py: Python<'py>,
         u: &Bound<'py, PyAny>,
-        dt: f64,
-        record: bool,
+        dt: &Bound<'py, PyAny>,
+        record: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let n = self.inner.n();
-        let ua = f64_array(u, "u")?;
-        check_shape(&ua, &[None, Some(n)], "u", &format!("(steps, {n})"))?;
-        check_dt(dt)?;
+        let dt = real(dt, "dt")?;
+        let record = record.map_or(Ok(true), |r| boolean(r, "record"))?;
+        let ua = real_array(u, "u")?;
+        check_shape(&ua.shape(), &[None, Some(n)], "u", &format!("(steps, {n})"))?;
         let steps = ua.shape()[0];
-        let us = ua.as_slice().map_err(|e| value_error(e.to_string()))?;
+        let us = ua.as_slice();
+        self.inner
+            .check(us, dt)
+            .map_err(|e| batch_error(e, n, false))?;
+        let shape: &[usize] = if record { &[steps, n, 4] } else { &[n, 4] };
+        // SAFETY: as in `step`.
+        let out = unsafe { empty_array(py, shape)? };
+        let mut rw = out
+            .try_readwrite()
+            .map_err(|e| value_error(e.to_string()))?;
+        let slice = rw.as_slice_mut().map_err(|e| value_error(e.to_string()))?;
         let inner = &self.inner;
-        if record {
-            // numpy.empty, so that a recording too large for memory is a MemoryError.
-            let out = py
-                .import("numpy")?
-                .call_method1("empty", ((steps, n, 4),))?
-                .cast_into::<PyArray3<f64>>()
-                .map_err(|e| value_error(e.to_string()))?;
-            let slice = unsafe { out.as_slice_mut() }.map_err(|e| value_error(e.to_string()))?;
-            py.detach(|| inner.advance_into(us, dt, true, slice))
-                .map_err(|e| batch_error(e, n, false))?;
-            if steps > 0 {
-                self.inner.commit(&slice[(steps - 1) * n * 4..], steps, dt);
-            }
-            Ok(out.into_any())
-        } else {
-            // SAFETY: as in `step`.
-            let out = unsafe { PyArray2::<f64>::new(py, [n, 4], false) };
-            let slice = unsafe { out.as_slice_mut() }.map_err(|e| value_error(e.to_string()))?;
-            py.detach(|| inner.advance_into(us, dt, false, slice))
-                .map_err(|e| batch_error(e, n, false))?;
-            self.inner.commit(slice, steps, dt);
-            Ok(out.into_any())
+        py.detach(|| inner.advance_into(us, dt, record, slice))
+            .map_err(|e| batch_error(e, n, false))?;
+        if steps > 0 {
+            let last = if record {
+                &slice[(steps - 1) * n * 4..]
+            } else {
+                &slice[..]
+            };
+            self.inner.commit(last, steps, dt);
         }
+        drop(rw);
+        Ok(out.into_any())
     }
 
     /// Current states, shape (N, 4) (a copy).
     #[getter]
-    fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        numpy::PyArray1::from_slice(py, &self.inner.state).reshape([self.inner.n(), 4])
+    fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        // SAFETY: filled below before it is returned.
+        let out = unsafe { empty_array(py, &[self.inner.n(), 4])? };
+        out.try_readwrite()
+            .map_err(|e| value_error(e.to_string()))?
+            .as_slice_mut()
+            .map_err(|e| value_error(e.to_string()))?
+            .copy_from_slice(&self.inner.state);
+        Ok(out.into_any())
     }
 
     /// Back to `x0` (shape (N, 4); default: the initial states) at t = 0.
     #[pyo3(signature = (x0 = None))]
     fn reset(&mut self, x0: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
-        if let Some(x) = x0 {
+        if let Some(x) = x0.filter(|x| !x.is_none()) {
             let n = self.inner.n();
-            let a = f64_array(x, "x0")?;
-            check_shape(&a, &[Some(n), Some(4)], "x0", &format!("({n}, 4)"))?;
-            let v = a.as_slice().map_err(|e| value_error(e.to_string()))?;
-            if let Some(i) = first_nonfinite(v) {
-                return Err(value_error(format!(
-                    "x0[{}, {}] = {} is not finite",
-                    i / 4,
-                    i % 4,
-                    v[i]
-                )));
-            }
-            self.x0.copy_from_slice(v);
+            let a = real_array(x, "x0")?;
+            check_shape(&a.shape(), &[Some(n), Some(4)], "x0", &format!("({n}, 4)"))?;
+            // Checked by the core (range included) before anything is kept.
+            self.inner
+                .reset(a.as_slice())
+                .map_err(|e| value_error(e.to_string()))?;
+            self.x0.copy_from_slice(a.as_slice());
+            return Ok(());
         }
         self.inner
             .reset(&self.x0)
@@ -359,11 +424,18 @@ impl BatchPlant {
         self.inner.threads()
     }
 
-    /// The kernel in use: "avx2", "x8", "x4" (vectorized sin/cos) or "exact" (libm sin/cos,
-    /// bit-identical to Plant).
+    /// The largest RK4 substep dt / substeps accepted (the smallest stability limit of the
+    /// models), in s.
     #[getter]
-    fn kernel(&self) -> String {
-        format!("{:?}", self.inner.kernel()).to_lowercase()
+    fn h_max(&self) -> f64 {
+        self.inner.h_max()
+    }
+
+    /// The kernel in use: "avx512", "avx2", "x8", "x4" (vectorized sin/cos) or "exact" (libm
+    /// sin/cos, bit-identical to Plant).
+    #[getter]
+    fn kernel(&self) -> &'static str {
+        self.inner.kernel().name()
     }
 
     fn __repr__(&self) -> String {
@@ -378,6 +450,18 @@ impl BatchPlant {
     }
 }
 
+/// The kernels this CPU runs, fastest first (the first is what `BatchPlant` picks).
+#[pyfunction]
+fn batch_kernels() -> Vec<&'static str> {
+    Kernel::ALL
+        .iter()
+        .filter(|k| k.available())
+        .map(|k| k.name())
+        .collect()
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add_class::<BatchPlant>()
+    m.add_class::<BatchPlant>()?;
+    m.add_function(wrap_pyfunction!(batch_kernels, m)?)?;
+    Ok(())
 }

@@ -5,31 +5,299 @@
 // `!(x > 0.0)` is how validation rejects NaN along with the out-of-range values.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
-use pyo3::exceptions::PyValueError;
+use numpy::{
+    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
+    PyUntypedArray, PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyMemoryError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList, PyTuple};
+use pyo3::types::{
+    PyBool, PyByteArray, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple,
+};
+use rotpen_core::model::{out_of_range, ModelConstants, ANGLE_MAX, MODEL_CONSTANT_NAMES, RATE_MAX};
 use rotpen_core::{Params, Pendulum, State, NUM_PARAMS, PARAM_TABLE};
 
 fn value_error(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
 }
 
-/// Floats from a 1-D numpy array or any sequence, with the argument named in errors.
-pub(crate) fn floats(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
-    if let Ok(arr) = obj.cast::<PyArray1<f64>>() {
-        return Ok(arr.readonly().as_array().to_vec());
+pub(crate) fn memory_error(what: impl std::fmt::Display, bytes: usize) -> PyErr {
+    PyMemoryError::new_err(format!("cannot allocate {bytes} bytes for {what}"))
+}
+
+/// A vector of `len` zeros, or a MemoryError naming `what` (never an abort).
+pub(crate) fn try_zeros(len: usize, what: &str) -> PyResult<Vec<f64>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len)
+        .map_err(|_| memory_error(what, len.saturating_mul(8)))?;
+    v.resize(len, 0.0);
+    Ok(v)
+}
+
+/// A fresh, uninitialized C-contiguous float64 array; a MemoryError (not a panic) when numpy
+/// cannot allocate it.
+///
+/// # Safety
+/// The caller must write every element before Python code can read the array.
+pub(crate) unsafe fn empty_array<'py>(
+    py: Python<'py>,
+    shape: &[usize],
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    use numpy::npyffi::{self, npy_intp, PY_ARRAY_API};
+    use numpy::Element;
+    let mut dims: Vec<npy_intp> = shape.iter().map(|&d| d as npy_intp).collect();
+    if shape.iter().any(|&d| d > isize::MAX as usize) {
+        return Err(memory_error("an array", usize::MAX));
     }
-    if let Ok(arr) = obj.cast::<numpy::PyUntypedArray>() {
-        if arr.ndim() != 1 {
-            return Err(value_error(format!(
-                "{name} must be 1-dimensional, got an array of shape {:?}",
-                arr.shape()
-            )));
+    // SAFETY: the numpy C API with a valid type object, dtype (reference stolen) and dims.
+    unsafe {
+        let ptr = PY_ARRAY_API.PyArray_NewFromDescr(
+            py,
+            npyffi::get_type_object(py, npyffi::NpyTypes::PyArray_Type),
+            f64::get_dtype(py).into_dtype_ptr(),
+            dims.len() as std::os::raw::c_int,
+            dims.as_mut_ptr(),
+            std::ptr::null_mut(),
+            std::ptr::null_mut(),
+            0,
+            std::ptr::null_mut(),
+        );
+        Ok(Bound::from_owned_ptr_or_err(py, ptr)?.cast_into_unchecked())
+    }
+}
+
+fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type()
+        .name()
+        .map_or_else(|_| "?".to_string(), |n| n.to_string())
+}
+
+/// numpy's dtype kind of an ndarray or numpy scalar (b'f', b'i', b'u', b'b', b'c', ...).
+fn numpy_kind(obj: &Bound<'_, PyAny>) -> Option<u8> {
+    if let Ok(a) = obj.cast::<PyUntypedArray>() {
+        return Some(a.dtype().kind());
+    }
+    let dt = obj.getattr("dtype").ok()?;
+    let kind = dt.getattr("kind").ok()?.extract::<String>().ok()?;
+    kind.bytes().next()
+}
+
+const REAL_KINDS: &[u8] = b"fiu";
+
+/// A real number: an int or float (not a bool), or a numpy real scalar or 0-d array. Strings,
+/// bytes, bools and complex numbers are refused, not coerced: a ValueError naming `name`.
+pub(crate) fn real(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    if let Ok(f) = obj.cast::<PyFloat>() {
+        return Ok(f.value());
+    }
+    if obj.is_instance_of::<PyBool>() {
+        return Err(value_error(format!(
+            "{name} must be a real number, got a bool ({obj})"
+        )));
+    }
+    if obj.is_instance_of::<PyInt>() {
+        return obj
+            .extract::<f64>()
+            .map_err(|_| value_error(format!("{name} = {obj} is out of the range of a float")));
+    }
+    match numpy_kind(obj) {
+        Some(k) if REAL_KINDS.contains(&k) => {
+            if let Ok(a) = obj.cast::<PyUntypedArray>() {
+                if a.ndim() != 0 {
+                    return Err(value_error(format!(
+                        "{name} must be a real number, got an array of shape {:?}",
+                        a.shape()
+                    )));
+                }
+            }
+            obj.extract::<f64>()
+                .map_err(|e| value_error(format!("{name} must be a real number: {e}")))
+        }
+        Some(k) => Err(value_error(format!(
+            "{name} must be a real number, got a numpy value of kind '{}' ({})",
+            k as char,
+            type_name(obj)
+        ))),
+        None => Err(value_error(format!(
+            "{name} must be a real number, got {}",
+            type_name(obj)
+        ))),
+    }
+}
+
+/// A finite real number (see [`real`]).
+pub(crate) fn finite_real(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    scalar(real(obj, name)?, name)
+}
+
+/// An integer in lo..=hi: an int or numpy integer (not a bool, not a float such as 2.0).
+pub(crate) fn integer(obj: &Bound<'_, PyAny>, name: &str, lo: i64, hi: i64) -> PyResult<i64> {
+    let out_of_range = || value_error(format!("{name} must be in {lo}..={hi}, got {obj}"));
+    let is_int = !obj.is_instance_of::<PyBool>()
+        && (obj.is_instance_of::<PyInt>()
+            || matches!(numpy_kind(obj), Some(b'i' | b'u'))
+                && obj.cast::<PyUntypedArray>().is_err());
+    if !is_int {
+        return Err(value_error(format!(
+            "{name} must be an integer, got {} ({obj})",
+            type_name(obj)
+        )));
+    }
+    match obj.extract::<i64>() {
+        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(out_of_range()),
+    }
+}
+
+/// True or False (a Python or numpy bool; not 0, 1 or a string).
+pub(crate) fn boolean(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<bool> {
+    if let Ok(b) = obj.cast::<PyBool>() {
+        return Ok(b.is_true());
+    }
+    if numpy_kind(obj) == Some(b'b') && obj.cast::<PyUntypedArray>().is_err() {
+        return obj.is_truthy();
+    }
+    Err(value_error(format!(
+        "{name} must be True or False, got {} ({obj})",
+        type_name(obj)
+    )))
+}
+
+/// An array argument of real numbers as C-contiguous float64: the caller's array itself when
+/// it already is one, else converted once. Lists and tuples of numbers are read item by item;
+/// other objects go through `numpy.asarray`. Complex, bool, string and object arrays, `str`
+/// and `bytes` are refused (ValueError naming `name`); numpy's MemoryError stays one.
+pub(crate) enum RealArray<'py> {
+    Numpy(PyReadonlyArrayDyn<'py, f64>),
+    Owned(Vec<f64>, Vec<usize>),
+}
+
+impl RealArray<'_> {
+    pub(crate) fn shape(&self) -> Vec<usize> {
+        match self {
+            Self::Numpy(a) => a.shape().to_vec(),
+            Self::Owned(_, s) => s.clone(),
         }
     }
-    obj.extract::<Vec<f64>>()
-        .map_err(|_| value_error(format!("{name} must be a 1-D sequence of numbers")))
+
+    pub(crate) fn as_slice(&self) -> &[f64] {
+        match self {
+            // C-contiguous by construction.
+            Self::Numpy(a) => a.as_slice().unwrap_or(&[]),
+            Self::Owned(v, _) => v,
+        }
+    }
+}
+
+fn readonly<'py>(
+    a: &Bound<'py, PyArrayDyn<f64>>,
+    name: &str,
+) -> PyResult<PyReadonlyArrayDyn<'py, f64>> {
+    a.try_readonly()
+        .map_err(|e| value_error(format!("{name} cannot be read: {e}")))
+}
+
+/// A numpy array of a real dtype as C-contiguous float64 (numpy converts; MemoryError stays).
+fn numpy_real<'py>(a: &Bound<'py, PyUntypedArray>, name: &str) -> PyResult<RealArray<'py>> {
+    let kind = a.dtype().kind();
+    if !REAL_KINDS.contains(&kind) {
+        return Err(value_error(format!(
+            "{name} must be an array of real numbers, got dtype {}",
+            a.dtype()
+        )));
+    }
+    if let Ok(f) = a.cast::<PyArrayDyn<f64>>() {
+        if f.is_c_contiguous() {
+            return Ok(RealArray::Numpy(readonly(f, name)?));
+        }
+    }
+    let py = a.py();
+    let kw = PyDict::new(py);
+    kw.set_item("dtype", "float64")?;
+    let conv = py
+        .import("numpy")?
+        .getattr("ascontiguousarray")?
+        .call((a,), Some(&kw))?;
+    let conv = conv
+        .cast_into::<PyArrayDyn<f64>>()
+        .map_err(|_| value_error(format!("{name} must be an array of real numbers")))?;
+    Ok(RealArray::Numpy(readonly(&conv, name)?))
+}
+
+pub(crate) fn real_array<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<RealArray<'py>> {
+    if let Ok(a) = obj.cast::<PyUntypedArray>() {
+        return numpy_real(a, name);
+    }
+    if obj.is_instance_of::<PyString>()
+        || obj.is_instance_of::<PyBytes>()
+        || obj.is_instance_of::<PyByteArray>()
+    {
+        return Err(value_error(format!(
+            "{name} must be an array of real numbers, got {}",
+            type_name(obj)
+        )));
+    }
+    // A flat list or tuple of numbers: read in place, each item checked.
+    let items = if let Ok(l) = obj.cast::<PyList>() {
+        Some(l.as_sequence().clone())
+    } else {
+        obj.cast::<PyTuple>().ok().map(|t| t.as_sequence().clone())
+    };
+    if let Some(seq) = items {
+        let len = seq.len()?;
+        let first_nested = len > 0 && {
+            let f = seq.get_item(0)?;
+            f.is_instance_of::<PyList>()
+                || f.is_instance_of::<PyTuple>()
+                || f.cast::<PyUntypedArray>().is_ok_and(|a| a.ndim() > 0)
+        };
+        if !first_nested {
+            let mut v = Vec::new();
+            v.try_reserve_exact(len)
+                .map_err(|_| memory_error(name, len.saturating_mul(8)))?;
+            for i in 0..len {
+                v.push(real(&seq.get_item(i)?, &format!("{name}[{i}]"))?);
+            }
+            return Ok(RealArray::Owned(v, vec![len]));
+        }
+    }
+    let py = obj.py();
+    let arr = match py.import("numpy")?.getattr("asarray")?.call1((obj,)) {
+        Ok(a) => a,
+        Err(e) if e.is_instance_of::<PyMemoryError>(py) => return Err(e),
+        Err(e) => {
+            return Err(value_error(format!(
+                "{name} must be an array of real numbers: {}",
+                e.value(py)
+            )))
+        }
+    };
+    let arr = arr
+        .cast_into::<PyUntypedArray>()
+        .map_err(|_| value_error(format!("{name} must be an array of real numbers")))?;
+    numpy_real(&arr, name)
+}
+
+/// Floats from a 1-D array or sequence of real numbers, with the argument named in errors.
+pub(crate) fn floats(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+    let a = real_array(obj, name)?;
+    let shape = a.shape();
+    if shape.len() != 1 {
+        return Err(value_error(format!(
+            "{name} must be 1-dimensional, got shape {shape:?}"
+        )));
+    }
+    match a {
+        RealArray::Owned(v, _) => Ok(v),
+        RealArray::Numpy(arr) => {
+            let s = arr.as_slice().unwrap_or(&[]);
+            let mut v = Vec::new();
+            v.try_reserve_exact(s.len())
+                .map_err(|_| memory_error(name, s.len().saturating_mul(8)))?;
+            v.extend_from_slice(s);
+            Ok(v)
+        }
+    }
 }
 
 fn finite(values: &[f64], name: &str) -> PyResult<()> {
@@ -53,15 +321,28 @@ pub(crate) fn fixed<const N: usize>(obj: &Bound<'_, PyAny>, name: &str) -> PyRes
     Ok(arr)
 }
 
+/// The message for a state component outside the model's valid range.
+pub(crate) fn state_range_error(name: &str, i: usize, v: f64) -> PyErr {
+    value_error(format!(
+        "{name}[{i}] = {v:?} is outside the model's valid state range (|theta|, |alpha| <= \
+         {ANGLE_MAX:e} rad, |theta_dot|, |alpha_dot| <= {RATE_MAX:e} rad/s)"
+    ))
+}
+
+/// A state [theta, alpha, theta_dot, alpha_dot] within the model's valid range.
 pub(crate) fn state(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<State> {
-    Ok(State::from(fixed::<4>(obj, name)?))
+    let x = fixed::<4>(obj, name)?;
+    if let Some(i) = out_of_range(&x) {
+        return Err(state_range_error(name, i, x[i]));
+    }
+    Ok(State::from(x))
 }
 
 pub(crate) fn scalar(value: f64, name: &str) -> PyResult<f64> {
     if value.is_finite() {
         Ok(value)
     } else {
-        Err(value_error(format!("{name} must be finite, got {value}")))
+        Err(value_error(format!("{name} must be finite, got {value:?}")))
     }
 }
 
@@ -82,7 +363,8 @@ pub(crate) fn pendulum(obj: &Bound<'_, PyAny>) -> PyResult<Pendulum> {
     Pendulum::new(p).map_err(|e| value_error(e.to_string()))
 }
 
-/// The parameter table: one dict per parameter, in the order `Params.values` uses.
+/// The parameter table: one dict per parameter, in the order `Params.values` uses, with its
+/// physical range (`min`, `max`, `min_open`: min excluded) and that range as text.
 #[pyfunction]
 fn param_table(py: Python<'_>) -> PyResult<Bound<'_, PyList>> {
     let rows = PyList::empty(py);
@@ -94,6 +376,10 @@ fn param_table(py: Python<'_>) -> PyResult<Bound<'_, PyList>> {
         d.set_item("paper", p.paper)?;
         d.set_item("table1", p.table1)?;
         d.set_item("constraint", format!("{:?}", p.constraint).to_lowercase())?;
+        d.set_item("min", p.range.min)?;
+        d.set_item("max", p.range.max)?;
+        d.set_item("min_open", p.range.min_open)?;
+        d.set_item("range", p.range.to_string())?;
         rows.append(d)?;
     }
     Ok(rows)
@@ -105,15 +391,46 @@ fn validate_params(params: &Bound<'_, PyAny>) -> PyResult<()> {
     pendulum(params).map(|_| ())
 }
 
+/// The model constants derived from `params` (`Pendulum`'s, computed in one place), by name
+/// in the order the kernels use: a1, c1, h12, h22, gt, kv, br_eff, bp.
+#[pyfunction]
+fn model_constants<'py>(
+    py: Python<'py>,
+    params: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let k: ModelConstants = *pendulum(params)?.constants();
+    let d = PyDict::new(py);
+    for (name, v) in MODEL_CONSTANT_NAMES.iter().zip(k.to_array()) {
+        d.set_item(name, v)?;
+    }
+    Ok(d)
+}
+
+/// A result that must be finite, else a ValueError blaming the input voltage (the only
+/// argument still unbounded once params and the state are in range).
+fn finite_result(values: &[f64], u: f64, what: &str) -> PyResult<()> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(value_error(format!(
+            "u = {u:?} V is too large: {what} is not finite"
+        )))
+    }
+}
+
+/// x_dot = f(x, u).
 #[pyfunction]
 fn derivatives<'py>(
     py: Python<'py>,
     params: &Bound<'py, PyAny>,
     x: &Bound<'py, PyAny>,
-    u: f64,
+    u: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let m = pendulum(params)?;
-    let f = m.derivatives(&state(x, "x")?, scalar(u, "u")?);
+    let x = state(x, "x")?;
+    let u = finite_real(u, "u")?;
+    let f = m.derivatives(&x, u);
+    finite_result(f.as_slice(), u, "f(x, u)")?;
     Ok(PyArray1::from_slice(py, f.as_slice()))
 }
 
@@ -123,10 +440,13 @@ fn jacobians<'py>(
     py: Python<'py>,
     params: &Bound<'py, PyAny>,
     x: &Bound<'py, PyAny>,
-    u: f64,
+    u: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyTuple>> {
     let m = pendulum(params)?;
-    let (a, b) = m.jacobians(&state(x, "x")?, scalar(u, "u")?);
+    let x = state(x, "x")?;
+    let u = finite_real(u, "u")?;
+    let (a, b) = m.jacobians(&x, u);
+    finite_result(a.as_slice(), u, "df/dx")?;
     let a_rows: Vec<Vec<f64>> = (0..4)
         .map(|i| (0..4).map(|j| a[(i, j)]).collect())
         .collect();
@@ -154,6 +474,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(derivatives, m)?)?;
     m.add_function(wrap_pyfunction!(jacobians, m)?)?;
     m.add_function(wrap_pyfunction!(energy, m)?)?;
+    m.add_function(wrap_pyfunction!(model_constants, m)?)?;
     plant::register(m)?;
     batch::register(m)?;
     closed_loop::register(m)?;

@@ -1,33 +1,55 @@
 //! `Plant`: the stateful single pendulum, and adaptive reference integration.
 
-use crate::{pendulum, scalar, state, value_error};
-use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1};
+use crate::{
+    boolean, finite_real, floats, integer, memory_error, pendulum, real, real_array, state,
+    value_error,
+};
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use rotpen_core::integrate::{dopri5, Dopri5Options};
+use rotpen_core::plant::check_step;
 use rotpen_core::{Plant as CorePlant, State, StepError};
 
-/// Inputs as a contiguous f64 slice, copied only when the caller's array is not one.
-fn inputs(obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
-    let v = if let Ok(arr) = obj.extract::<PyReadonlyArray1<'_, f64>>() {
-        arr.as_array().to_vec()
-    } else {
-        crate::floats(obj, "u")?
-    };
-    Ok(v)
-}
+/// Most RK4 substeps per step a `Plant` or `BatchPlant` takes (a typo cannot make a call
+/// run for hours).
+pub(crate) const MAX_SUBSTEPS: i64 = 10_000;
 
 /// A refused step as a ValueError naming the argument (`at`: the step of a run).
-fn step_error(e: StepError, at: Option<usize>) -> PyErr {
+fn step_error(e: StepError, u: f64, dt: f64, at: Option<usize>) -> PyErr {
     match (e, at) {
-        (StepError::BadInput(u), None) => value_error(format!("u must be finite, got {u}")),
-        (StepError::BadInput(u), Some(i)) => value_error(format!("u[{i}] = {u} is not finite")),
-        (StepError::BadStep(dt), _) => value_error(format!("dt must be finite and > 0, got {dt}")),
-        (e, None) => value_error(e.to_string()),
-        (e, Some(i)) => value_error(format!("step {i}: {e}")),
+        (StepError::BadInput(u), None) => value_error(format!("u must be finite, got {u:?}")),
+        (StepError::BadInput(u), Some(i)) => value_error(format!("u[{i}] = {u:?} is not finite")),
+        (StepError::BadStep(dt), _) => {
+            value_error(format!("dt must be finite and > 0, got {dt:?}"))
+        }
+        (e @ StepError::TooLong { .. }, _) => value_error(format!("dt, substeps: {e}")),
+        (e, None) => value_error(format!(
+            "{e} (u = {u:?} V, dt = {dt:?} s); nothing was advanced"
+        )),
+        (e, Some(i)) => value_error(format!(
+            "step {i}: {e} (u[{i}] = {u:?} V, dt = {dt:?} s); nothing was advanced"
+        )),
     }
 }
 
-/// The nonlinear plant, advanced one control step at a time by RK4 with the input held.
+/// The nonlinear rotary pendulum, advanced one control step at a time by RK4 with the input
+/// held over the step (zero-order hold).
+///
+/// The state is [theta, alpha, theta_dot, alpha_dot]: the arm angle and the pendulum angle
+/// in rad (alpha = 0 upright, pi hanging), and their rates in rad/s.
+///
+/// Arguments:
+///     params: a rotpen.Params (or its 16 values in table order).
+///     x0: the initial state (default zeros: upright at rest); `reset()` returns to it.
+///     substeps: RK4 steps per control step, 1..=10000; each covers dt / substeps.
+///     saturate: clamp the input voltage to [-V_max, V_max] before it reaches the motor.
+///         Off by default: the voltage is applied as given, not clamped to params.V_max.
+///
+/// Refused, with a ValueError naming the argument (the plant is left as it was): a state
+/// outside the model's valid range (|angles| <= 1e6 rad, |rates| <= 1e4 rad/s), a
+/// non-finite input or dt, and a substep dt / substeps above the model's RK4 stability limit
+/// `h_max` (about 0.22 s for the paper's parameters; use more substeps). A step whose result
+/// leaves the valid range has diverged and is refused too.
 #[pyclass(module = "rotpen._core", name = "Plant")]
 pub struct Plant {
     inner: CorePlant,
@@ -38,63 +60,89 @@ pub struct Plant {
 #[pymethods]
 impl Plant {
     #[new]
-    #[pyo3(signature = (params, x0 = None, substeps = 1))]
+    #[pyo3(signature = (params, x0 = None, substeps = None, saturate = None),
+           text_signature = "(params, x0=None, substeps=1, saturate=False)")]
     fn new(
         params: Bound<'_, PyAny>,
         x0: Option<&Bound<'_, PyAny>>,
-        substeps: i64,
+        substeps: Option<&Bound<'_, PyAny>>,
+        saturate: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let model = pendulum(&params)?;
         let x0 = match x0 {
-            Some(x) => state(x, "x0")?,
-            None => State::zeros(),
+            Some(x) if !x.is_none() => state(x, "x0")?,
+            _ => State::zeros(),
         };
-        if !(1..=10_000).contains(&substeps) {
-            return Err(value_error(format!(
-                "substeps must be in 1..=10000, got {substeps}"
-            )));
+        let substeps = match substeps {
+            Some(s) => integer(s, "substeps", 1, MAX_SUBSTEPS)? as u32,
+            None => 1,
+        };
+        let mut inner = CorePlant::new(model, x0, substeps);
+        if let Some(s) = saturate {
+            inner.saturate = boolean(s, "saturate")?;
         }
         Ok(Self {
-            inner: CorePlant::new(model, x0, substeps as u32),
+            inner,
             x0,
             params: params.unbind(),
         })
     }
 
-    /// Holds `u` volts for `dt` seconds; returns the new state as a tuple
-    /// (a tuple of floats is the cheapest return from a hot Python loop).
-    fn step(&mut self, u: f64, dt: f64) -> PyResult<(f64, f64, f64, f64)> {
+    /// Holds `u` volts (clamped to +-V_max only with saturate=True) for `dt` seconds; returns
+    /// the new state as a tuple (a tuple of floats is the cheapest return from a hot Python
+    /// loop). On a refused step nothing changes.
+    fn step(
+        &mut self,
+        u: &Bound<'_, PyAny>,
+        dt: &Bound<'_, PyAny>,
+    ) -> PyResult<(f64, f64, f64, f64)> {
+        let u = real(u, "u")?;
+        let dt = real(dt, "dt")?;
         match self.inner.step(u, dt) {
             Ok(x) => Ok((x[0], x[1], x[2], x[3])),
-            Err(e) => Err(step_error(e, None)),
+            Err(e) => Err(step_error(e, u, dt, None)),
         }
     }
 
-    /// Applies each input for `dt` in one Rust call (GIL released); returns the (n, 4) states
-    /// after each step. On a bad input nothing is advanced.
+    /// Applies each input u[k] (volts) for `dt` in one Rust call (GIL released); returns the
+    /// (n, 4) states after each step. On a bad input or a divergence nothing is advanced.
     fn run<'py>(
         &mut self,
         py: Python<'py>,
         u: &Bound<'py, PyAny>,
-        dt: f64,
+        dt: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        // A contiguous float64 array is read in place; anything else is converted once.
-        let ro = u.extract::<PyReadonlyArray1<'_, f64>>().ok();
-        let owned;
-        let us: &[f64] = match ro.as_ref().and_then(|a| a.as_slice().ok()) {
-            Some(s) => s,
-            None => {
-                owned = inputs(u)?;
-                &owned
-            }
-        };
-        // Reserved fallibly: an output too large for memory is a MemoryError, not an abort.
+        let dt = real(dt, "dt")?;
+        check_step(&self.inner.model, dt, self.inner.substeps)
+            .map_err(|e| step_error(e, 0.0, dt, None))?;
+        // An array's length is known before it is converted: reserve the (larger) output
+        // first, so an input far too long fails fast with a MemoryError, never an abort.
         let mut out: Vec<f64> = Vec::new();
-        if out.try_reserve_exact(4 * us.len()).is_err() {
-            return Err(pyo3::exceptions::PyMemoryError::new_err(format!(
-                "cannot allocate the ({}, 4) trajectory",
-                us.len()
+        let reserve = |out: &mut Vec<f64>, n: usize| -> PyResult<()> {
+            let len = n.saturating_mul(4);
+            out.try_reserve_exact(len).map_err(|_| {
+                memory_error(format!("the ({n}, 4) trajectory"), len.saturating_mul(8))
+            })
+        };
+        if let Ok(a) = u.cast::<PyUntypedArray>() {
+            if a.ndim() != 1 {
+                return Err(value_error(format!(
+                    "u must be 1-dimensional, got an array of shape {:?}",
+                    a.shape()
+                )));
+            }
+            reserve(&mut out, a.len())?;
+        }
+        let ua = real_array(u, "u")?;
+        let shape = ua.shape();
+        if shape.len() != 1 {
+            return Err(value_error(format!(
+                "u must be 1-dimensional, got shape {shape:?}"
             )));
+        }
+        let us = ua.as_slice();
+        if out.capacity() < 4 * us.len() {
+            reserve(&mut out, us.len())?;
         }
         out.resize(4 * us.len(), 0.0);
         let mut work = self.inner.clone();
@@ -104,7 +152,12 @@ impl Plant {
                 self.inner = work;
                 PyArray1::from_vec(py, out).reshape([us.len(), 4])
             }
-            Err((i, e)) => Err(step_error(e, Some(i))),
+            Err((i, e)) => Err(step_error(
+                e,
+                us.get(i).copied().unwrap_or(0.0),
+                dt,
+                Some(i),
+            )),
         }
     }
 
@@ -126,9 +179,23 @@ impl Plant {
         self.inner.t
     }
 
+    /// RK4 substeps per control step.
     #[getter]
     fn substeps(&self) -> u32 {
         self.inner.substeps
+    }
+
+    /// Whether the input is clamped to [-V_max, V_max].
+    #[getter]
+    fn saturate(&self) -> bool {
+        self.inner.saturate
+    }
+
+    /// The largest RK4 substep dt / substeps this plant accepts, in s (its model's stability
+    /// limit).
+    #[getter]
+    fn h_max(&self) -> f64 {
+        self.inner.model.h_max()
     }
 
     #[getter]
@@ -141,10 +208,10 @@ impl Plant {
         self.inner.model.energy(&self.inner.state)
     }
 
-    /// Back to `x0` (or the initial state) at t = 0.
+    /// Back to `x0` (which becomes the initial state) or the initial state, at t = 0.
     #[pyo3(signature = (x0 = None))]
     fn reset(&mut self, x0: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
-        if let Some(x) = x0 {
+        if let Some(x) = x0.filter(|x| !x.is_none()) {
             self.x0 = state(x, "x0")?;
         }
         self.inner.reset(self.x0);
@@ -154,8 +221,14 @@ impl Plant {
     fn __repr__(&self) -> String {
         let x = self.inner.state;
         format!(
-            "Plant(t={}, state=[{}, {}, {}, {}], substeps={})",
-            self.inner.t, x[0], x[1], x[2], x[3], self.inner.substeps
+            "Plant(t={}, state=[{}, {}, {}, {}], substeps={}, saturate={})",
+            self.inner.t,
+            x[0],
+            x[1],
+            x[2],
+            x[3],
+            self.inner.substeps,
+            if self.inner.saturate { "True" } else { "False" }
         )
     }
 }
@@ -163,47 +236,53 @@ impl Plant {
 /// Adaptive Dormand-Prince 5(4) reference: the state at each time of `t_eval` (increasing,
 /// from 0) with the input `u` held constant. For accuracy checks, not for speed.
 #[pyfunction]
-#[pyo3(signature = (params, x0, t_eval, u = 0.0, rtol = 1e-10, atol = 1e-12))]
+#[pyo3(signature = (params, x0, t_eval, u = None, rtol = None, atol = None))]
 fn integrate_adaptive<'py>(
     py: Python<'py>,
     params: &Bound<'py, PyAny>,
     x0: &Bound<'py, PyAny>,
     t_eval: &Bound<'py, PyAny>,
-    u: f64,
-    rtol: f64,
-    atol: f64,
+    u: Option<&Bound<'py, PyAny>>,
+    rtol: Option<&Bound<'py, PyAny>>,
+    atol: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let m = pendulum(params)?;
     let x0 = state(x0, "x0")?;
-    let u = scalar(u, "u")?;
-    let ts = crate::floats(t_eval, "t_eval")?;
+    let u = u.map_or(Ok(0.0), |u| finite_real(u, "u"))?;
+    let rtol = rtol.map_or(Ok(1e-10), |v| real(v, "rtol"))?;
+    let atol = atol.map_or(Ok(1e-12), |v| real(v, "atol"))?;
+    let ts = floats(t_eval, "t_eval")?;
     if ts.iter().any(|t| !t.is_finite() || *t < 0.0) || ts.windows(2).any(|w| w[1] < w[0]) {
         return Err(value_error(
             "t_eval must be finite, >= 0 and non-decreasing",
         ));
     }
-    if !(rtol > 0.0 && atol > 0.0) {
-        return Err(value_error("rtol and atol must be > 0"));
+    for (v, name) in [(rtol, "rtol"), (atol, "atol")] {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(value_error(format!(
+                "{name} must be finite and > 0, got {v:?}"
+            )));
+        }
     }
     let opts = Dopri5Options {
         rtol,
         atol,
         ..Default::default()
     };
-    let out = py.detach(|| -> Result<Vec<f64>, String> {
+    let mut out = crate::try_zeros(4 * ts.len(), "the recorded states")?;
+    let done = py.detach(|| -> Result<(), String> {
         let mut x = x0;
         let mut t = 0.0;
-        let mut out = Vec::with_capacity(4 * ts.len());
-        for &te in &ts {
+        for (&te, row) in ts.iter().zip(out.chunks_exact_mut(4)) {
             x = dopri5(|_, y| m.derivatives(y, u), t, &x, te, &opts)
                 .map_err(|e| e.to_string())?
                 .0;
             t = te;
-            out.extend_from_slice(x.as_slice());
+            row.copy_from_slice(x.as_slice());
         }
-        Ok(out)
+        Ok(())
     });
-    let out = out.map_err(value_error)?;
+    done.map_err(|e| value_error(format!("t_eval: {e} (x0, u: the solution blew up)")))?;
     PyArray1::from_vec(py, out).reshape([ts.len(), 4])
 }
 

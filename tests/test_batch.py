@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import rotpen
+from rotpen import _core
 
 P = rotpen.Params.paper()
 DT = 1e-3
@@ -89,7 +90,7 @@ def test_reset_len_and_views():
     x0 = np.zeros((4, 4))
     x0[:, 1] = 0.1
     b = rotpen.BatchPlant(P, x0)
-    assert b.n == len(b) == 4 and b.substeps == 1 and b.kernel in {"avx2", "x8", "x4"}
+    assert b.n == len(b) == 4 and b.substeps == 1 and b.kernel == _core.batch_kernels()[0]
     first = b.run(np.ones((5, 4)), DT)
     b.reset()
     assert b.t == 0
@@ -150,7 +151,10 @@ def test_bad_steps_and_runs_advance_nothing():
         (b.run, (np.zeros((5, 3)), 0.0), "dt"),
         (b.run, (np.where(np.arange(15).reshape(5, 3) == 13, np.nan, 0.0), 1e-3), r"u\[4, 1\]"),
         # Divergence: pendulum 2 blows up at step 1; everyone stays put.
-        (b.run, (np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1e308]]), 1.0), "step 1: pendulum 2"),
+        (b.run, (np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1e308]]), 0.1), "step 1: pendulum 2"),
+        # A substep beyond RK4's stability limit (about 0.22 s here) is refused up front.
+        (b.run, (np.zeros((2, 3)), 1.0), "dt, substeps"),
+        (b.step, (np.zeros(3), 1.0), "dt, substeps"),
         (b.reset, (np.zeros((2, 4)),), "x0"),
         (b.reset, (np.full((3, 4), np.nan),), "x0"),
     ]
@@ -173,3 +177,136 @@ def test_bench_smoke(tmp_path, capsys):
     assert {"rust_plant_run", "batchplant_t1", "batchplant_t2", "scipy_solve_ivp_rk45"} <= set(out["results"])
     assert all(r["rate"] > 0 for r in out["results"].values())
     assert "BatchPlant 2 threads vs 1 thread" in capsys.readouterr().out
+
+
+FAST_KERNELS = [k for k in ("avx512", "avx2", "x8", "x4") if k in _core.batch_kernels()]
+
+
+def test_forced_kernels_are_bit_identical_and_exact_matches_plants():
+    params, x0, u = _setup(n=45, steps=120, seed=3)
+    runs = {k: rotpen.BatchPlant(params, x0, substeps=2, kernel=k).run(u, DT) for k in FAST_KERNELS}
+    first = runs[FAST_KERNELS[0]]
+    for k, got in runs.items():
+        np.testing.assert_array_equal(got, first, err_msg=k)
+        assert rotpen.BatchPlant(params, x0, kernel=k).kernel == k
+    want = _singles(params, x0, u, 2)
+    np.testing.assert_allclose(first, want, rtol=0, atol=TOL)
+    exact = rotpen.BatchPlant(params, x0, substeps=2, kernel="exact")
+    assert exact.kernel == "exact"
+    np.testing.assert_array_equal(exact.run(u, DT), want)
+    assert rotpen.BatchPlant(params, x0, exact=True, kernel="exact").kernel == "exact"
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"kernel": "avx9"}, "kernel"),
+        ({"kernel": 4}, "kernel"),
+        ({"kernel": "avx2", "exact": True}, "kernel"),
+        ({"exact": "yes"}, "exact"),
+        ({"exact": 1}, "exact"),
+        ({"substeps": 1.5}, "substeps"),
+        ({"substeps": "2"}, "substeps"),
+        ({"substeps": 2**64}, "substeps"),
+        ({"substeps": True}, "substeps"),
+        ({"substeps": 10_001}, "substeps"),
+        ({"threads": "2"}, "threads"),
+        ({"threads": 2.0}, "threads"),
+        ({"threads": 2**70}, "threads"),
+    ],
+)
+def test_bad_options_are_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        rotpen.BatchPlant(P, np.zeros((3, 4)), **kwargs)
+
+
+def test_a_kernel_the_cpu_lacks_is_refused_by_name():
+    lacking = [k for k in ("avx512", "avx2") if k not in _core.batch_kernels()]
+    if not lacking:
+        pytest.skip("this CPU runs every kernel")
+    with pytest.raises(ValueError, match=lacking[0]):
+        rotpen.BatchPlant(P, np.zeros((3, 4)), kernel=lacking[0])
+
+
+@pytest.mark.parametrize(
+    "x0,match",
+    [
+        (np.array([[0, 0, 1e200, 0]]), r"x0\[0, 2\].*valid range"),
+        (np.array([[0, 2e6, 0, 0]]), r"x0\[0, 1\]"),
+        (np.array([[0, 0, 0, 1j]]), "x0.*real"),
+        (np.array([[b"a", b"b", b"c", b"d"]]), "x0"),
+        (np.array([[True, False, True, False]]), "x0"),
+        ([["0", "0", "0", "0"]], "x0"),
+        (b"\x00\x00\x00\x00", "x0"),
+    ],
+)
+def test_x0_must_be_real_and_in_the_valid_range(x0, match):
+    with pytest.raises(ValueError, match=match):
+        rotpen.BatchPlant(P, x0)
+
+
+def test_inputs_must_be_real_numbers():
+    b = rotpen.BatchPlant(P, np.zeros((2, 4)))
+    for bad in (np.array([1 + 1j, 0]), b"\x05\x05", np.array(["1", "2"]), np.array([True, False]),
+                [1.0, "2"], [1.0, None]):
+        with pytest.raises(ValueError, match="u"):
+            b.step(bad, DT)
+    with pytest.raises(ValueError, match="u"):
+        b.run(np.ones((3, 2), complex), DT)
+    for bad_dt in ("1e-3", 1e-3j, True, None):
+        with pytest.raises(ValueError, match="dt"):
+            b.step(np.zeros(2), bad_dt)
+    with pytest.raises(ValueError, match="record"):
+        b.run(np.zeros((3, 2)), DT, record="no")
+    assert b.t == 0 and not b.state.any()
+
+
+def test_step_into_out_writes_in_place_and_matches_run():
+    params, x0, u = _setup(n=70, steps=30, seed=4)
+    a = rotpen.BatchPlant(params, x0)
+    b = rotpen.BatchPlant(params, x0)
+    traj = a.run(u, DT)
+    out = np.empty((70, 4))
+    for k in range(30):
+        got = b.step(u[k], DT, out=out)
+        assert got is out
+        np.testing.assert_array_equal(out, traj[k])
+        np.testing.assert_array_equal(b.state, traj[k])
+    assert b.t == pytest.approx(30 * DT)
+
+
+def test_bad_out_is_refused_and_nothing_advances():
+    x0 = np.tile([0.0, 0.1, 0.0, 0.0], (3, 1))
+    b = rotpen.BatchPlant(P, x0)
+    buf = np.zeros(3 * 5)
+    ro = np.empty((3, 4))
+    ro.flags.writeable = False
+    shared = np.zeros(12 + 3)
+    for out in (np.empty((3, 5)), np.empty((4, 3)), np.empty((3, 4), np.float32), np.empty((4, 3)).T, ro,
+                buf, [[0.0] * 4] * 3, "out"):
+        with pytest.raises(ValueError, match="out"):
+            b.step(np.zeros(3), DT, out=out)
+    # out overlapping the input u: refused, not a data race.
+    with pytest.raises(ValueError, match="out"):
+        b.step(shared[10:13], DT, out=shared[:12].reshape(3, 4))
+    np.testing.assert_array_equal(b.state, x0)
+    assert b.t == 0
+    # A divergent step leaves the state as it was (out may have been written).
+    with pytest.raises(ValueError, match="pendulum 1"):
+        b.step(np.array([0.0, 1e308, 0.0]), 0.1, out=np.empty((3, 4)))
+    np.testing.assert_array_equal(b.state, x0)
+
+
+def test_states_leaving_the_valid_range_are_a_divergence():
+    b = rotpen.BatchPlant(P, np.zeros((2, 4)))
+    with pytest.raises(ValueError, match="step 0: pendulum 0.*valid range"):
+        b.run(np.array([[1e12, 0.0]]), DT)  # finite, but 1e12 V drives rates past 1e4 rad/s
+    assert b.t == 0 and not b.state.any()
+
+
+def test_h_max_is_the_smallest_models():
+    b = rotpen.BatchPlant([P, rotpen.Params.table1()], np.zeros((2, 4)))
+    assert b.h_max == rotpen.Plant(rotpen.Params.table1()).h_max < rotpen.Plant(P).h_max
+    with pytest.raises(ValueError, match="pendulum 1"):
+        b.step(np.zeros(2), 1.5 * b.h_max)
+    b.step(np.zeros(2), b.h_max)

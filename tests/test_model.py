@@ -40,6 +40,67 @@ def test_bad_parameter_is_named(field, value):
         P.replace(**{field: value})
 
 
+@pytest.mark.parametrize(
+    "field,value",
+    [("m_p", 1e300), ("L_p", 1e200), ("K_g", 1e300), ("R_m", 1e-320), ("eta_m", 5.0), ("eta_g", 0.0),
+     ("eta_g", 1.0 + 1e-15), ("J_r", 1e-300), ("V_max", 1e300), ("g", 0.0), ("k_m", -1e-300)],
+)
+def test_values_outside_the_physical_range_are_refused(field, value):
+    row = next(r for r in rotpen.PARAM_TABLE if r["name"] == field)
+    with pytest.raises(ValueError, match=rf"parameter {field} = .* must be in [\[(]"):
+        P.replace(**{field: value})
+    # The ends of each range are accepted (the lower one unless it is open).
+    assert P.replace(**{field: row["max"]})[field] == row["max"]
+    if not row["min_open"]:
+        assert P.replace(**{field: row["min"]})[field] == row["min"]
+
+
+@pytest.mark.parametrize("value", ["0.2", b"0.2", True, np.bool_(False), None, 0.2j, [0.2], np.array([0.2]), 10**400])
+def test_parameters_must_be_real_numbers_not_coerced(value):
+    with pytest.raises(ValueError, match="m_p"):
+        Params(m_p=value)
+    with pytest.raises(ValueError, match="m_p"):
+        P.replace(m_p=value)
+    with pytest.raises(ValueError, match="m_p"):
+        Params.from_values([value if n == "m_p" else v for n, v in P.as_dict().items()])
+    # numpy and Python reals are taken as they are.
+    assert Params(m_p=np.float32(0.25)).m_p == 0.25 and Params(K_g=np.int64(60)).K_g == 60.0
+
+
+def test_a_numerically_singular_mass_matrix_is_refused():
+    # Inertias negligible against m_p L^2: det H cancels to nothing in floating point.
+    with pytest.raises(ValueError, match="J_r, J_p.*mass matrix"):
+        Params(J_r=1e-12, J_p=1e-12, m_p=1e3, L_r=1e2, L_p=1e2)
+
+
+def test_repr_rebuilds_the_value_from_the_nearer_preset():
+    t1 = Params.table1()
+    for p, text in [(P, "Params()"), (P.replace(m_p=0.14), "Params(m_p=0.14)"), (t1, "Params.table1()"),
+                    (t1.replace(m_p=0.2), "Params.table1().replace(m_p=0.2)"),
+                    (P.replace(k_t=0.042), "Params(k_t=0.042)")]:
+        assert repr(p) == text
+        assert eval(repr(p), {"Params": Params}) == p
+    q = P.replace(m_p=0.1 + 0.2, R_m=8.400000000000002)
+    assert eval(repr(q), {"Params": Params}) == q
+
+
+def test_the_markdown_table_shows_each_range():
+    from rotpen.params import markdown_table
+
+    table = markdown_table()
+    assert "| range |" in table and "| (0, 1] |" in table and "| [1e-06, 1000] |" in table
+
+
+def test_model_constants_have_one_source():
+    from rotpen import _core, bench
+
+    k = _core.model_constants(P)
+    assert list(k) == ["a1", "c1", "h12", "h22", "gt", "kv", "br_eff", "bp"]
+    assert bench.constants(P) == tuple(k.values())
+    assert k["a1"] == P.J_r + P.m_p * P.L_r * P.L_r
+    assert k["kv"] == P.eta_m * P.eta_g * P.K_g * P.k_t / P.R_m
+
+
 def test_unknown_parameter_and_immutability():
     with pytest.raises(ValueError, match="bogus"):
         Params(bogus=1.0)

@@ -37,18 +37,9 @@ __all__ = ["constants", "main", "run_benchmarks"]
 
 
 def constants(p: Params) -> tuple[float, ...]:
-    """(a1, c1, h12, h22, gt, kv, br_eff, bp): the expressions of ``Pendulum::new``."""
-    kv = p.eta_m * p.eta_g * p.K_g * p.k_t / p.R_m
-    return (
-        p.J_r + p.m_p * p.L_r * p.L_r,
-        0.25 * p.m_p * p.L_p * p.L_p,
-        0.5 * p.m_p * p.L_p * p.L_r,
-        p.J_p + 0.25 * p.m_p * p.L_p * p.L_p,
-        0.5 * p.m_p * p.g * p.L_p,
-        kv,
-        kv * p.K_g * p.k_m + p.B_r,
-        p.B_p,
-    )
+    """(a1, c1, h12, h22, gt, kv, br_eff, bp): the model constants as the Rust core computes
+    them (``rotpen_core::model::ModelConstants``, the one place they are derived)."""
+    return tuple(_core.model_constants(p).values())
 
 
 # ------------------------------------------------------------------------------------------

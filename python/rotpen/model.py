@@ -28,22 +28,28 @@ def _params(params: Params | None) -> Params:
 
 
 def derivatives(params: Params | None, x: Any, u: float = 0.0) -> np.ndarray:
-    """x_dot = f(x, u) of the nonlinear plant (Eq. 19), shape (4,)."""
-    return _core.derivatives(_params(params), x, float(u))
+    """x_dot = f(x, u) of the nonlinear plant (Eq. 19), shape (4,).
+
+    x = [theta, alpha, theta_dot, alpha_dot] must lie in the model's valid range (|angles| <=
+    1e6 rad, |rates| <= 1e4 rad/s) and u (volts) be a finite real number; anything else is a
+    ValueError naming the argument."""
+    return _core.derivatives(_params(params), x, u)
 
 
 def jacobians(params: Params | None, x: Any, u: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Analytic (df/dx, df/du) at any (x, u): A is (4, 4), B is (4, 1)."""
-    return _core.jacobians(_params(params), x, float(u))
+    """Analytic (df/dx, df/du) at any valid (x, u) (see `derivatives`): A is (4, 4), B is (4, 1)."""
+    return _core.jacobians(_params(params), x, u)
 
 
 def energy(params: Params | None, x: Any) -> float:
-    """Total mechanical energy (1/2) q_d^T H q_d + (1/2) m_p g L_p cos(alpha), in J."""
+    """Total mechanical energy (1/2) q_d^T H q_d + (1/2) m_p g L_p cos(alpha), in J, at a valid
+    state x (see `derivatives`)."""
     return _core.energy(_params(params), x)
 
 
 def linearize(params: Params | None = None, x_eq: Any = None, u_eq: float = 0.0) -> control.StateSpace:
-    """The linearization at (x_eq, u_eq) (default: upright) with C = [I2 0] and D = 0."""
+    """The linearization at (x_eq, u_eq) (default: upright) with C = [I2 0] and D = 0; x_eq and
+    u_eq are checked as in `derivatives`."""
     x_eq = UPRIGHT if x_eq is None else x_eq
     a, b = jacobians(params, x_eq, u_eq)
     return control.ss(

@@ -2,15 +2,34 @@
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
+
 from . import _core
 
-#: One dict per parameter (name, unit, description, paper, table1, constraint), in table order.
+#: One dict per parameter (name, unit, description, paper, table1, constraint, and the
+#: physical range: min, max, min_open, range), in table order.
 PARAM_TABLE: list[dict[str, Any]] = _core.param_table()
 PARAM_NAMES: tuple[str, ...] = tuple(row["name"] for row in PARAM_TABLE)
 _INDEX = {name: i for i, name in enumerate(PARAM_NAMES)}
+_PRESETS = {
+    "paper": tuple(row["paper"] for row in PARAM_TABLE),
+    "table1": tuple(row["table1"] for row in PARAM_TABLE),
+}
+
+
+def _number(name: str, value: Any) -> float:
+    """A real number as float; strings, bools, complex numbers and arrays are refused, not
+    coerced (a ValueError naming the parameter)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.integer, np.floating)):
+        raise ValueError(f"parameter {name} must be a real number, got {type(value).__name__} {value!r}")
+    try:
+        return float(value)
+    except OverflowError:
+        raise ValueError(f"parameter {name} = {value!r} is out of the range of a float") from None
 
 
 class Params:
@@ -27,8 +46,9 @@ class Params:
         unknown = sorted(set(overrides) - set(_INDEX))
         if unknown:
             raise ValueError(f"unknown parameter(s) {unknown}; known: {list(PARAM_NAMES)}")
-        values = [float(overrides.get(n, row["paper"])) for n, row in zip(PARAM_NAMES, PARAM_TABLE)]
-        _core.validate_params(values)  # ValueError naming the bad field
+        values = [_number(n, overrides[n]) if n in overrides else row["paper"]
+                  for n, row in zip(PARAM_NAMES, PARAM_TABLE)]
+        _core.validate_params(values)  # ValueError naming the bad field and its range
         object.__setattr__(self, "_values", tuple(values))
 
     @classmethod
@@ -43,7 +63,14 @@ class Params:
 
     @classmethod
     def from_values(cls, values: Any) -> Params:
-        vals = [float(v) for v in values]
+        """From the 16 values in table order (validated like the keyword form)."""
+        if isinstance(values, (str, bytes)):
+            raise ValueError(f"params values must be a sequence of {len(PARAM_NAMES)} numbers, got {values!r}")
+        try:
+            vals = list(values)
+        except TypeError:
+            raise ValueError(f"params values must be a sequence of {len(PARAM_NAMES)} numbers, "
+                             f"got {type(values).__name__}") from None
         if len(vals) != len(PARAM_NAMES):
             raise ValueError(f"params needs {len(PARAM_NAMES)} values, got {len(vals)}")
         return cls(**dict(zip(PARAM_NAMES, vals)))
@@ -93,16 +120,30 @@ class Params:
         return (Params.from_values, (self._values,))
 
     def __repr__(self) -> str:
-        changed = {n: v for n, v, row in zip(PARAM_NAMES, self._values, PARAM_TABLE) if v != row["paper"]}
-        inner = ", ".join(f"{k}={v!r}" for k, v in changed.items())
-        return f"Params({inner})"
+        """The values that differ from the nearer preset, as an expression that rebuilds them:
+        ``Params(m_p=0.14)``, ``Params.table1()``, ``Params.table1().replace(m_p=0.14)``."""
+        diffs = {
+            preset: {n: v for n, v, p in zip(PARAM_NAMES, self._values, base) if v != p}
+            for preset, base in _PRESETS.items()
+        }
+        preset = min(diffs, key=lambda k: (len(diffs[k]), k != "paper"))
+        inner = ", ".join(f"{k}={v!r}" for k, v in diffs[preset].items())
+        if preset == "paper":
+            return f"Params({inner})"
+        return f"Params.{preset}()" + (f".replace({inner})" if inner else "")
+
+
+def _range_text(row: dict[str, Any]) -> str:
+    """The physical range in interval notation with short numbers: [1e-06, 1000], (0, 1]."""
+    return f"{'(' if row['min_open'] else '['}{row['min']:g}, {row['max']:g}]"
 
 
 def markdown_table() -> str:
     """The parameter table as Markdown (the README's table is generated from this)."""
-    lines = ["| name | unit | paper | table1 | description |", "|---|---|---|---|---|"]
+    lines = ["| name | unit | paper | table1 | range | description |", "|---|---|---|---|---|---|"]
     for row in PARAM_TABLE:
         lines.append(
-            f"| `{row['name']}` | {row['unit']} | {row['paper']:g} | {row['table1']:g} | {row['description']} |"
+            f"| `{row['name']}` | {row['unit']} | {row['paper']:g} | {row['table1']:g} | {_range_text(row)} "
+            f"| {row['description']} |"
         )
     return "\n".join(lines)

@@ -57,16 +57,20 @@ pub enum BatchError {
     OutOfMemory { what: &'static str, bytes: usize },
     /// The worker threads could not be started.
     Threads { threads: usize, reason: String },
+    /// A model could not be built (from [`BatchPlant::try_from_models`]): its index and why.
+    BadModel { index: usize, reason: String },
 }
 
 impl fmt::Display for BatchError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::BadStep(dt) => write!(f, "dt must be finite and > 0, got {dt}"),
-            Self::BadInput { index, value } => write!(f, "input [{index}] = {value} is not finite"),
+            Self::BadStep(dt) => write!(f, "dt must be finite and > 0, got {dt:?}"),
+            Self::BadInput { index, value } => {
+                write!(f, "input [{index}] = {value:?} is not finite")
+            }
             Self::BadState { index, value } => write!(
                 f,
-                "x0[{}, {}] = {value} is outside the model's valid range (|angles| <= \
+                "x0[{}, {}] = {value:?} is outside the model's valid range (|angles| <= \
                  {ANGLE_MAX:e} rad, |rates| <= {RATE_MAX:e} rad/s)",
                 index / 4,
                 index % 4
@@ -103,6 +107,7 @@ impl fmt::Display for BatchError {
             Self::Threads { threads, reason } => {
                 write!(f, "cannot start {threads} worker threads: {reason}")
             }
+            Self::BadModel { index, reason } => write!(f, "params[{index}]: {reason}"),
         }
     }
 }
@@ -139,19 +144,27 @@ pub fn try_zeros(len: usize, what: &'static str) -> Result<Vec<f64>, BatchError>
     Ok(v)
 }
 
-/// The first index whose value fails `ok`: one vectorizable pass when all pass (the common
-/// case), the search only after a failure.
+/// The first index whose |value| exceeds its bound (`bounds` repeated; NaN fails): one
+/// branch-free, vectorizable pass over chunks when all pass (the common case), the search
+/// only after a failure.
 #[inline]
-fn first_failing(v: &[f64], ok: impl Fn(usize, f64) -> bool + Copy) -> Option<usize> {
-    let all = v
-        .iter()
-        .enumerate()
-        .fold(true, |acc, (i, &x)| acc & ok(i, x));
-    if all {
-        None
-    } else {
-        v.iter().enumerate().position(|(i, &x)| !ok(i, x))
+fn first_beyond(v: &[f64], bounds: &[f64]) -> Option<usize> {
+    const CHUNK: usize = 64;
+    let beyond = |i: usize, x: f64| !(x.abs() <= bounds[i % bounds.len()]);
+    for (c, chunk) in v.chunks(CHUNK).enumerate() {
+        let any = chunk
+            .iter()
+            .enumerate()
+            .fold(false, |acc, (j, &x)| acc | beyond(c * CHUNK + j, x));
+        if any {
+            return chunk
+                .iter()
+                .enumerate()
+                .position(|(j, &x)| beyond(c * CHUNK + j, x))
+                .map(|j| c * CHUNK + j);
+        }
     }
+    None
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -992,6 +1005,26 @@ impl BatchPlant {
         threads: Option<usize>,
         kernel: Kernel,
     ) -> Result<Self, BatchError> {
+        Self::try_from_models(
+            n_models,
+            |i| Ok::<_, String>(model(i)),
+            x0,
+            substeps,
+            threads,
+            kernel,
+        )
+    }
+
+    /// As [`Self::from_models`] with models that may fail to build (say, validated from raw
+    /// parameter rows as they stream in): the first failure is `BadModel` with its index.
+    pub fn try_from_models<E: fmt::Display>(
+        n_models: usize,
+        mut model: impl FnMut(usize) -> Result<Pendulum, E>,
+        x0: Vec<f64>,
+        substeps: u32,
+        threads: Option<usize>,
+        kernel: Kernel,
+    ) -> Result<Self, BatchError> {
         if !x0.len().is_multiple_of(4) {
             return Err(BatchError::BadLength {
                 what: "x0",
@@ -1025,7 +1058,10 @@ impl BatchPlant {
         let mut last = [0.0; NC];
         let mut h_max = (f64::INFINITY, 0);
         for i in 0..n_models {
-            let m = model(i);
+            let m = model(i).map_err(|e| BatchError::BadModel {
+                index: i,
+                reason: e.to_string(),
+            })?;
             if m.h_max() < h_max.0 {
                 h_max = (m.h_max(), i);
             }
@@ -1130,7 +1166,7 @@ impl BatchPlant {
                 got: inputs.len(),
             });
         }
-        if let Some(i) = first_failing(inputs, |_, v| v.is_finite()) {
+        if let Some(i) = first_beyond(inputs, &[f64::MAX]) {
             return Err(BatchError::BadInput {
                 index: i,
                 value: inputs[i],
@@ -1384,10 +1420,10 @@ impl BatchPlant {
         self.tile::<Avx512Lanes, G>(packs, job, trig)
     }
 
-    /// Pack `p`'s model constants as lanes.
+    /// Pack `p`'s model constants as lanes (pack 0 for a shared model).
     #[inline(always)]
     fn pack_consts<L: Lane>(&self, p: usize) -> ModelConstants<L> {
-        let off = if self.shared { 0 } else { p * L::W };
+        let off = p * L::W;
         let row = |c: usize| L::load(&self.consts[c * self.npad + off..]);
         ModelConstants {
             a1: row(0),
@@ -1398,6 +1434,41 @@ impl BatchPlant {
             kv: row(5),
             br_eff: row(6),
             bp: row(7),
+        }
+    }
+
+    /// One step of pack `p` (`v` valid lanes) from `x` with its inputs in `urow`: the next
+    /// state, or the first pendulum whose state left the valid range.
+    #[inline(always)]
+    fn pack_step<L: Lane, G: StageTrig<L>>(
+        &self,
+        x: [L; 4],
+        urow: &[f64],
+        p: usize,
+        v: usize,
+        h: &StepSizes<L>,
+        trig: &G,
+    ) -> Result<[L; 4], usize> {
+        let w = L::W;
+        let u = if v == w {
+            L::load(&urow[p * w..])
+        } else {
+            // The last, partial pack: padding lanes get 0 V.
+            let mut ubuf = [0.0f64; PAD];
+            ubuf[..v].copy_from_slice(&urow[p * w..p * w + v]);
+            L::load(&ubuf)
+        };
+        let k = self.pack_consts::<L>(if self.shared { 0 } else { p });
+        let next = rk4(&k, x, u, h, self.substeps, trig);
+        let mut bad = 0u32;
+        for (c, bound) in STATE_BOUNDS.iter().enumerate() {
+            bad |= next[c].out_of_range(*bound);
+        }
+        bad &= ((1u64 << v) - 1) as u32;
+        if bad == 0 {
+            Ok(next)
+        } else {
+            Err(p * w + bad.trailing_zeros() as usize)
         }
     }
 
@@ -1422,40 +1493,48 @@ impl BatchPlant {
         } = *job;
         let (n, w) = (self.n, L::W);
         let h = StepSizes::<L>::new(dt, self.substeps);
-        let valid = |p: usize| w.min(n - p * w);
-        let shared = self.pack_consts::<L>(0);
         let np = packs.len().min(TILE_PACKS);
-        let mut xs = [[L::splat(0.0); 4]; TILE_PACKS];
-        for (x, p) in xs.iter_mut().zip(packs.clone()) {
-            *x = load_pack(&self.state[4 * p * w..], valid(p));
+        // No closures below: they would not inherit the caller's target features, so the
+        // lane intrinsics inside them could not be inlined.
+        if steps == 1 {
+            // One step (`BatchPlant::step`): each pack straight from the state to the outputs.
+            for p in packs {
+                let v = w.min(n - p * w);
+                let x = load_pack::<L>(&self.state[4 * p * w..], v);
+                match self.pack_step(x, inputs, p, v, &h, trig) {
+                    Ok(next) => {
+                        // SAFETY: see `store_pack`; `advance` checked the buffer sizes.
+                        unsafe { store_pack(out.ptr, &next, n, 0, p, v) };
+                        if !out.mirror.is_null() {
+                            unsafe { store_pack(out.mirror, &next, n, 0, p, v) };
+                        }
+                    }
+                    Err(pendulum) => {
+                        stop.fetch_min(0, Ordering::Relaxed);
+                        return Some((0, pendulum));
+                    }
+                }
+            }
+            return None;
         }
-        let mut ubuf = [0.0f64; PAD];
+        let mut xs = [[L::splat(0.0); 4]; TILE_PACKS];
+        for (x, p) in xs[..np].iter_mut().zip(packs.clone()) {
+            *x = load_pack::<L>(&self.state[4 * p * w..], w.min(n - p * w));
+        }
         for s in 0..steps {
             if s > stop.load(Ordering::Relaxed) {
                 return None;
             }
             let urow = &inputs[s * n..(s + 1) * n];
             for (x, p) in xs[..np].iter_mut().zip(packs.clone()) {
-                let v = valid(p);
-                let u = if v == w {
-                    L::load(&urow[p * w..])
-                } else {
-                    ubuf[..v].copy_from_slice(&urow[p * w..]);
-                    L::load(&ubuf)
-                };
-                let k = if self.shared {
-                    shared
-                } else {
-                    self.pack_consts(p)
-                };
-                let next = rk4(&k, *x, u, &h, self.substeps, trig);
-                let bad = (0..4).fold(0u32, |m, c| m | next[c].out_of_range(STATE_BOUNDS[c]))
-                    & ((1u32 << v) - 1);
-                if bad != 0 {
-                    stop.fetch_min(s, Ordering::Relaxed);
-                    return Some((s, p * w + bad.trailing_zeros() as usize));
+                let v = w.min(n - p * w);
+                match self.pack_step(*x, urow, p, v, &h, trig) {
+                    Ok(next) => *x = next,
+                    Err(pendulum) => {
+                        stop.fetch_min(s, Ordering::Relaxed);
+                        return Some((s, pendulum));
+                    }
                 }
-                *x = next;
                 if out.record {
                     // SAFETY: see `store_pack`; `advance` checked out.len() = steps n 4.
                     unsafe { store_pack(out.ptr, x, n, s, p, v) };
@@ -1465,11 +1544,12 @@ impl BatchPlant {
         for (x, p) in xs[..np].iter().zip(packs) {
             // SAFETY: see `store_pack`; `advance` checked that out (without record) and
             // mirror hold n 4 values.
+            let v = w.min(n - p * w);
             if !out.record {
-                unsafe { store_pack(out.ptr, x, n, 0, p, valid(p)) };
+                unsafe { store_pack(out.ptr, x, n, 0, p, v) };
             }
             if !out.mirror.is_null() {
-                unsafe { store_pack(out.mirror, x, n, 0, p, valid(p)) };
+                unsafe { store_pack(out.mirror, x, n, 0, p, v) };
             }
         }
         None
@@ -1515,7 +1595,7 @@ unsafe fn store_pack<L: Lane>(
 
 /// x0 within the model's valid range (finite included), or the first value outside it.
 fn check_states(x0: &[f64]) -> Result<(), BatchError> {
-    match first_failing(x0, |i, v| v.abs() <= STATE_BOUNDS[i % 4]) {
+    match first_beyond(x0, &STATE_BOUNDS) {
         Some(i) => Err(BatchError::BadState {
             index: i,
             value: x0[i],

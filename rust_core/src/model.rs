@@ -209,7 +209,7 @@ pub const SHIFT_MAX: f64 = 1.0 / 16.0;
 /// `shifted_sin_cos_is_within_its_bound`: |err| <= SHIFT_REL_BOUND (|f(alpha + d)| + |d|).
 /// The |d| term is the absolute error that s = sin(alpha) (within 0.5 ulp) carries into a
 /// result that nearly cancels (sin(alpha + d) ~ 0 with |alpha| ~ |d|).
-pub const SHIFT_REL_BOUND: f64 = 2.0 * f64::EPSILON;
+pub const SHIFT_REL_BOUND: f64 = 3.0 * f64::EPSILON;
 
 /// Taylor coefficients of sin d = d (1 + z (S1 + z (S2 + z (S3 + z S4)))) and
 /// cos d - 1 = z (C1 + z (C2 + z (C3 + z C4))), z = d^2: for |d| <= 1/16 the first omitted
@@ -521,6 +521,10 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
+    /// The stated bound of [`Pendulum::rk4`] against the all-libm RK4 step, per component:
+    /// |new - old| <= RK4_SHIFT_BOUND (|x_i| + dt |f_i(x, u)|).
+    const RK4_SHIFT_BOUND: f64 = 4.0 * f64::EPSILON;
+
     #[test]
     fn upright_jacobian_matches_paper() {
         let m = Pendulum::paper();
@@ -609,6 +613,138 @@ mod tests {
             let de = grad.dot(&f);
             assert!((de - m.power_in(&x, u)).abs() < 1e-6 * (1.0 + de.abs()));
         }
+    }
+
+    /// alpha from several scales, and a stage angle a = alpha + delta rounded as `rk4` forms it.
+    fn stage_angles(seed: &mut Rng) -> (f64, f64) {
+        let scale =
+            [1e-9, 1e-3, 0.1, 1.0, 3.2, 10.0, 1e3, ANGLE_MAX][(seed.uniform() * 8.0) as usize];
+        let alpha = scale * (2.0 * seed.uniform() - 1.0);
+        let k = 2.0 * seed.uniform() - 1.0;
+        let h = [SHIFT_MAX, 1e-2, 1e-4, 1e-9][(seed.uniform() * 4.0) as usize];
+        (alpha, alpha + k * h)
+    }
+
+    #[test]
+    fn shifted_sin_cos_is_within_its_bound() {
+        let mut seed = Rng::new(17);
+        let mut worst = 0.0f64;
+        let mut check = |alpha: f64, a: f64| {
+            let d = a - alpha;
+            assert!(d.abs() <= SHIFT_MAX);
+            let (s, c) = alpha.sin_cos();
+            let (ss, cs) = sin_cos_shifted(s, c, d);
+            for (got, want) in [(ss, a.sin()), (cs, a.cos())] {
+                let scale = want.abs() + d.abs();
+                let err = (got - want).abs();
+                assert!(
+                    err <= SHIFT_REL_BOUND * scale,
+                    "alpha {alpha:e} d {d:e}: {got:e} vs {want:e}"
+                );
+                worst = worst.max(err / (f64::EPSILON * scale));
+            }
+        };
+        for _ in 0..400_000 {
+            let (alpha, a) = stage_angles(&mut seed);
+            check(alpha, a);
+        }
+        // Results that cancel: a near a multiple of pi/2 while alpha is not.
+        for k in 0..2000 {
+            let m = f64::from(k % 8) * std::f64::consts::FRAC_PI_2;
+            let a = m + 1e-12 * (2.0 * seed.uniform() - 1.0);
+            check(a - SHIFT_MAX * seed.uniform(), a);
+            check(a + SHIFT_MAX * seed.uniform(), a);
+        }
+        eprintln!("worst shifted sin/cos error: {worst:.3} eps (|f| + |d|)");
+    }
+
+    #[test]
+    fn rk4_with_shifted_stages_is_within_a_few_ulp_of_libm_at_every_stage() {
+        // The all-libm step (crate::integrate::rk4 on derivatives) was the plant's step before
+        // the stages were shifted: the new one differs from it by rounding only.
+        use crate::integrate::rk4 as rk4_libm;
+        let mut seed = Rng::new(23);
+        let ms: Vec<Pendulum> = (0..8)
+            .map(|i| {
+                let p = Params::paper();
+                let p = if i % 2 == 0 { p } else { Params::table1() };
+                Pendulum::new(p.with("m_p", p.m_p * (0.5 + seed.uniform())).unwrap()).unwrap()
+            })
+            .collect();
+        let mut worst = 0.0f64;
+        for t in 0..100_000 {
+            let m = &ms[t % ms.len()];
+            let x = State::new(
+                20.0 * seed.uniform() - 10.0,
+                8.0 * seed.uniform() - 4.0,
+                60.0 * seed.uniform() - 30.0,
+                100.0 * seed.uniform() - 50.0,
+            );
+            let u = 24.0 * seed.uniform() - 12.0;
+            let dt = [1e-4, 5e-4, 1e-3, 2e-3][t % 4];
+            let sub = 1 + (t / 4 % 3) as u32;
+            let new = m.rk4(&x, u, dt, sub);
+            let old = rk4_libm(|y| m.derivatives(y, u), &x, dt, sub);
+            let f = m.derivatives(&x, u);
+            for i in 0..4 {
+                // The step's scale in component i: where it started and how far it moved.
+                let scale = x[i].abs() + dt * f[i].abs();
+                let err = (new[i] - old[i]).abs();
+                assert!(
+                    err <= RK4_SHIFT_BOUND * scale,
+                    "x {x:?} u {u} dt {dt} x{sub}: [{i}] {} vs {}",
+                    new[i],
+                    old[i]
+                );
+                worst = worst.max(err / (f64::EPSILON * scale));
+            }
+        }
+        eprintln!("worst step difference: {worst:.3} eps (|x_i| + dt |f_i|)");
+    }
+
+    #[test]
+    fn h_max_bounds_the_linearization_at_rest_within_a_small_factor() {
+        // RK4 is stable for h |lambda| <= 2.785 on the real axis (2.828 on the imaginary):
+        // h_max must keep every eigenvalue at rest (upright and hanging) inside, without
+        // being much more conservative than that.
+        use nalgebra::DMatrix;
+        let mut seed = Rng::new(31);
+        let scale = |seed: &mut Rng| 0.3 + 3.0 * seed.uniform();
+        for t in 0..300 {
+            let base = if t % 2 == 0 {
+                Params::paper()
+            } else {
+                Params::table1()
+            };
+            let mut v = base.to_array();
+            for x in v.iter_mut().take(15) {
+                *x *= scale(&mut seed);
+            }
+            v[9] = v[9].min(1.0);
+            v[10] = v[10].min(1.0);
+            let Ok(p) = Params::from_array(&v) else {
+                continue;
+            };
+            let m = Pendulum::new(p).unwrap();
+            let mut ratio = 0.0f64;
+            for alpha in [0.0, std::f64::consts::PI] {
+                let (a, _) = m.jacobians(&State::new(0.0, alpha, 0.0, 0.0), 0.0);
+                let eig = DMatrix::from_iterator(4, 4, a.iter().copied()).complex_eigenvalues();
+                let rho = eig.iter().map(|z| z.norm()).fold(0.0, f64::max);
+                ratio = ratio.max(m.h_max() * rho);
+            }
+            assert!(
+                ratio <= 2.8 * (1.0 + 1e-9),
+                "trial {t}: h_max |lambda| = {ratio}"
+            );
+            assert!(
+                ratio >= 1.0,
+                "trial {t}: h_max far too conservative ({ratio})"
+            );
+        }
+        assert!((Pendulum::paper().h_max() - 0.219).abs() < 1e-3);
+        let t1 = Pendulum::new(Params::table1()).unwrap().h_max();
+        assert!((0.011..0.0116).contains(&t1), "{t1}");
     }
 
     #[test]

@@ -66,7 +66,7 @@ impl fmt::Display for ParamError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "parameter {} = {} is invalid: {}",
+            "parameter {} = {:?} is invalid: {}",
             self.name, self.value, self.reason
         )
     }
@@ -184,7 +184,10 @@ impl Params {
             let reason = if !value.is_finite() {
                 "must be finite".to_string()
             } else if !info.range.contains(value) {
-                format!("must be in {} {}", info.range, info.unit)
+                match info.unit {
+                    "1" => format!("must be in {}", info.range),
+                    unit => format!("must be in {} {unit}", info.range),
+                }
             } else {
                 continue;
             };
@@ -258,6 +261,39 @@ mod tests {
         assert_eq!(
             Params::paper().with("nope", 1.0).unwrap_err().reason,
             "unknown parameter"
+        );
+    }
+
+    #[test]
+    fn ranges_hold_the_presets_and_refuse_what_breaks_the_model() {
+        for info in PARAM_TABLE {
+            assert!(info.range.contains(info.paper) && info.range.contains(info.table1));
+            assert!(info.range.contains(info.range.max));
+            assert_eq!(info.range.contains(info.range.min), !info.range.min_open);
+            assert_eq!(
+                info.constraint == Constraint::Positive,
+                info.range.min > 0.0 || info.range.min_open,
+                "{}",
+                info.name
+            );
+        }
+        for (name, v) in [
+            ("m_p", 1e300),
+            ("L_p", 1e200),
+            ("K_g", 1e300),
+            ("R_m", 1e-320),
+            ("eta_m", 5.0),
+            ("eta_g", 0.0),
+        ] {
+            let e = Params::paper().with(name, v).unwrap_err();
+            assert_eq!(e.name, name);
+            assert!(e.reason.starts_with("must be in"), "{e}");
+        }
+        assert!(Params::paper().with("eta_m", 1.0).is_ok());
+        let e = Params::paper().with("R_m", 1e-320).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "parameter R_m = 1e-320 is invalid: must be in [1e-6, 1000000.0] Ohm"
         );
     }
 

@@ -22,8 +22,8 @@ pub enum StepError {
 impl fmt::Display for StepError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::BadStep(dt) => write!(f, "dt must be finite and > 0, got {dt}"),
-            Self::BadInput(u) => write!(f, "input voltage must be finite, got {u}"),
+            Self::BadStep(dt) => write!(f, "dt must be finite and > 0, got {dt:?}"),
+            Self::BadInput(u) => write!(f, "input voltage must be finite, got {u:?}"),
             Self::Diverged => write!(
                 f,
                 "the step diverged: the state left the model's valid range \
@@ -31,7 +31,7 @@ impl fmt::Display for StepError {
             ),
             Self::TooLong { h, h_max } => write!(
                 f,
-                "dt / substeps = {h} s is beyond RK4's stability limit for this model \
+                "dt / substeps = {h:?} s is beyond RK4's stability limit for this model \
                  ({h_max:.3e} s): use at least {} substeps for this dt",
                 (h / h_max).ceil()
             ),
