@@ -1,9 +1,12 @@
-//! Kernel benches: the scalar plant RK4 step, sin/cos (scalar libm vs the SIMD kernel) and the
-//! batch plant (4096 pendulums x 1000 steps) per lane width and thread count.
+//! Kernel benches: the scalar plant RK4 step, sin/cos (scalar libm vs the SIMD kernel), the
+//! batch plant (4096 pendulums x 1000 steps) per kernel and thread count, and observer pole
+//! placement (structural closed form vs KNV) on the pendulum's Jacobian.
 //! `cargo bench -p rotpen_core --bench batch`; throughput is in pendulum-steps (elements).
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use nalgebra::{Complex, SMatrix};
 use rotpen_core::batch::{sin_cos, BatchPlant, Kernel};
+use rotpen_core::place::{place_observer_with, Placement};
 use rotpen_core::{Pendulum, Plant, State};
 use wide::f64x4;
 
@@ -85,5 +88,35 @@ fn batch(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, plant_step, trig, batch);
+fn place(c: &mut Criterion) {
+    let m = Pendulum::paper();
+    // Jacobians along a swing, as the nonlinear observer sees them.
+    let jac: Vec<_> = (0..64)
+        .map(|i| {
+            let x = State::new(0.0, 0.1 * i as f64, 2.0 - 0.05 * i as f64, 3.0);
+            m.jacobians(&x, 1.0).0
+        })
+        .collect();
+    let cm = SMatrix::<f64, 2, 4>::from_row_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+    let poles = [-4.0, -4.5, -5.0, -5.5].map(|p| Complex::new(p, 0.0));
+    let mut g = c.benchmark_group("place_observer");
+    g.throughput(Throughput::Elements(jac.len() as u64));
+    for (name, method) in [
+        ("structural", Placement::Structural),
+        ("knv", Placement::Knv),
+    ] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                jac.iter()
+                    .map(|a| {
+                        place_observer_with(method, black_box(a), &cm, &poles).unwrap()[(2, 0)]
+                    })
+                    .sum::<f64>()
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, plant_step, trig, batch, place);
 criterion_main!(benches);
