@@ -293,9 +293,13 @@ impl BatchPlant {
     ) -> PyResult<Bound<'py, PyAny>> {
         let n = self.inner.n();
         let dt = real(dt, "dt")?;
+        let out = out.filter(|o| !o.is_none());
+        if let Some(r) = self.step_fast(py, u, dt, out) {
+            return r;
+        }
         let ua = real_array(u, "u")?;
         check_shape(&ua.shape(), &[Some(n)], "u", &format!("({n},)"))?;
-        let target = match out.filter(|o| !o.is_none()) {
+        let target = match out {
             Some(o) => out_arg(o, &[n, 4])?,
             // SAFETY: the kernel writes every element before the array is returned; on error
             // it is dropped unseen.
@@ -309,14 +313,7 @@ impl BatchPlant {
         let slice = rw
             .as_slice_mut()
             .map_err(|e| value_error(format!("out: {e}")))?;
-        let us = ua.as_slice();
-        let inner = &mut self.inner;
-        let r = if n * inner.substeps() as usize >= DETACH_MIN_WORK {
-            py.detach(|| inner.step_into(us, dt, slice))
-        } else {
-            inner.step_into(us, dt, slice)
-        };
-        r.map_err(|e| batch_error(e, n, true))?;
+        self.step_slices(py, ua.as_slice(), dt, slice)?;
         drop(rw);
         Ok(target.into_any())
     }
@@ -446,6 +443,82 @@ impl BatchPlant {
             self.inner.substeps(),
             self.inner.threads(),
             self.kernel()
+        )
+    }
+}
+
+impl BatchPlant {
+    /// The kernel on checked slices, without the GIL when the work is worth it.
+    fn step_slices(
+        &mut self,
+        py: Python<'_>,
+        us: &[f64],
+        dt: f64,
+        out: &mut [f64],
+    ) -> PyResult<()> {
+        let n = self.inner.n();
+        let inner = &mut self.inner;
+        let r = if n * inner.substeps() as usize >= DETACH_MIN_WORK {
+            py.detach(|| inner.step_into(us, dt, out))
+        } else {
+            inner.step_into(us, dt, out)
+        };
+        r.map_err(|e| batch_error(e, n, true))
+    }
+
+    /// `step` for the loop case (u a C-contiguous float64 (N,) array; out None or a writable
+    /// C-contiguous float64 (N, 4) array that does not overlap u), without numpy's borrow
+    /// bookkeeping, which costs as much as stepping a few dozen pendulums. None: not that case.
+    fn step_fast<'py>(
+        &mut self,
+        py: Python<'py>,
+        u: &Bound<'py, PyAny>,
+        dt: f64,
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> Option<PyResult<Bound<'py, PyAny>>> {
+        let n = self.inner.n();
+        let ua = u.cast::<PyArrayDyn<f64>>().ok()?;
+        if !(ua.is_c_contiguous() && ua.shape() == [n]) {
+            return None;
+        }
+        let target = match out {
+            Some(o) => {
+                let a = o.cast::<PyArrayDyn<f64>>().ok()?;
+                // SAFETY: reading the flags of a live array object.
+                let writeable = unsafe {
+                    (*numpy::npyffi::objects::_PyArray_GET_ITEM_DATA(a.as_array_ptr())).flags
+                        & numpy::npyffi::NPY_ARRAY_WRITEABLE
+                        != 0
+                };
+                if !(a.is_c_contiguous() && a.shape() == [n, 4] && writeable) {
+                    return None;
+                }
+                a.clone()
+            }
+            // SAFETY: as in `step`.
+            None => match unsafe { empty_array(py, &[n, 4]) } {
+                Ok(a) => a,
+                Err(e) => return Some(Err(e)),
+            },
+        };
+        let (up, op) = (ua.data() as usize, target.data() as usize);
+        if up < op + 32 * n && op < up + 8 * n {
+            return None; // overlapping: the general path refuses it
+        }
+        // SAFETY: both are C-contiguous float64 arrays of the checked sizes, distinct memory
+        // (checked above), kept alive by the caller's references for the whole call; `out` is
+        // writable. As with numpy's own C loops, Python code in another thread writing these
+        // arrays while the GIL is released would race: the borrow registry does not prevent
+        // that either.
+        let (us, slice) = unsafe {
+            (
+                std::slice::from_raw_parts(ua.data(), n),
+                std::slice::from_raw_parts_mut(target.data(), 4 * n),
+            )
+        };
+        Some(
+            self.step_slices(py, us, dt, slice)
+                .map(|_| target.into_any()),
         )
     }
 }

@@ -144,24 +144,31 @@ pub fn try_zeros(len: usize, what: &'static str) -> Result<Vec<f64>, BatchError>
     Ok(v)
 }
 
-/// The first index whose |value| exceeds its bound (`bounds` repeated; NaN fails): one
-/// branch-free, vectorizable pass over chunks when all pass (the common case), the search
-/// only after a failure.
+/// The first index whose |value| exceeds its bound (`bounds` repeated: value i has bound
+/// `bounds[i % K]`; NaN fails): a branch-free, vectorizable pass per chunk while all pass
+/// (the common case), the search only in a failing chunk.
 #[inline]
-fn first_beyond(v: &[f64], bounds: &[f64]) -> Option<usize> {
-    const CHUNK: usize = 64;
-    let beyond = |i: usize, x: f64| !(x.abs() <= bounds[i % bounds.len()]);
-    for (c, chunk) in v.chunks(CHUNK).enumerate() {
-        let any = chunk
-            .iter()
-            .enumerate()
-            .fold(false, |acc, (j, &x)| acc | beyond(c * CHUNK + j, x));
+fn first_beyond<const K: usize>(v: &[f64], bounds: &[f64; K]) -> Option<usize> {
+    const CHUNK: usize = 256;
+    let beyond = |x: f64, b: f64| !(x.abs() <= b);
+    for (c, chunk) in v.chunks(CHUNK * K).enumerate() {
+        let mut any = false;
+        let rows = chunk.chunks_exact(K);
+        let tail = rows.remainder();
+        for row in rows {
+            for k in 0..K {
+                any |= beyond(row[k], bounds[k]);
+            }
+        }
+        for (k, &x) in tail.iter().enumerate() {
+            any |= beyond(x, bounds[k]);
+        }
         if any {
-            return chunk
+            let j = chunk
                 .iter()
                 .enumerate()
-                .position(|(j, &x)| beyond(c * CHUNK + j, x))
-                .map(|j| c * CHUNK + j);
+                .position(|(j, &x)| beyond(x, bounds[j % K]))?;
+            return Some(c * CHUNK * K + j);
         }
     }
     None
@@ -497,6 +504,94 @@ impl<L: Lane> Lane for Pair<L> {
     }
 }
 
+/// Three lane vectors side by side.
+#[derive(Clone, Copy)]
+pub struct Tri<L>(L, L, L);
+
+macro_rules! tri_op {
+    ($tr:ident, $m:ident) => {
+        impl<L: Lane> $tr for Tri<L> {
+            type Output = Self;
+            #[inline(always)]
+            fn $m(self, o: Self) -> Self {
+                Tri(self.0.$m(o.0), self.1.$m(o.1), self.2.$m(o.2))
+            }
+        }
+    };
+}
+tri_op!(Add, add);
+tri_op!(Sub, sub);
+tri_op!(Mul, mul);
+tri_op!(Div, div);
+
+impl<L: Lane> Neg for Tri<L> {
+    type Output = Self;
+    #[inline(always)]
+    fn neg(self) -> Self {
+        Tri(-self.0, -self.1, -self.2)
+    }
+}
+
+impl<L: Lane> Real for Tri<L> {
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        Tri(L::splat(v), L::splat(v), L::splat(v))
+    }
+}
+
+impl<L: Lane> Lane for Tri<L> {
+    const W: usize = 3 * L::W;
+    #[inline(always)]
+    fn load(s: &[f64]) -> Self {
+        Tri(L::load(s), L::load(&s[L::W..]), L::load(&s[2 * L::W..]))
+    }
+    #[inline(always)]
+    fn store(self, s: &mut [f64]) {
+        self.0.store(s);
+        self.1.store(&mut s[L::W..]);
+        self.2.store(&mut s[2 * L::W..]);
+    }
+    #[inline(always)]
+    fn quadrant(t: Self, s: Self, c: Self) -> (Self, Self) {
+        let (s0, c0) = L::quadrant(t.0, s.0, c.0);
+        let (s1, c1) = L::quadrant(t.1, s.1, c.1);
+        let (s2, c2) = L::quadrant(t.2, s.2, c.2);
+        (Tri(s0, s1, s2), Tri(c0, c1, c2))
+    }
+    #[inline(always)]
+    fn out_of_range(self, bound: f64) -> u32 {
+        self.0.out_of_range(bound)
+            | (self.1.out_of_range(bound) << L::W)
+            | (self.2.out_of_range(bound) << (2 * L::W))
+    }
+    #[inline(always)]
+    fn blend(self, other: Self, mask: u32) -> Self {
+        Tri(
+            self.0.blend(other.0, mask),
+            self.1.blend(other.1, mask >> L::W),
+            self.2.blend(other.2, mask >> (2 * L::W)),
+        )
+    }
+    #[inline(always)]
+    fn load_rows(rows: &[f64]) -> [Self; 4] {
+        let a = L::load_rows(rows);
+        let b = L::load_rows(&rows[4 * L::W..]);
+        let c = L::load_rows(&rows[8 * L::W..]);
+        [
+            Tri(a[0], b[0], c[0]),
+            Tri(a[1], b[1], c[1]),
+            Tri(a[2], b[2], c[2]),
+            Tri(a[3], b[3], c[3]),
+        ]
+    }
+    #[inline(always)]
+    fn store_rows(x: &[Self; 4], rows: &mut [f64]) {
+        L::store_rows(&[x[0].0, x[1].0, x[2].0, x[3].0], rows);
+        L::store_rows(&[x[0].1, x[1].1, x[2].1, x[3].1], &mut rows[4 * L::W..]);
+        L::store_rows(&[x[0].2, x[1].2, x[2].2, x[3].2], &mut rows[8 * L::W..]);
+    }
+}
+
 /// AVX2 lanes (`__m256d`), used only after `is_x86_feature_detected!("avx2")`: the portable
 /// build targets baseline x86-64 (SSE2), where `wide` can only use 128-bit registers.
 #[cfg(target_arch = "x86_64")]
@@ -815,19 +910,185 @@ mod avx512 {
     }
 }
 
+/// The batch's worker threads: a job is run by the calling thread and by every worker that
+/// joins it, then the call returns. Rayon's scopes cost a worker wake-up and a caller wake-up
+/// per call (tens of microseconds on a VM), as long as a whole 1024-pendulum step; these
+/// workers instead spin for a short while after each job, so calls in a loop (one step per
+/// call from Python) reach them in well under a microsecond, and park after that.
+mod pool {
+    use std::cell::UnsafeCell;
+    use std::fmt;
+    use std::hint::spin_loop;
+    use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+    use std::sync::{Arc, Mutex};
+    use std::thread::{self, JoinHandle};
+    use std::time::{Duration, Instant};
+
+    /// How long an idle worker spins for the next job before it parks: long enough to bridge
+    /// the gap between two calls in a loop, short enough not to keep a core busy for nothing.
+    const SPIN: Duration = Duration::from_micros(200);
+    /// The "job open" bit of `Shared::state`; the low bits count the workers running it.
+    const OPEN: usize = 1 << (usize::BITS - 1);
+
+    type Job = &'static (dyn Fn(usize) + Sync);
+
+    struct Shared {
+        generation: AtomicU64,
+        state: AtomicUsize,
+        job: UnsafeCell<Option<Job>>,
+        shutdown: AtomicBool,
+    }
+
+    // SAFETY: `job` is written only by the submitting thread while no worker can hold it
+    // (state == 0: closed, none active) and read only by workers that joined while it was
+    // open (the Release store of OPEN after the write, the Acquire CAS of the join).
+    unsafe impl Sync for Shared {}
+
+    pub struct Pool {
+        shared: Arc<Shared>,
+        workers: Vec<JoinHandle<()>>,
+        submit: Mutex<()>,
+    }
+
+    impl fmt::Debug for Pool {
+        fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "Pool({} workers)", self.workers.len())
+        }
+    }
+
+    impl Pool {
+        pub fn new(workers: usize) -> std::io::Result<Self> {
+            let shared = Arc::new(Shared {
+                generation: AtomicU64::new(0),
+                state: AtomicUsize::new(0),
+                job: UnsafeCell::new(None),
+                shutdown: AtomicBool::new(false),
+            });
+            let mut pool = Pool {
+                shared: shared.clone(),
+                workers: Vec::with_capacity(workers),
+                submit: Mutex::new(()),
+            };
+            for i in 0..workers {
+                let s = shared.clone();
+                // On failure `pool` is dropped, which stops the workers already started.
+                let h = thread::Builder::new()
+                    .name(format!("rotpen-batch-{i}"))
+                    .spawn(move || work(&s, i + 1))?;
+                pool.workers.push(h);
+            }
+            Ok(pool)
+        }
+
+        /// Runs `f(0)` on the calling thread and `f(i)` on each worker i (1-based) that joins
+        /// in time, and returns when every run has finished. `f` may run any number of times
+        /// per worker, or only here: it must claim its work (as the tile counters do). A job
+        /// submitted while another is running (another thread on the same batch) runs on the
+        /// calling thread alone.
+        pub fn run(&self, f: &(dyn Fn(usize) + Sync)) {
+            let Ok(_guard) = self.submit.try_lock() else {
+                f(0);
+                return;
+            };
+            let sh = &*self.shared;
+            // SAFETY: state == 0 here (the previous job was closed and drained), so no worker
+            // reads `job`; the lifetime is erased only until the drain below.
+            unsafe {
+                *sh.job.get() = Some(std::mem::transmute::<&(dyn Fn(usize) + Sync), Job>(f));
+            }
+            sh.state.store(OPEN, Ordering::Release);
+            sh.generation.fetch_add(1, Ordering::Release);
+            for w in &self.workers {
+                w.thread().unpark();
+            }
+            f(0);
+            // Close the job to new workers, then wait for those running it: the work is
+            // claimed already, so this is the tail of at most one tile.
+            sh.state.fetch_and(!OPEN, Ordering::AcqRel);
+            let mut spins = 0u32;
+            while sh.state.load(Ordering::Acquire) != 0 {
+                // A worker preempted mid-tile: let it have the core.
+                spins = spins.saturating_add(1);
+                if spins < 4096 {
+                    spin_loop();
+                } else {
+                    thread::yield_now();
+                }
+            }
+            // SAFETY: closed and drained: no worker holds the job.
+            unsafe { *sh.job.get() = None };
+        }
+    }
+
+    impl Drop for Pool {
+        fn drop(&mut self) {
+            self.shared.shutdown.store(true, Ordering::Release);
+            for w in self.workers.drain(..) {
+                w.thread().unpark();
+                let _ = w.join();
+            }
+        }
+    }
+
+    fn work(sh: &Shared, id: usize) {
+        let mut seen = sh.generation.load(Ordering::Acquire);
+        loop {
+            let idle = Instant::now();
+            let mut spins = 0u32;
+            loop {
+                if sh.shutdown.load(Ordering::Acquire) {
+                    return;
+                }
+                let g = sh.generation.load(Ordering::Acquire);
+                if g != seen {
+                    seen = g;
+                    break;
+                }
+                spins = spins.wrapping_add(1);
+                if !spins.is_multiple_of(64) || idle.elapsed() < SPIN {
+                    spin_loop();
+                } else {
+                    thread::park();
+                }
+            }
+            let mut s = sh.state.load(Ordering::Acquire);
+            while s & OPEN != 0 {
+                match sh
+                    .state
+                    .compare_exchange_weak(s, s + 1, Ordering::AcqRel, Ordering::Acquire)
+                {
+                    Ok(_) => {
+                        // SAFETY: joined while open: the job stays valid until we leave.
+                        if let Some(job) = unsafe { *sh.job.get() } {
+                            job(id);
+                        }
+                        sh.state.fetch_sub(1, Ordering::Release);
+                        break;
+                    }
+                    Err(now) => s = now,
+                }
+            }
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Kernels.
 // ---------------------------------------------------------------------------------------------
 
 /// Number of model constants per pendulum.
 const NC: usize = 8;
-/// Packs are padded to this many pendulums (the widest lane type).
+/// The widest lane type has at most this many lanes (sizes the lane buffers).
 pub const PAD: usize = 32;
+/// Per-pendulum constants are padded to a multiple of this: every lane width (4, 8, 24)
+/// divides it, so a pack never reads past the rows.
+const CONSTS_ALIGN: usize = 96;
 
-/// The lanes of the AVX-512 kernel: two zmm vectors per pack (16 pendulums) hide the latency
-/// of the dependent chain of a stage better than one.
+/// The lanes of the AVX-512 kernel: three zmm vectors per pack (24 pendulums). One chain of
+/// dependent operations per stage leaves the units idle; measured on a Sapphire Rapids core,
+/// three independent chains ran 3 % faster than four (which spill) and 1.5 times one.
 #[cfg(target_arch = "x86_64")]
-type Avx512Lanes = Pair<Pair<avx512::Avx8>>;
+type Avx512Lanes = Tri<avx512::Avx8>;
 /// The lanes of the AVX2 kernel: two ymm vectors per pack (8 pendulums).
 #[cfg(target_arch = "x86_64")]
 type Avx2Lanes = Pair<avx2::Avx4>;
@@ -842,7 +1103,7 @@ pub enum Kernel {
     X8,
     /// AVX2, two ymm vectors per pack (8 pendulums), selected at runtime.
     Avx2,
-    /// AVX-512F, two zmm vectors per pack (16 pendulums), selected at runtime.
+    /// AVX-512F, three zmm vectors per pack (24 pendulums), selected at runtime.
     Avx512,
     /// libm `f64::sin_cos` per lane where the scalar plant calls it: bit-identical to
     /// [`crate::Plant`] (on the widest lanes available for the rest of the arithmetic).
@@ -939,6 +1200,14 @@ impl OutPtr {
     }
 }
 
+/// Why a tile stopped: a non-finite input, or a state that left the valid range. The first
+/// by (step, pendulum) over the batch is reported.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum Fault {
+    Input,
+    Diverged,
+}
+
 /// The arguments of one run, shared by its tiles.
 #[derive(Clone, Copy)]
 struct Job<'a> {
@@ -953,8 +1222,9 @@ struct Job<'a> {
 #[derive(Debug)]
 pub struct BatchPlant {
     n: usize,
-    /// Constants, `NC` rows of `npad` (n rounded up to `PAD`), row-major: consts[c * npad + i];
-    /// one pack (npad = PAD) when all pendulums share one model (`shared`).
+    /// Constants, `NC` rows of `npad` (n rounded up to `CONSTS_ALIGN`), row-major:
+    /// consts[c * npad + i]; one pack (npad = PAD) when all pendulums share one model
+    /// (`shared`).
     consts: Vec<f64>,
     npad: usize,
     shared: bool,
@@ -966,7 +1236,7 @@ pub struct BatchPlant {
     substeps: u32,
     kernel: Kernel,
     /// Workers besides the calling thread (None: the calling thread only).
-    pool: Option<rayon::ThreadPool>,
+    pool: Option<pool::Pool>,
     threads: usize,
     /// The next state of [`Self::step`] and [`Self::step_into`], swapped with `state` (empty
     /// until the first step).
@@ -976,6 +1246,8 @@ pub struct BatchPlant {
 /// Pendulum-steps below which a call runs on the calling thread alone: waking a worker costs
 /// about as much as a thousand pendulum-steps.
 const PARALLEL_MIN_WORK: usize = 1024;
+/// Most parts the tiles of a call are split into (one per participating thread).
+const MAX_PARTS: usize = 64;
 /// Packs per tile: a tile's states stay in registers and L1, and enough tiles remain for the
 /// threads to share a 1024-pendulum step.
 const TILE_PACKS: usize = 8;
@@ -1047,7 +1319,7 @@ impl BatchPlant {
         let npad = if n_models == 1 {
             PAD
         } else {
-            n.div_ceil(PAD).max(1) * PAD
+            n.div_ceil(CONSTS_ALIGN).max(1) * CONSTS_ALIGN
         };
         let mut consts = try_zeros(NC * npad, "the model constants")?;
         let mut fill = |i: usize, c: &[f64; NC]| {
@@ -1075,14 +1347,10 @@ impl BatchPlant {
             .max(1);
         let pool = if threads > 1 {
             Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads - 1)
-                    .thread_name(|i| format!("rotpen-batch-{i}"))
-                    .build()
-                    .map_err(|e| BatchError::Threads {
-                        threads,
-                        reason: e.to_string(),
-                    })?,
+                pool::Pool::new(threads - 1).map_err(|e| BatchError::Threads {
+                    threads,
+                    reason: e.to_string(),
+                })?,
             )
         } else {
             None
@@ -1147,6 +1415,19 @@ impl BatchPlant {
     /// Checks a run's arguments: dt (finite, > 0, and a substep within every model's
     /// stability limit), the input count and every input finite.
     pub fn check(&self, inputs: &[f64], dt: f64) -> Result<usize, BatchError> {
+        let steps = self.check_args(inputs.len(), dt)?;
+        if let Some(i) = first_beyond(inputs, &[f64::MAX]) {
+            return Err(BatchError::BadInput {
+                index: i,
+                value: inputs[i],
+            });
+        }
+        Ok(steps)
+    }
+
+    /// [`Self::check`] without looking at the input values (the kernel checks each as it
+    /// loads it): dt and the input count.
+    fn check_args(&self, len: usize, dt: f64) -> Result<usize, BatchError> {
         check_dt(dt)?;
         let h = dt / f64::from(self.substeps);
         if !(h <= self.h_max.0) {
@@ -1159,26 +1440,23 @@ impl BatchPlant {
         if self.n == 0 {
             return Ok(0);
         }
-        if !inputs.len().is_multiple_of(self.n) {
+        if !len.is_multiple_of(self.n) {
             return Err(BatchError::BadLength {
                 what: "inputs",
-                expected: self.n * (inputs.len() / self.n + 1),
-                got: inputs.len(),
+                expected: self.n * (len / self.n + 1),
+                got: len,
             });
         }
-        if let Some(i) = first_beyond(inputs, &[f64::MAX]) {
-            return Err(BatchError::BadInput {
-                index: i,
-                value: inputs[i],
-            });
-        }
-        Ok(inputs.len() / self.n)
+        Ok(len / self.n)
     }
 
     /// Advances from the current state through `inputs` (`steps x n`, row-major: the input
     /// of every pendulum at step 0, then step 1, ...) without changing `self`. With `record`,
     /// `out` receives every state (`steps x n x 4`), otherwise only the final one (`n x 4`).
     /// Returns the step count. Call [`Self::commit`] with the final state to apply it.
+    /// The inputs are checked as the kernel reads them (no separate pass): the error is the
+    /// first non-finite input or divergence by (step, pendulum). [`Self::check`] checks every
+    /// input up front.
     pub fn advance_into(
         &self,
         inputs: &[f64],
@@ -1198,7 +1476,7 @@ impl BatchPlant {
         out: &mut [f64],
         mirror: Option<&mut [f64]>,
     ) -> Result<usize, BatchError> {
-        let steps = self.check(inputs, dt)?;
+        let steps = self.check_args(inputs.len(), dt)?;
         let need = if record {
             steps * self.n * 4
         } else {
@@ -1274,7 +1552,17 @@ impl BatchPlant {
             #[cfg(not(target_arch = "x86_64"))]
             Kernel::Avx2 | Kernel::Avx512 => unreachable!("refused by new"),
         };
-        result.map(|_| steps)
+        match result {
+            None => Ok(steps),
+            Some((step, pendulum, Fault::Input)) => {
+                let index = step * self.n + pendulum;
+                Err(BatchError::BadInput {
+                    index,
+                    value: inputs[index],
+                })
+            }
+            Some((step, pendulum, Fault::Diverged)) => Err(BatchError::Diverged { step, pendulum }),
+        }
     }
 
     /// Applies the result of [`Self::advance_into`]: `final_state` (4 n values) after `steps`.
@@ -1346,26 +1634,37 @@ impl BatchPlant {
     /// Runs `tile` over every tile of `w`-pendulum packs: on the calling thread, and on the
     /// workers when the call is worth sharing (the tiles are claimed one at a time, so a
     /// busy core just takes fewer). The first divergence by (step, pendulum).
-    fn run_tiles<F>(&self, w: usize, work: usize, tile: F) -> Result<(), BatchError>
+    fn run_tiles<F>(&self, w: usize, work: usize, tile: F) -> Option<(usize, usize, Fault)>
     where
-        F: Fn(std::ops::Range<usize>) -> Option<(usize, usize)> + Sync,
+        F: Fn(std::ops::Range<usize>) -> Option<(usize, usize, Fault)> + Sync,
     {
         let npacks = self.n.div_ceil(w);
         let ntiles = npacks.div_ceil(TILE_PACKS);
         let packs = |t: usize| t * TILE_PACKS..((t + 1) * TILE_PACKS).min(npacks);
         let first = match &self.pool {
             Some(pool) if work >= PARALLEL_MIN_WORK && ntiles > 1 => {
-                let next = AtomicUsize::new(0);
-                let first = Mutex::new(None::<(usize, usize)>);
-                let share = || {
+                // The tiles in one contiguous part per participant, claimed one at a time from
+                // the part's counter: each thread steps the same pendulums call after call (their
+                // states stay in its cache), and takes over the rest of a part whose owner is
+                // late or busy.
+                let parts = self.threads.min(ntiles).min(MAX_PARTS);
+                let part = |k: usize| k * ntiles / parts..(k + 1) * ntiles / parts;
+                let next: [AtomicUsize; MAX_PARTS] = std::array::from_fn(|k| {
+                    AtomicUsize::new(if k < parts { part(k).start } else { 0 })
+                });
+                let first = Mutex::new(None::<(usize, usize, Fault)>);
+                let share = |me: usize| {
                     let mut mine = None;
-                    loop {
-                        let t = next.fetch_add(1, Ordering::Relaxed);
-                        if t >= ntiles {
-                            break;
-                        }
-                        if let Some(e) = tile(packs(t)) {
-                            mine = Some(mine.map_or(e, |m: (usize, usize)| m.min(e)));
+                    for k in (0..parts).map(|k| (k + me) % parts) {
+                        let end = part(k).end;
+                        loop {
+                            let t = next[k].fetch_add(1, Ordering::Relaxed);
+                            if t >= end {
+                                break;
+                            }
+                            if let Some(e) = tile(packs(t)) {
+                                mine = Some(mine.map_or(e, |m: (usize, usize, Fault)| m.min(e)));
+                            }
                         }
                     }
                     if let Some(e) = mine {
@@ -1373,21 +1672,12 @@ impl BatchPlant {
                         *f = Some(f.map_or(e, |m| m.min(e)));
                     }
                 };
-                let helpers = (self.threads - 1).min(ntiles - 1);
-                pool.in_place_scope(|s| {
-                    for _ in 0..helpers {
-                        s.spawn(|_| share());
-                    }
-                    share();
-                });
+                pool.run(&share);
                 first.into_inner().unwrap_or_else(|p| p.into_inner())
             }
             _ => (0..ntiles).filter_map(|t| tile(packs(t))).min(),
         };
-        match first {
-            Some((step, pendulum)) => Err(BatchError::Diverged { step, pendulum }),
-            None => Ok(()),
-        }
+        first
     }
 
     /// [`Self::tile`] on AVX2 lanes, compiled with AVX2 enabled.
@@ -1401,7 +1691,7 @@ impl BatchPlant {
         packs: std::ops::Range<usize>,
         job: &Job<'_>,
         trig: &G,
-    ) -> Option<(usize, usize)> {
+    ) -> Option<(usize, usize, Fault)> {
         self.tile::<Avx2Lanes, G>(packs, job, trig)
     }
 
@@ -1416,7 +1706,7 @@ impl BatchPlant {
         packs: std::ops::Range<usize>,
         job: &Job<'_>,
         trig: &G,
-    ) -> Option<(usize, usize)> {
+    ) -> Option<(usize, usize, Fault)> {
         self.tile::<Avx512Lanes, G>(packs, job, trig)
     }
 
@@ -1438,17 +1728,19 @@ impl BatchPlant {
     }
 
     /// One step of pack `p` (`v` valid lanes) from `x` with its inputs in `urow`: the next
-    /// state, or the first pendulum whose state left the valid range.
+    /// state, or the first pendulum whose input is not finite or whose state left the range.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn pack_step<L: Lane, G: StageTrig<L>>(
         &self,
         x: [L; 4],
         urow: &[f64],
         p: usize,
         v: usize,
+        shared: &ModelConstants<L>,
         h: &StepSizes<L>,
         trig: &G,
-    ) -> Result<[L; 4], usize> {
+    ) -> Result<[L; 4], (usize, Fault)> {
         let w = L::W;
         let u = if v == w {
             L::load(&urow[p * w..])
@@ -1458,32 +1750,41 @@ impl BatchPlant {
             ubuf[..v].copy_from_slice(&urow[p * w..p * w + v]);
             L::load(&ubuf)
         };
-        let k = self.pack_consts::<L>(if self.shared { 0 } else { p });
-        let next = rk4(&k, x, u, h, self.substeps, trig);
+        let lanes = ((1u64 << v) - 1) as u32;
+        let bad_u = u.out_of_range(f64::MAX) & lanes;
+        if bad_u != 0 {
+            return Err((p * w + bad_u.trailing_zeros() as usize, Fault::Input));
+        }
+        // A shared model's constants are loaded once per tile (kept in registers).
+        let next = if self.shared {
+            rk4(shared, x, u, h, self.substeps, trig)
+        } else {
+            rk4(&self.pack_consts::<L>(p), x, u, h, self.substeps, trig)
+        };
         let mut bad = 0u32;
         for (c, bound) in STATE_BOUNDS.iter().enumerate() {
             bad |= next[c].out_of_range(*bound);
         }
-        bad &= ((1u64 << v) - 1) as u32;
+        bad &= lanes;
         if bad == 0 {
             Ok(next)
         } else {
-            Err(p * w + bad.trailing_zeros() as usize)
+            Err((p * w + bad.trailing_zeros() as usize, Fault::Diverged))
         }
     }
 
     /// All steps of a tile of at most [`TILE_PACKS`] packs (pendulums `packs.start * W ..`):
     /// steps outer, packs inner, so each step reads one contiguous stretch of an input row
     /// and writes one of an output row, and the tile's states stay in registers and L1.
-    /// Allocates nothing. Returns the first (step, pendulum) that left the valid range; then
-    /// this tile stops, and every tile stops after that step.
+    /// Allocates nothing. Returns the first (step, pendulum) with a non-finite input or a state
+    /// that left the valid range; then this tile stops, and every tile stops after that step.
     #[inline(always)]
     fn tile<L: Lane, G: StageTrig<L>>(
         &self,
         packs: std::ops::Range<usize>,
         job: &Job<'_>,
         trig: &G,
-    ) -> Option<(usize, usize)> {
+    ) -> Option<(usize, usize, Fault)> {
         let Job {
             inputs,
             steps,
@@ -1494,6 +1795,7 @@ impl BatchPlant {
         let (n, w) = (self.n, L::W);
         let h = StepSizes::<L>::new(dt, self.substeps);
         let np = packs.len().min(TILE_PACKS);
+        let shared = self.pack_consts::<L>(0);
         // No closures below: they would not inherit the caller's target features, so the
         // lane intrinsics inside them could not be inlined.
         if steps == 1 {
@@ -1501,7 +1803,7 @@ impl BatchPlant {
             for p in packs {
                 let v = w.min(n - p * w);
                 let x = load_pack::<L>(&self.state[4 * p * w..], v);
-                match self.pack_step(x, inputs, p, v, &h, trig) {
+                match self.pack_step(x, inputs, p, v, &shared, &h, trig) {
                     Ok(next) => {
                         // SAFETY: see `store_pack`; `advance` checked the buffer sizes.
                         unsafe { store_pack(out.ptr, &next, n, 0, p, v) };
@@ -1509,9 +1811,9 @@ impl BatchPlant {
                             unsafe { store_pack(out.mirror, &next, n, 0, p, v) };
                         }
                     }
-                    Err(pendulum) => {
+                    Err((pendulum, fault)) => {
                         stop.fetch_min(0, Ordering::Relaxed);
-                        return Some((0, pendulum));
+                        return Some((0, pendulum, fault));
                     }
                 }
             }
@@ -1528,11 +1830,11 @@ impl BatchPlant {
             let urow = &inputs[s * n..(s + 1) * n];
             for (x, p) in xs[..np].iter_mut().zip(packs.clone()) {
                 let v = w.min(n - p * w);
-                match self.pack_step(*x, urow, p, v, &h, trig) {
+                match self.pack_step(*x, urow, p, v, &shared, &h, trig) {
                     Ok(next) => *x = next,
-                    Err(pendulum) => {
+                    Err((pendulum, fault)) => {
                         stop.fetch_min(s, Ordering::Relaxed);
-                        return Some((s, pendulum));
+                        return Some((s, pendulum, fault));
                     }
                 }
                 if out.record {
@@ -1769,6 +2071,80 @@ mod tests {
                     .all(|(a, b)| a.to_bits() == b.to_bits()),
                 "{kernel:?}"
             );
+        }
+    }
+
+    #[test]
+    fn every_kernel_at_pack_and_tile_edges() {
+        // Sizes around each lane width (4, 8, 24) and tile (8 packs), per-pendulum models:
+        // the exact kernel equals single plants bit for bit, the fast ones each other.
+        let mut seed = Rng::new(13);
+        for n in [1, 3, 7, 9, 23, 24, 25, 95, 97, 193, 400] {
+            let ms = models(n, &mut seed);
+            let x0 = states(n, &mut seed);
+            let u: Vec<f64> = (0..7 * n).map(|_| 6.0 * seed.uniform() - 3.0).collect();
+            let want = singles(&ms, &x0, &u, 1e-3, 1);
+            let mut first: Option<Vec<f64>> = None;
+            for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
+                for threads in [1, 2] {
+                    let mut b = BatchPlant::new(&ms, x0.clone(), 1, Some(threads), kernel).unwrap();
+                    let got = b.run(&u, 1e-3).unwrap();
+                    // Stepping one call at a time (into out) gives the same states.
+                    let mut c = BatchPlant::new(&ms, x0.clone(), 1, Some(threads), kernel).unwrap();
+                    let mut out = vec![0.0; 4 * n];
+                    for s in 0..7 {
+                        c.step_into(&u[s * n..(s + 1) * n], 1e-3, &mut out).unwrap();
+                        assert_eq!(out, got[s * 4 * n..(s + 1) * 4 * n], "{kernel:?} n {n}");
+                    }
+                    assert_eq!(c.state, b.state);
+                    if kernel == Kernel::Exact {
+                        assert_eq!(got, want, "exact n {n}");
+                    } else if let Some(f) = &first {
+                        assert_eq!(&got, f, "{kernel:?} n {n}");
+                    } else {
+                        first = Some(got);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_first_fault_is_reported_whichever_thread_finds_it() {
+        let mut seed = Rng::new(19);
+        let n = 5000;
+        let ms = models(n, &mut seed);
+        let x0 = states(n, &mut seed);
+        for threads in [1, 2] {
+            let mut b = BatchPlant::new(&ms, x0.clone(), 1, Some(threads), Kernel::best()).unwrap();
+            let mut u = vec![0.0; 3 * n];
+            u[2 * n + 4000] = f64::NAN; // step 2, late in the batch
+            u[n + 4500] = 1e300; // diverges at step 1
+            u[2 * n + 10] = f64::INFINITY;
+            assert_eq!(
+                b.run(&u, 1e-3),
+                Err(BatchError::BadInput {
+                    index: 2 * n + 10,
+                    value: f64::INFINITY
+                })
+            );
+            let mut out = vec![0.0; 4 * n];
+            assert_eq!(
+                b.advance_into(&u, 1e-3, false, &mut out),
+                Err(BatchError::Diverged {
+                    step: 1,
+                    pendulum: 4500
+                })
+            );
+            assert_eq!(
+                b.step_into(&u[2 * n..], 1e-3, &mut out),
+                Err(BatchError::BadInput {
+                    index: 10,
+                    value: f64::INFINITY
+                })
+            );
+            assert_eq!(b.state, x0);
+            assert_eq!(b.t, 0.0);
         }
     }
 
