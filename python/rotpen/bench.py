@@ -32,6 +32,8 @@ from .params import Params
 DT = 1e-3
 BATCH_N = 4096
 BATCH_STEPS = 1000
+#: Batch sizes of the one-step-per-call rows (BatchPlant.step against run).
+STEP_NS = (1024, 4096)
 
 __all__ = ["constants", "main", "run_benchmarks"]
 
@@ -348,22 +350,63 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
     prow = np.array([p.values] * BATCH_N)
     C = np.array([c] * BATCH_N)
 
-    def bp(threads, exact=False):
+    kernels = _core.batch_kernels()
+    default = kernels[0]
+
+    def bp(threads, exact=False, kernel=None, n=BATCH_N):
         def make(steps):
-            U = _ramp(steps, BATCH_N)
-            b = _core.BatchPlant(prow, X0, threads=threads, exact=exact)
+            U = _ramp(steps, n)
+            b = _core.BatchPlant(prow[:n], X0[:n], threads=threads, exact=exact, kernel=kernel)
             return lambda: (b.reset(), b.run(U, DT, record=False))
         return make
 
     for threads in (1, 2):
-        record(f"batchplant_t{threads}", f"rotpen.BatchPlant, {threads} thread(s), record=False",
+        record(f"batchplant_t{threads}", f"rotpen.BatchPlant ({default} kernel), {threads} thread(s), record=False",
                _measure(bp(threads), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+    if default != "avx2" and "avx2" in kernels:
+        for threads in (1, 2):
+            record(f"batchplant_t{threads}_avx2", f"rotpen.BatchPlant kernel='avx2', {threads} thread(s), record=False",
+                   _measure(bp(threads, kernel="avx2"), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
     record("batchplant_t2_record", "rotpen.BatchPlant, 2 threads, record=True (steps, N, 4)",
            _measure(lambda s: (lambda U, b: lambda: (b.reset(), b.run(U, DT)))(
                _ramp(s, BATCH_N), _core.BatchPlant(prow, X0, threads=2)), lambda s: s * BATCH_N, seconds, 10,
                cap=BATCH_STEPS))
     record("batchplant_t1_exact", "rotpen.BatchPlant exact=True (libm sin/cos), 1 thread",
            _measure(bp(1, True), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+
+    # One step per call from a Python loop, against run over many steps (the same pendulums).
+    for n in STEP_NS:
+        for threads in (1, 2):
+            if n != BATCH_N:
+                record(f"batchplant_n{n}_t{threads}", f"rotpen.BatchPlant N={n}, {threads} thread(s), run, "
+                       "record=False", _measure(bp(threads, n=n), lambda s, n=n: s * n, seconds, 10, cap=BATCH_STEPS))
+
+            def step_loop(steps, n=n, threads=threads):
+                U = _ramp(steps, n)
+                b = _core.BatchPlant(prow[:n], X0[:n], threads=threads)
+                out = np.empty((n, 4))
+
+                def go():
+                    b.reset()
+                    step = b.step
+                    for u in U:
+                        step(u, DT, out)
+                return go
+            record(f"batchplant_step_n{n}_t{threads}", f"BatchPlant.step(u, dt, out) N={n}, {threads} thread(s), "
+                   "a Python loop of one-step calls", _measure(step_loop, lambda s, n=n: s * n, seconds, 10,
+                                                               cap=BATCH_STEPS))
+
+    def run1_loop(steps, n=BATCH_N):
+        U = _ramp(steps, n)[:, None, :].copy()
+        b = _core.BatchPlant(prow[:n], X0[:n], threads=1)
+
+        def go():
+            b.reset()
+            for u in U:
+                b.run(u, DT, record=False)
+        return go
+    record(f"batchplant_run1_n{BATCH_N}_t1", f"BatchPlant.run of one step per call, N={BATCH_N}, 1 thread",
+           _measure(run1_loop, lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
 
     if nb is not None:
         for name, key in (("numba_rk4_batch", "batch"), ("numba_rk4_batch_parallel", "batch_par")):
@@ -487,6 +530,15 @@ def _ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     add("Rust plant step vs numba scalar RK4", "rust_plant_run", "numba_rk4_scalar", 1.0)
     add("Plant.step loop vs Rust-internal step (>= 1/2.5)", "plant_step_python_loop", "rust_plant_run", 0.4)
     add("BatchPlant 1 thread vs numba batch 1 thread", "batchplant_t1", "numba_rk4_batch", 3.0)
+    add("BatchPlant AVX-512 vs AVX2 kernel, 1 thread", "batchplant_t1", "batchplant_t1_avx2", 1.4)
+    add("BatchPlant AVX-512 vs AVX2 kernel, 2 threads", "batchplant_t2", "batchplant_t2_avx2", 1.4)
+    for n in STEP_NS:
+        for t in (1, 2):
+            run = f"batchplant_t{t}" if n == BATCH_N else f"batchplant_n{n}_t{t}"
+            add(f"BatchPlant.step vs run, N={n}, {t} thread(s)", f"batchplant_step_n{n}_t{t}", run, 0.9)
+        add(f"BatchPlant.step 2 threads vs 1, N={n}", f"batchplant_step_n{n}_t2", f"batchplant_step_n{n}_t1", 1.5)
+    add("BatchPlant.step vs run of one step per call", f"batchplant_step_n{BATCH_N}_t1",
+        f"batchplant_run1_n{BATCH_N}_t1", 1.0)
     add("BatchPlant 2 threads vs 1 thread", "batchplant_t2", "batchplant_t1", 1.7)
     add("BatchPlant 2 threads vs numba parallel", "batchplant_t2", "numba_rk4_batch_parallel", 3.0)
     add("BatchPlant vs SciPy solve_ivp", "batchplant_t2", "scipy_solve_ivp_rk45", 300.0)

@@ -1247,7 +1247,12 @@ pub struct BatchPlant {
 /// about as much as a thousand pendulum-steps.
 const PARALLEL_MIN_WORK: usize = 1024;
 /// Most parts the tiles of a call are split into (one per participating thread).
-const MAX_PARTS: usize = 64;
+const MAX_PARTS: usize = 16;
+
+/// A part's tile counter on its own cache line (two threads claiming tiles from counters
+/// that share one would pass the line back and forth on every claim).
+#[repr(align(128))]
+struct Counter(AtomicUsize);
 /// Packs per tile: a tile's states stay in registers and L1, and enough tiles remain for the
 /// threads to share a 1024-pendulum step.
 const TILE_PACKS: usize = 8;
@@ -1649,8 +1654,8 @@ impl BatchPlant {
                 // late or busy.
                 let parts = self.threads.min(ntiles).min(MAX_PARTS);
                 let part = |k: usize| k * ntiles / parts..(k + 1) * ntiles / parts;
-                let next: [AtomicUsize; MAX_PARTS] = std::array::from_fn(|k| {
-                    AtomicUsize::new(if k < parts { part(k).start } else { 0 })
+                let next: [Counter; MAX_PARTS] = std::array::from_fn(|k| {
+                    Counter(AtomicUsize::new(if k < parts { part(k).start } else { 0 }))
                 });
                 let first = Mutex::new(None::<(usize, usize, Fault)>);
                 let share = |me: usize| {
@@ -1658,7 +1663,7 @@ impl BatchPlant {
                     for k in (0..parts).map(|k| (k + me) % parts) {
                         let end = part(k).end;
                         loop {
-                            let t = next[k].fetch_add(1, Ordering::Relaxed);
+                            let t = next[k].0.fetch_add(1, Ordering::Relaxed);
                             if t >= end {
                                 break;
                             }
