@@ -171,10 +171,9 @@ def _numba_kernels() -> dict[str, Callable[..., Any]] | None:
 # ------------------------------------------------------------------------------------------
 
 
-def _measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int], seconds: float,
-             start: int = 1, cap: int = 1 << 40) -> dict[str, Any]:
-    """Scales the size until one call takes about seconds / 3 (or the size reaches cap), then
-    times calls for about `seconds` and keeps the best."""
+def _sized(make: Callable[[int], Callable[[], Any]], seconds: float, start: int,
+           cap: int) -> tuple[int, Callable[[], Any]]:
+    """Scales the size until one call takes about seconds / 10 (or the size reaches cap)."""
     size = start
     fn = make(size)
     fn()  # warm-up (JIT, caches)
@@ -182,22 +181,46 @@ def _measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int
         t0 = time.perf_counter()
         fn()
         el = time.perf_counter() - t0
-        if el >= seconds / 6 or size >= cap:
-            break
-        size = min(cap, max(size * 2, int(size * (seconds / 3) / max(el, 1e-6))))
+        if el >= seconds / 20 or size >= cap:
+            return size, fn
+        size = min(cap, max(size * 2, int(size * (seconds / 10) / max(el, 1e-6))))
         fn = make(size)
-    # Best of at least 3 timed calls, repeated until about `seconds` were spent.
-    best, spent, count, cpu = el, el, 1, 0.0
-    while count < 3 or spent < seconds * 0.8:
-        c0, t0 = time.process_time(), time.perf_counter()
-        fn()
-        e = time.perf_counter() - t0
-        cpu += time.process_time() - c0
-        best, spent, count = min(best, e), spent + e, count + 1
-    w = work(size)
-    # cpu_per_wall: cores this process kept busy while timed (< threads when others compete).
-    return {"size": size, "work": w, "seconds": best, "rate": w / best,
-            "cpu_per_wall": cpu / max(spent - el, 1e-9)}
+
+
+Spec = tuple[Callable[[int], Callable[[], Any]], Callable[[int], int], int, int]
+
+
+def _measure_group(specs: dict[str, Spec], seconds: float) -> dict[str, dict[str, Any]]:
+    """Times contenders {name: (make, work, start, cap)} that are compared with each other:
+    their calls alternate, round after round, for about `seconds` each, and each keeps its
+    best call. Load that comes and goes then hits all of a group alike, so its ratios hold
+    better than those of contenders timed one after the other."""
+    sized = {k: _sized(make, seconds, start, cap) for k, (make, _, start, cap) in specs.items()}
+    best = dict.fromkeys(specs, float("inf"))
+    spent = dict.fromkeys(specs, 0.0)
+    cpu = dict.fromkeys(specs, 0.0)
+    rounds = 0
+    while rounds < 5 or min(spent.values()) < seconds:
+        for k, (_, fn) in sized.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            fn()
+            e = time.perf_counter() - t0
+            cpu[k] += time.process_time() - c0
+            best[k], spent[k] = min(best[k], e), spent[k] + e
+        rounds += 1
+    out = {}
+    for k, (_, work, _, _) in specs.items():
+        w = work(sized[k][0])
+        # cpu_per_wall: cores this process kept busy while timed (< threads when others compete).
+        out[k] = {"size": sized[k][0], "work": w, "seconds": best[k], "rate": w / best[k],
+                  "cpu_per_wall": cpu[k] / max(spent[k], 1e-9), "calls": rounds}
+    return out
+
+
+def _measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int], seconds: float,
+             start: int = 1, cap: int = 1 << 40) -> dict[str, Any]:
+    """One contender alone (see `_measure_group`)."""
+    return _measure_group({"x": (make, work, start, cap)}, seconds)["x"]
 
 
 def _ramp(steps: int, n: int | None = None) -> np.ndarray:
@@ -227,8 +250,29 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
         plant = _core.Plant(p, x0)
         return lambda: (plant.reset(), plant.run(u, DT))
 
-    record("rust_plant_run", "rotpen.Plant.run: Rust RK4 loop, states recorded",
-           _measure(plant_run, lambda s: s, seconds, 1000))
+    nb = _numba_kernels()
+    group: dict[str, Spec] = {"rust_plant_run": (plant_run, lambda s: s, 1000, 1 << 40)}
+    if nb is not None:
+        cc = np.array(c)
+
+        def nb_scalar(steps):
+            u = _ramp(steps)
+
+            def go():
+                out = np.empty((steps, 4))  # a fresh trajectory per call, as Plant.run returns
+                nb["scalar"](cc, x0, u, DT, out)
+                return out
+            return go
+        group["numba_rk4_scalar"] = (nb_scalar, lambda s: s, 1000, 1 << 40)
+    else:
+        notes["numba"] = "numba not installed (pip install 'rotpen[numba]'): numba contenders skipped"
+        log("  " + notes["numba"])
+    timed = _measure_group(group, seconds)
+    record("rust_plant_run", "rotpen.Plant.run: Rust RK4 loop, states recorded (timed alternating with numba)",
+           timed["rust_plant_run"])
+    if nb is not None:
+        record("numba_rk4_scalar", f"numba {nb['version']} njit RK4 loop, states recorded (fresh array)",
+               timed["numba_rk4_scalar"])
 
     def plant_step(steps):
         us = _ramp(steps).tolist()
@@ -258,24 +302,6 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
     record("batchplant_n1_step_loop", "BatchPlant(n=1).step from a Python loop (returns a (1,4) array)",
            _measure(batch1_step, lambda s: s, seconds, 1000))
 
-    nb = _numba_kernels()
-    if nb is not None:
-        cc = np.array(c)
-
-        def nb_scalar(steps):
-            u = _ramp(steps)
-
-            def go():
-                out = np.empty((steps, 4))  # a fresh trajectory per call, as Plant.run returns
-                nb["scalar"](cc, x0, u, DT, out)
-                return out
-            return go
-
-        record("numba_rk4_scalar", f"numba {nb['version']} njit RK4 loop, states recorded (fresh array)",
-               _measure(nb_scalar, lambda s: s, seconds, 1000))
-    else:
-        notes["numba"] = "numba not installed (pip install 'rotpen[numba]'): numba contenders skipped"
-        log("  " + notes["numba"])
 
     def pure_python(steps):
         u = _ramp(steps).tolist()
@@ -361,12 +387,16 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
         return make
 
     for threads in (1, 2):
+        group = {f"batchplant_t{threads}": (bp(threads), lambda s: s * BATCH_N, 10, BATCH_STEPS)}
+        if default != "avx2" and "avx2" in kernels:
+            group[f"batchplant_t{threads}_avx2"] = (bp(threads, kernel="avx2"), lambda s: s * BATCH_N, 10,
+                                                    BATCH_STEPS)
+        timed = _measure_group(group, seconds)
         record(f"batchplant_t{threads}", f"rotpen.BatchPlant ({default} kernel), {threads} thread(s), record=False",
-               _measure(bp(threads), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
-    if default != "avx2" and "avx2" in kernels:
-        for threads in (1, 2):
-            record(f"batchplant_t{threads}_avx2", f"rotpen.BatchPlant kernel='avx2', {threads} thread(s), record=False",
-                   _measure(bp(threads, kernel="avx2"), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+               timed[f"batchplant_t{threads}"])
+        if f"batchplant_t{threads}_avx2" in timed:
+            record(f"batchplant_t{threads}_avx2", f"rotpen.BatchPlant kernel='avx2', {threads} thread(s), "
+                   "record=False (timed alternating with the row above)", timed[f"batchplant_t{threads}_avx2"])
     record("batchplant_t2_record", "rotpen.BatchPlant, 2 threads, record=True (steps, N, 4)",
            _measure(lambda s: (lambda U, b: lambda: (b.reset(), b.run(U, DT)))(
                _ramp(s, BATCH_N), _core.BatchPlant(prow, X0, threads=2)), lambda s: s * BATCH_N, seconds, 10,
@@ -374,13 +404,20 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
     record("batchplant_t1_exact", "rotpen.BatchPlant exact=True (libm sin/cos), 1 thread",
            _measure(bp(1, True), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
 
-    # One step per call from a Python loop, against run over many steps (the same pendulums).
+    # One step per call from a Python loop, against run over many steps (the same pendulums),
+    # timed alternately; and against run called with one step per call.
+    def run1_loop(steps, n):
+        U = _ramp(steps, n)[:, None, :].copy()
+        b = _core.BatchPlant(prow[:n], X0[:n], threads=1)
+
+        def go():
+            b.reset()
+            for u in U:
+                b.run(u, DT, record=False)
+        return go
+
     for n in STEP_NS:
         for threads in (1, 2):
-            if n != BATCH_N:
-                record(f"batchplant_n{n}_t{threads}", f"rotpen.BatchPlant N={n}, {threads} thread(s), run, "
-                       "record=False", _measure(bp(threads, n=n), lambda s, n=n: s * n, seconds, 10, cap=BATCH_STEPS))
-
             def step_loop(steps, n=n, threads=threads):
                 U = _ramp(steps, n)
                 b = _core.BatchPlant(prow[:n], X0[:n], threads=threads)
@@ -392,21 +429,19 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
                     for u in U:
                         step(u, DT, out)
                 return go
+            run_name = f"batchplant_n{n}_t{threads}_run"
+            group = {run_name: (bp(threads, n=n), lambda s, n=n: s * n, 10, BATCH_STEPS),
+                     "step": (step_loop, lambda s, n=n: s * n, 10, BATCH_STEPS)}
+            if (n, threads) == (BATCH_N, 1):
+                group["run1"] = (lambda s: run1_loop(s, BATCH_N), lambda s: s * BATCH_N, 10, BATCH_STEPS)
+            timed = _measure_group(group, seconds)
+            record(run_name, f"rotpen.BatchPlant N={n}, {threads} thread(s), run (many steps), record=False",
+                   timed[run_name])
             record(f"batchplant_step_n{n}_t{threads}", f"BatchPlant.step(u, dt, out) N={n}, {threads} thread(s), "
-                   "a Python loop of one-step calls", _measure(step_loop, lambda s, n=n: s * n, seconds, 10,
-                                                               cap=BATCH_STEPS))
-
-    def run1_loop(steps, n=BATCH_N):
-        U = _ramp(steps, n)[:, None, :].copy()
-        b = _core.BatchPlant(prow[:n], X0[:n], threads=1)
-
-        def go():
-            b.reset()
-            for u in U:
-                b.run(u, DT, record=False)
-        return go
-    record(f"batchplant_run1_n{BATCH_N}_t1", f"BatchPlant.run of one step per call, N={BATCH_N}, 1 thread",
-           _measure(run1_loop, lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+                   "a Python loop of one-step calls (timed alternating with the row above)", timed["step"])
+            if "run1" in timed:
+                record(f"batchplant_run1_n{n}_t1", f"BatchPlant.run of one step per call, N={n}, 1 thread",
+                       timed["run1"])
 
     if nb is not None:
         for name, key in (("numba_rk4_batch", "batch"), ("numba_rk4_batch_parallel", "batch_par")):
@@ -534,8 +569,8 @@ def _ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     add("BatchPlant AVX-512 vs AVX2 kernel, 2 threads", "batchplant_t2", "batchplant_t2_avx2", 1.4)
     for n in STEP_NS:
         for t in (1, 2):
-            run = f"batchplant_t{t}" if n == BATCH_N else f"batchplant_n{n}_t{t}"
-            add(f"BatchPlant.step vs run, N={n}, {t} thread(s)", f"batchplant_step_n{n}_t{t}", run, 0.9)
+            add(f"BatchPlant.step vs run, N={n}, {t} thread(s)", f"batchplant_step_n{n}_t{t}",
+                f"batchplant_n{n}_t{t}_run", 0.9)
         add(f"BatchPlant.step 2 threads vs 1, N={n}", f"batchplant_step_n{n}_t2", f"batchplant_step_n{n}_t1", 1.5)
     add("BatchPlant.step vs run of one step per call", f"batchplant_step_n{BATCH_N}_t1",
         f"batchplant_run1_n{BATCH_N}_t1", 1.0)

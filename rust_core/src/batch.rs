@@ -1718,17 +1718,17 @@ impl BatchPlant {
     /// Pack `p`'s model constants as lanes (pack 0 for a shared model).
     #[inline(always)]
     fn pack_consts<L: Lane>(&self, p: usize) -> ModelConstants<L> {
-        let off = p * L::W;
-        let row = |c: usize| L::load(&self.consts[c * self.npad + off..]);
+        // No closure: it would not inherit the caller's target features (see `tile`).
+        let (off, np, k) = (p * L::W, self.npad, &self.consts);
         ModelConstants {
-            a1: row(0),
-            c1: row(1),
-            h12: row(2),
-            h22: row(3),
-            gt: row(4),
-            kv: row(5),
-            br_eff: row(6),
-            bp: row(7),
+            a1: L::load(&k[off..]),
+            c1: L::load(&k[np + off..]),
+            h12: L::load(&k[2 * np + off..]),
+            h22: L::load(&k[3 * np + off..]),
+            gt: L::load(&k[4 * np + off..]),
+            kv: L::load(&k[5 * np + off..]),
+            br_eff: L::load(&k[6 * np + off..]),
+            bp: L::load(&k[7 * np + off..]),
         }
     }
 
@@ -1742,7 +1742,7 @@ impl BatchPlant {
         urow: &[f64],
         p: usize,
         v: usize,
-        shared: &ModelConstants<L>,
+        k: &ModelConstants<L>,
         h: &StepSizes<L>,
         trig: &G,
     ) -> Result<[L; 4], (usize, Fault)> {
@@ -1760,12 +1760,7 @@ impl BatchPlant {
         if bad_u != 0 {
             return Err((p * w + bad_u.trailing_zeros() as usize, Fault::Input));
         }
-        // A shared model's constants are loaded once per tile (kept in registers).
-        let next = if self.shared {
-            rk4(shared, x, u, h, self.substeps, trig)
-        } else {
-            rk4(&self.pack_consts::<L>(p), x, u, h, self.substeps, trig)
-        };
+        let next = rk4(k, x, u, h, self.substeps, trig);
         let mut bad = 0u32;
         for (c, bound) in STATE_BOUNDS.iter().enumerate() {
             bad |= next[c].out_of_range(*bound);
@@ -1808,7 +1803,12 @@ impl BatchPlant {
             for p in packs {
                 let v = w.min(n - p * w);
                 let x = load_pack::<L>(&self.state[4 * p * w..], v);
-                match self.pack_step(x, inputs, p, v, &shared, &h, trig) {
+                let k = if self.shared {
+                    shared
+                } else {
+                    self.pack_consts::<L>(p)
+                };
+                match self.pack_step(x, inputs, p, v, &k, &h, trig) {
                     Ok(next) => {
                         // SAFETY: see `store_pack`; `advance` checked the buffer sizes.
                         unsafe { store_pack(out.ptr, &next, n, 0, p, v) };
@@ -1825,17 +1825,23 @@ impl BatchPlant {
             return None;
         }
         let mut xs = [[L::splat(0.0); 4]; TILE_PACKS];
-        for (x, p) in xs[..np].iter_mut().zip(packs.clone()) {
+        // Each pack's constants, loaded once per tile: reloading them from the strided rows
+        // at every step cost the AVX-512 kernel a quarter of its speed.
+        let mut ks = [shared; TILE_PACKS];
+        for ((x, k), p) in xs[..np].iter_mut().zip(ks.iter_mut()).zip(packs.clone()) {
             *x = load_pack::<L>(&self.state[4 * p * w..], w.min(n - p * w));
+            if !self.shared {
+                *k = self.pack_consts::<L>(p);
+            }
         }
         for s in 0..steps {
             if s > stop.load(Ordering::Relaxed) {
                 return None;
             }
             let urow = &inputs[s * n..(s + 1) * n];
-            for (x, p) in xs[..np].iter_mut().zip(packs.clone()) {
+            for ((x, k), p) in xs[..np].iter_mut().zip(&ks).zip(packs.clone()) {
                 let v = w.min(n - p * w);
-                match self.pack_step(*x, urow, p, v, &shared, &h, trig) {
+                match self.pack_step(*x, urow, p, v, k, &h, trig) {
                     Ok(next) => *x = next,
                     Err((pendulum, fault)) => {
                         stop.fetch_min(s, Ordering::Relaxed);
