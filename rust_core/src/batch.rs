@@ -1009,7 +1009,7 @@ mod pool {
             while sh.state.load(Ordering::Acquire) != 0 {
                 // A worker preempted mid-tile: let it have the core.
                 spins = spins.saturating_add(1);
-                if spins < 4096 {
+                if spins < 256 {
                     spin_loop();
                 } else {
                     thread::yield_now();
@@ -1045,8 +1045,12 @@ mod pool {
                     break;
                 }
                 spins = spins.wrapping_add(1);
-                if !spins.is_multiple_of(64) || idle.elapsed() < SPIN {
+                if !spins.is_multiple_of(64) {
                     spin_loop();
+                } else if idle.elapsed() < SPIN {
+                    // Give the core away if anything else wants it: on a busy machine the
+                    // caller itself may be waiting for this core.
+                    thread::yield_now();
                 } else {
                     thread::park();
                 }
