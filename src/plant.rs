@@ -1,7 +1,7 @@
 //! `Plant`: the stateful single pendulum, and adaptive reference integration.
 
 use crate::{
-    boolean, finite_real, floats, integer, memory_error, pendulum, real, real_array, state,
+    boolean, empty_array, finite_real, floats, integer, pendulum, real, real_array, state,
     value_error,
 };
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
@@ -115,15 +115,11 @@ impl Plant {
         let dt = real(dt, "dt")?;
         check_step(&self.inner.model, dt, self.inner.substeps)
             .map_err(|e| step_error(e, 0.0, dt, None))?;
-        // An array's length is known before it is converted: reserve the (larger) output
+        // An array's length is known before it is converted: allocate the (larger) output
         // first, so an input far too long fails fast with a MemoryError, never an abort.
-        let mut out: Vec<f64> = Vec::new();
-        let reserve = |out: &mut Vec<f64>, n: usize| -> PyResult<()> {
-            let len = n.saturating_mul(4);
-            out.try_reserve_exact(len).map_err(|_| {
-                memory_error(format!("the ({n}, 4) trajectory"), len.saturating_mul(8))
-            })
-        };
+        // numpy's uninitialized allocation: the run writes every row before it is returned
+        // (it is dropped unseen on an error), so the trajectory is not zeroed first.
+        let mut out = None;
         if let Ok(a) = u.cast::<PyUntypedArray>() {
             if a.ndim() != 1 {
                 return Err(value_error(format!(
@@ -131,7 +127,8 @@ impl Plant {
                     a.shape()
                 )));
             }
-            reserve(&mut out, a.len())?;
+            // SAFETY: see above.
+            out = Some(unsafe { empty_array(py, &[a.len(), 4])? });
         }
         let ua = real_array(u, "u")?;
         let shape = ua.shape();
@@ -141,16 +138,20 @@ impl Plant {
             )));
         }
         let us = ua.as_slice();
-        if out.capacity() < 4 * us.len() {
-            reserve(&mut out, us.len())?;
-        }
-        out.resize(4 * us.len(), 0.0);
+        let out = match out {
+            Some(o) => o,
+            // SAFETY: see above.
+            None => unsafe { empty_array(py, &[us.len(), 4])? },
+        };
+        // SAFETY: a fresh C-contiguous array of 4 n values that nothing else references.
+        let rows = unsafe { out.as_slice_mut() }.map_err(|e| value_error(e.to_string()))?;
         let mut work = self.inner.clone();
-        let result = py.detach(|| work.run_into(us, dt, &mut out));
+        let result = py.detach(|| work.run_into(us, dt, rows));
         match result {
             Ok(_) => {
                 self.inner = work;
-                PyArray1::from_vec(py, out).reshape([us.len(), 4])
+                out.cast_into::<PyArray2<f64>>()
+                    .map_err(|e| value_error(e.to_string()))
             }
             Err((i, e)) => Err(step_error(
                 e,
