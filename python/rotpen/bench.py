@@ -32,23 +32,16 @@ from .params import Params
 DT = 1e-3
 BATCH_N = 4096
 BATCH_STEPS = 1000
+#: Batch sizes of the one-step-per-call rows (BatchPlant.step against run).
+STEP_NS = (1024, 4096)
 
 __all__ = ["constants", "main", "run_benchmarks"]
 
 
 def constants(p: Params) -> tuple[float, ...]:
-    """(a1, c1, h12, h22, gt, kv, br_eff, bp): the expressions of ``Pendulum::new``."""
-    kv = p.eta_m * p.eta_g * p.K_g * p.k_t / p.R_m
-    return (
-        p.J_r + p.m_p * p.L_r * p.L_r,
-        0.25 * p.m_p * p.L_p * p.L_p,
-        0.5 * p.m_p * p.L_p * p.L_r,
-        p.J_p + 0.25 * p.m_p * p.L_p * p.L_p,
-        0.5 * p.m_p * p.g * p.L_p,
-        kv,
-        kv * p.K_g * p.k_m + p.B_r,
-        p.B_p,
-    )
+    """(a1, c1, h12, h22, gt, kv, br_eff, bp): the model constants as the Rust core computes
+    them (``rotpen_core::model::ModelConstants``, the one place they are derived)."""
+    return tuple(_core.model_constants(p).values())
 
 
 # ------------------------------------------------------------------------------------------
@@ -178,10 +171,9 @@ def _numba_kernels() -> dict[str, Callable[..., Any]] | None:
 # ------------------------------------------------------------------------------------------
 
 
-def _measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int], seconds: float,
-             start: int = 1, cap: int = 1 << 40) -> dict[str, Any]:
-    """Scales the size until one call takes about seconds / 3 (or the size reaches cap), then
-    times calls for about `seconds` and keeps the best."""
+def _sized(make: Callable[[int], Callable[[], Any]], seconds: float, start: int,
+           cap: int) -> tuple[int, Callable[[], Any]]:
+    """Scales the size until one call takes about seconds / 10 (or the size reaches cap)."""
     size = start
     fn = make(size)
     fn()  # warm-up (JIT, caches)
@@ -189,22 +181,46 @@ def _measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int
         t0 = time.perf_counter()
         fn()
         el = time.perf_counter() - t0
-        if el >= seconds / 6 or size >= cap:
-            break
-        size = min(cap, max(size * 2, int(size * (seconds / 3) / max(el, 1e-6))))
+        if el >= seconds / 20 or size >= cap:
+            return size, fn
+        size = min(cap, max(size * 2, int(size * (seconds / 10) / max(el, 1e-6))))
         fn = make(size)
-    # Best of at least 3 timed calls, repeated until about `seconds` were spent.
-    best, spent, count, cpu = el, el, 1, 0.0
-    while count < 3 or spent < seconds * 0.8:
-        c0, t0 = time.process_time(), time.perf_counter()
-        fn()
-        e = time.perf_counter() - t0
-        cpu += time.process_time() - c0
-        best, spent, count = min(best, e), spent + e, count + 1
-    w = work(size)
-    # cpu_per_wall: cores this process kept busy while timed (< threads when others compete).
-    return {"size": size, "work": w, "seconds": best, "rate": w / best,
-            "cpu_per_wall": cpu / max(spent - el, 1e-9)}
+
+
+Spec = tuple[Callable[[int], Callable[[], Any]], Callable[[int], int], int, int]
+
+
+def _measure_group(specs: dict[str, Spec], seconds: float) -> dict[str, dict[str, Any]]:
+    """Times contenders {name: (make, work, start, cap)} that are compared with each other:
+    their calls alternate, round after round, for about `seconds` each, and each keeps its
+    best call. Load that comes and goes then hits all of a group alike, so its ratios hold
+    better than those of contenders timed one after the other."""
+    sized = {k: _sized(make, seconds, start, cap) for k, (make, _, start, cap) in specs.items()}
+    best = dict.fromkeys(specs, float("inf"))
+    spent = dict.fromkeys(specs, 0.0)
+    cpu = dict.fromkeys(specs, 0.0)
+    rounds = 0
+    while rounds < 5 or min(spent.values()) < seconds:
+        for k, (_, fn) in sized.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            fn()
+            e = time.perf_counter() - t0
+            cpu[k] += time.process_time() - c0
+            best[k], spent[k] = min(best[k], e), spent[k] + e
+        rounds += 1
+    out = {}
+    for k, (_, work, _, _) in specs.items():
+        w = work(sized[k][0])
+        # cpu_per_wall: cores this process kept busy while timed (< threads when others compete).
+        out[k] = {"size": sized[k][0], "work": w, "seconds": best[k], "rate": w / best[k],
+                  "cpu_per_wall": cpu[k] / max(spent[k], 1e-9), "calls": rounds}
+    return out
+
+
+def _measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int], seconds: float,
+             start: int = 1, cap: int = 1 << 40) -> dict[str, Any]:
+    """One contender alone (see `_measure_group`)."""
+    return _measure_group({"x": (make, work, start, cap)}, seconds)["x"]
 
 
 def _ramp(steps: int, n: int | None = None) -> np.ndarray:
@@ -234,8 +250,29 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
         plant = _core.Plant(p, x0)
         return lambda: (plant.reset(), plant.run(u, DT))
 
-    record("rust_plant_run", "rotpen.Plant.run: Rust RK4 loop, states recorded",
-           _measure(plant_run, lambda s: s, seconds, 1000))
+    nb = _numba_kernels()
+    group: dict[str, Spec] = {"rust_plant_run": (plant_run, lambda s: s, 1000, 1 << 40)}
+    if nb is not None:
+        cc = np.array(c)
+
+        def nb_scalar(steps):
+            u = _ramp(steps)
+
+            def go():
+                out = np.empty((steps, 4))  # a fresh trajectory per call, as Plant.run returns
+                nb["scalar"](cc, x0, u, DT, out)
+                return out
+            return go
+        group["numba_rk4_scalar"] = (nb_scalar, lambda s: s, 1000, 1 << 40)
+    else:
+        notes["numba"] = "numba not installed (pip install 'rotpen[numba]'): numba contenders skipped"
+        log("  " + notes["numba"])
+    timed = _measure_group(group, seconds)
+    record("rust_plant_run", "rotpen.Plant.run: Rust RK4 loop, states recorded (timed alternating with numba)",
+           timed["rust_plant_run"])
+    if nb is not None:
+        record("numba_rk4_scalar", f"numba {nb['version']} njit RK4 loop, states recorded (fresh array)",
+               timed["numba_rk4_scalar"])
 
     def plant_step(steps):
         us = _ramp(steps).tolist()
@@ -265,24 +302,6 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
     record("batchplant_n1_step_loop", "BatchPlant(n=1).step from a Python loop (returns a (1,4) array)",
            _measure(batch1_step, lambda s: s, seconds, 1000))
 
-    nb = _numba_kernels()
-    if nb is not None:
-        cc = np.array(c)
-
-        def nb_scalar(steps):
-            u = _ramp(steps)
-
-            def go():
-                out = np.empty((steps, 4))  # a fresh trajectory per call, as Plant.run returns
-                nb["scalar"](cc, x0, u, DT, out)
-                return out
-            return go
-
-        record("numba_rk4_scalar", f"numba {nb['version']} njit RK4 loop, states recorded (fresh array)",
-               _measure(nb_scalar, lambda s: s, seconds, 1000))
-    else:
-        notes["numba"] = "numba not installed (pip install 'rotpen[numba]'): numba contenders skipped"
-        log("  " + notes["numba"])
 
     def pure_python(steps):
         u = _ramp(steps).tolist()
@@ -358,22 +377,72 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
     prow = np.array([p.values] * BATCH_N)
     C = np.array([c] * BATCH_N)
 
-    def bp(threads, exact=False):
+    kernels = _core.batch_kernels()
+    default = kernels[0]
+
+    def bp(threads, exact=False, kernel=None, n=BATCH_N):
         def make(steps):
-            U = _ramp(steps, BATCH_N)
-            b = _core.BatchPlant(prow, X0, threads=threads, exact=exact)
+            U = _ramp(steps, n)
+            b = _core.BatchPlant(prow[:n], X0[:n], threads=threads, exact=exact, kernel=kernel)
             return lambda: (b.reset(), b.run(U, DT, record=False))
         return make
 
     for threads in (1, 2):
-        record(f"batchplant_t{threads}", f"rotpen.BatchPlant, {threads} thread(s), record=False",
-               _measure(bp(threads), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+        group = {f"batchplant_t{threads}": (bp(threads), lambda s: s * BATCH_N, 10, BATCH_STEPS)}
+        if default != "avx2" and "avx2" in kernels:
+            group[f"batchplant_t{threads}_avx2"] = (bp(threads, kernel="avx2"), lambda s: s * BATCH_N, 10,
+                                                    BATCH_STEPS)
+        timed = _measure_group(group, seconds)
+        record(f"batchplant_t{threads}", f"rotpen.BatchPlant ({default} kernel), {threads} thread(s), record=False",
+               timed[f"batchplant_t{threads}"])
+        if f"batchplant_t{threads}_avx2" in timed:
+            record(f"batchplant_t{threads}_avx2", f"rotpen.BatchPlant kernel='avx2', {threads} thread(s), "
+                   "record=False (timed alternating with the row above)", timed[f"batchplant_t{threads}_avx2"])
     record("batchplant_t2_record", "rotpen.BatchPlant, 2 threads, record=True (steps, N, 4)",
            _measure(lambda s: (lambda U, b: lambda: (b.reset(), b.run(U, DT)))(
                _ramp(s, BATCH_N), _core.BatchPlant(prow, X0, threads=2)), lambda s: s * BATCH_N, seconds, 10,
                cap=BATCH_STEPS))
     record("batchplant_t1_exact", "rotpen.BatchPlant exact=True (libm sin/cos), 1 thread",
            _measure(bp(1, True), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+
+    # One step per call from a Python loop, against run over many steps (the same pendulums),
+    # timed alternately; and against run called with one step per call.
+    def run1_loop(steps, n):
+        U = _ramp(steps, n)[:, None, :].copy()
+        b = _core.BatchPlant(prow[:n], X0[:n], threads=1)
+
+        def go():
+            b.reset()
+            for u in U:
+                b.run(u, DT, record=False)
+        return go
+
+    for n in STEP_NS:
+        for threads in (1, 2):
+            def step_loop(steps, n=n, threads=threads):
+                U = _ramp(steps, n)
+                b = _core.BatchPlant(prow[:n], X0[:n], threads=threads)
+                out = np.empty((n, 4))
+
+                def go():
+                    b.reset()
+                    step = b.step
+                    for u in U:
+                        step(u, DT, out)
+                return go
+            run_name = f"batchplant_n{n}_t{threads}_run"
+            group = {run_name: (bp(threads, n=n), lambda s, n=n: s * n, 10, BATCH_STEPS),
+                     "step": (step_loop, lambda s, n=n: s * n, 10, BATCH_STEPS)}
+            if (n, threads) == (BATCH_N, 1):
+                group["run1"] = (lambda s: run1_loop(s, BATCH_N), lambda s: s * BATCH_N, 10, BATCH_STEPS)
+            timed = _measure_group(group, seconds)
+            record(run_name, f"rotpen.BatchPlant N={n}, {threads} thread(s), run (many steps), record=False",
+                   timed[run_name])
+            record(f"batchplant_step_n{n}_t{threads}", f"BatchPlant.step(u, dt, out) N={n}, {threads} thread(s), "
+                   "a Python loop of one-step calls (timed alternating with the row above)", timed["step"])
+            if "run1" in timed:
+                record(f"batchplant_run1_n{n}_t1", f"BatchPlant.run of one step per call, N={n}, 1 thread",
+                       timed["run1"])
 
     if nb is not None:
         for name, key in (("numba_rk4_batch", "batch"), ("numba_rk4_batch_parallel", "batch_par")):
@@ -497,6 +566,15 @@ def _ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     add("Rust plant step vs numba scalar RK4", "rust_plant_run", "numba_rk4_scalar", 1.0)
     add("Plant.step loop vs Rust-internal step (>= 1/2.5)", "plant_step_python_loop", "rust_plant_run", 0.4)
     add("BatchPlant 1 thread vs numba batch 1 thread", "batchplant_t1", "numba_rk4_batch", 3.0)
+    add("BatchPlant AVX-512 vs AVX2 kernel, 1 thread", "batchplant_t1", "batchplant_t1_avx2", 1.4)
+    add("BatchPlant AVX-512 vs AVX2 kernel, 2 threads", "batchplant_t2", "batchplant_t2_avx2", 1.4)
+    for n in STEP_NS:
+        for t in (1, 2):
+            add(f"BatchPlant.step vs run, N={n}, {t} thread(s)", f"batchplant_step_n{n}_t{t}",
+                f"batchplant_n{n}_t{t}_run", 0.9)
+        add(f"BatchPlant.step 2 threads vs 1, N={n}", f"batchplant_step_n{n}_t2", f"batchplant_step_n{n}_t1", 1.5)
+    add("BatchPlant.step vs run of one step per call", f"batchplant_step_n{BATCH_N}_t1",
+        f"batchplant_run1_n{BATCH_N}_t1", 1.0)
     add("BatchPlant 2 threads vs 1 thread", "batchplant_t2", "batchplant_t1", 1.7)
     add("BatchPlant 2 threads vs numba parallel", "batchplant_t2", "numba_rk4_batch_parallel", 3.0)
     add("BatchPlant vs SciPy solve_ivp", "batchplant_t2", "scipy_solve_ivp_rk45", 300.0)
