@@ -218,7 +218,8 @@ def test_misuse_is_an_error_and_harmless(fmus, unzipped, unit, version):
 def test_bad_parameters_fail_initialization_with_a_message(fmus, unzipped):
     from fmpy.fmi1 import FMICallException
 
-    for unit, start in [("RotpenObserver", {"poles[1].re": -4.5, "poles[2].re": -4.5, "poles[3].re": -4.5}),
+    for unit, start in [("RotpenObserver", {"placement": 1, "poles[1].re": -4.5, "poles[2].re": -4.5,
+                                            "poles[3].re": -4.5}),  # KNV: a pole repeated 3x with 2 outputs
                         ("RotpenObserver", {"kind": 0}),
                         ("RotpenStateFeedback", {"overshoot": 0.0}),
                         ("RotpenClosedLoop", {"reference.waypoints.n": 0}),

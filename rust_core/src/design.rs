@@ -9,7 +9,7 @@
 
 use crate::blocks::estimator::output_matrix;
 use crate::model::{Mat4, Pendulum, State};
-use crate::place::{place, place_observer};
+use crate::place::{place, place_observer_with, Placement};
 use nalgebra::{Complex, SMatrix};
 use std::fmt;
 
@@ -152,15 +152,16 @@ pub fn state_feedback_gain(
 }
 
 /// L (the error dynamics are A - L C, C = [I2 0]) placing the upright linearization of
-/// `model` at `poles`.
+/// `model` at `poles`, by `method`.
 pub fn observer_gain(
     model: &Pendulum,
     poles: &[Complex<f64>; 4],
+    method: Placement,
 ) -> Result<SMatrix<f64, 4, 2>, DesignError> {
     let (a, _) = model.jacobians(&State::zeros(), 0.0);
     let c = output_matrix();
-    let l =
-        place_observer(&a, &c, poles).map_err(|e| DesignError(format!("observer poles: {e}")))?;
+    let l = place_observer_with(method, &a, &c, poles)
+        .map_err(|e| DesignError(format!("observer poles: {e}")))?;
     check_achieved("observer poles", &(a - l * c), poles)?;
     Ok(l)
 }
@@ -178,10 +179,12 @@ mod tests {
         for (k, w) in k.iter().zip(want) {
             assert!((k - w).abs() < 2e-3 * w.abs(), "{k} vs {w}");
         }
-        let l = observer_gain(&Pendulum::paper(), &paper_observer_poles()).unwrap();
         let (a, _) = Pendulum::paper().jacobians(&State::zeros(), 0.0);
-        let e = eigenvalues(&(a - l * output_matrix()));
-        assert!(pole_error(&e, &paper_observer_poles()) < 1e-9);
+        for method in [Placement::Structural, Placement::Knv] {
+            let l = observer_gain(&Pendulum::paper(), &paper_observer_poles(), method).unwrap();
+            let e = eigenvalues(&(a - l * output_matrix()));
+            assert!(pole_error(&e, &paper_observer_poles()) < 1e-9, "{method:?}");
+        }
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! The nonlinear rotary-pendulum plant in manipulator form
 //! H(q) q_dd + C(q, q_d) q_d + G(q) = B u, with alpha = 0 upright.
 //!
-//! The paper's printing errors are corrected here (see `paper-notes.md`):
+//! The paper's printing errors are corrected here (see `docs/paper-notes.md`):
 //! C(1,2) carries alpha_dot, and the potential is (1/2) m_p g L_p cos(alpha).
 
 use crate::params::{ParamError, Params};

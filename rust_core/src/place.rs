@@ -264,16 +264,13 @@ pub fn place_observer<const N: usize, const P: usize>(
     place::<N, P>(&a.transpose(), &c.transpose(), poles).map(|k| k.transpose())
 }
 
-/// How an observer gain L is placed. A multi-output L is not unique: the two methods give
-/// different, equally valid gains for the same poles.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Placement {
-    /// The closed form of [`place_observer_structural`] for the pendulum's structure
-    /// (A = [[0, I], [A21, A22]], C = [I 0]): tens of flops instead of KNV's iterations.
-    Structural,
-    /// Kautsky-Nichols-Van Dooren ([`place_observer`]): any observable (A, C), with the
-    /// eigenvector matrix kept well conditioned.
-    Knv,
+crate::choice! {
+    /// How an observer gain L is placed. A multi-output L is not unique: the two methods give
+    /// different, equally valid gains for the same poles.
+    pub enum Placement {
+        Structural = "structural": "the closed form for the pendulum's structure (A = [[0, I], [A21, A22]], C = [I 0]): theta takes the first pole and its partner, alpha the other two; exact, tens of flops",
+        Knv = "knv": "Kautsky-Nichols-Van Dooren: any observable (A, C), eigenvectors kept well conditioned"
+    }
 }
 
 /// Observer gain L (4 x 2) with eig(A - L C) = poles, by `method`.

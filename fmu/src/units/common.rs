@@ -67,14 +67,16 @@ impl Table {
         Block { at, len }
     }
 
-    /// The physical parameters in `PARAM_TABLE` order, start = the `paper` preset.
+    /// The physical parameters in `PARAM_TABLE` order, start = the `paper` preset, min and max
+    /// the table's physical range (an open lower end is refused when the model is built).
     pub fn physical_parameters(&mut self) -> usize {
         let at = self.next();
         for (info, start) in PARAM_TABLE.iter().zip(Params::paper().to_array()) {
             self.push(
                 Var::parameter(info.name, info.description, start)
                     .unit(info.unit)
-                    .min(0.0),
+                    .min(info.range.min)
+                    .max(info.range.max),
             );
         }
         at

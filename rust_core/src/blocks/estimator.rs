@@ -13,7 +13,9 @@ use crate::config::{validate, ConfigError};
 use crate::design::paper_observer_poles;
 use crate::integrate::{rk4, rk4_tv};
 use crate::model::{Mat4, Pendulum, State};
-use crate::place::{place_observer, PlaceError};
+#[cfg(test)]
+use crate::place::place_observer;
+use crate::place::{place_observer_with, PlaceError, Placement};
 use nalgebra::{Complex, Matrix2, SMatrix, Vector2};
 use std::fmt;
 
@@ -34,6 +36,9 @@ crate::config! {
         kind: EstimatorKind = EstimatorKind::None => "", Any;
         /// Observer poles (linear: of A - L C at upright; nonlinear: at every step).
         poles: [Complex<f64>; 4] = paper_observer_poles() => "1/s", Any;
+        /// How L is placed at the poles (the linear observer's when L is absent, and the
+        /// nonlinear observer's at every step).
+        placement: Placement = Placement::Structural => "", Any;
         /// Linear observer gain (4 x 2); absent: placed at the poles on the design model.
         L: Option<[[f64; 2]; 4]> = None => "1/s|1/s|1/s^2|1/s^2", Any;
         /// Initial estimate.
@@ -63,7 +68,7 @@ impl EstimatorConfig {
     pub fn linear_gain(&self, design: &Pendulum) -> Result<Mat42, ConfigError> {
         match self.L {
             Some(l) => Ok(Mat42::from_fn(|r, c| l[r][c])),
-            None => crate::design::observer_gain(design, &self.poles)
+            None => crate::design::observer_gain(design, &self.poles, self.placement)
                 .map_err(|e| ConfigError::new("poles", e.0)),
         }
     }
@@ -239,6 +244,7 @@ impl LinearObserver {
 pub struct NonlinearObserver {
     pub model: Pendulum,
     pub poles: [Complex<f64>; 4],
+    pub placement: Placement,
     pub substeps: u32,
     x_hat: State,
     held: Held,
@@ -251,16 +257,19 @@ impl NonlinearObserver {
     pub fn new(
         model: Pendulum,
         poles: [Complex<f64>; 4],
+        placement: Placement,
         x_hat0: State,
         substeps: u32,
     ) -> Result<Self, EstimatorError> {
         check_finite(x_hat0.as_slice(), "observer.x0")?;
         // Validate the poles once on the upright linearization, and start from that gain.
         let (a, _) = model.jacobians(&State::zeros(), 0.0);
-        let l = place_observer(&a, &output_matrix(), &poles).map_err(EstimatorError::Place)?;
+        let l = place_observer_with(placement, &a, &output_matrix(), &poles)
+            .map_err(EstimatorError::Place)?;
         Ok(Self {
             model,
             poles,
+            placement,
             substeps: substeps.max(1),
             x_hat: x_hat0,
             held: Held::EMPTY,
@@ -276,6 +285,11 @@ impl NonlinearObserver {
     /// The gain used in the last step.
     pub fn gain(&self) -> Mat42 {
         self.l
+    }
+
+    /// The input held over the last step (the one its gain was placed for).
+    pub fn held_input(&self) -> f64 {
+        self.held.u
     }
 
     pub fn reset(&mut self, x_hat0: State) {
@@ -295,7 +309,7 @@ impl NonlinearObserver {
         };
         let u = self.held.u;
         let (a, _) = self.model.jacobians(&self.x_hat, u);
-        let result = match place_observer(&a, &output_matrix(), &self.poles) {
+        let result = match place_observer_with(self.placement, &a, &output_matrix(), &self.poles) {
             Ok(l) => {
                 self.l = l;
                 Ok(())
@@ -446,7 +460,8 @@ impl Estimator {
                 Some(Self::Linear(LinearObserver::new(a, b, l, x0).map_err(bad)?))
             }
             EstimatorKind::Nonlinear => Some(Self::Nonlinear(
-                NonlinearObserver::new(*design, config.poles, x0, sub).map_err(bad)?,
+                NonlinearObserver::new(*design, config.poles, config.placement, x0, sub)
+                    .map_err(bad)?,
             )),
             EstimatorKind::Ekf => Some(Self::Ekf(
                 Ekf::new(*design, config.ekf(), x0, sub).map_err(bad)?,
@@ -626,7 +641,8 @@ mod tests {
     fn nonlinear_observer_converges_on_a_falling_pendulum() {
         let m = Pendulum::paper();
         let mut plant = Plant::new(m, State::new(0.0, 0.05, 0.0, 0.0), 2);
-        let obs = NonlinearObserver::new(m, poles(), State::repeat(0.5), 1).unwrap();
+        let obs =
+            NonlinearObserver::new(m, poles(), Placement::Knv, State::repeat(0.5), 1).unwrap();
         let mut est = Estimator::Nonlinear(obs);
         let worst = track(&mut est, &mut plant, 4000, 1000, |_| 0.0);
         assert!(worst < 1e-4, "{worst}");
@@ -634,6 +650,39 @@ mod tests {
             unreachable!()
         };
         assert_eq!(obs.place_failures, 0);
+    }
+
+    #[test]
+    fn the_per_step_gain_places_the_poles_at_every_step() {
+        // Along a falling pendulum (alpha through every angle), both methods: the achieved
+        // eigenvalues of A(x_hat) - L C stay within 1e-8 of the requested poles.
+        use crate::design::{eigenvalues, pole_error};
+        let m = Pendulum::paper();
+        let requested = [
+            Complex::new(-4.0, 1.0),
+            Complex::new(-4.0, -1.0),
+            Complex::new(-5.0, 0.0),
+            Complex::new(-5.5, 0.0),
+        ];
+        for method in [Placement::Structural, Placement::Knv] {
+            for ps in [poles(), requested] {
+                let mut plant = Plant::new(m, State::new(0.0, 0.05, 0.0, 0.0), 2);
+                let mut obs = NonlinearObserver::new(m, ps, method, State::repeat(0.5), 1).unwrap();
+                let mut worst: f64 = 0.0;
+                for k in 0..3000 {
+                    let (x_hat, u) = (obs.estimate(), 0.2 * (k as f64 * 1e-3).sin());
+                    obs.update(&[plant.state[0], plant.state[1]], 1e-3).unwrap();
+                    if k > 0 {
+                        let (a, _) = m.jacobians(&x_hat, obs.held_input());
+                        let e = eigenvalues(&(a - obs.gain() * output_matrix()));
+                        worst = worst.max(pole_error(&e, &ps));
+                    }
+                    obs.set_input(u);
+                    plant.step(u, 1e-3).unwrap();
+                }
+                assert!(worst < 1e-8, "{method:?}: {worst:e}");
+            }
+        }
     }
 
     #[test]
@@ -655,7 +704,7 @@ mod tests {
         let all = [
             Estimator::Linear(LinearObserver::new(a, b, l, State::repeat(0.1)).unwrap()),
             Estimator::Nonlinear(
-                NonlinearObserver::new(m, poles(), State::repeat(0.1), 1).unwrap(),
+                NonlinearObserver::new(m, poles(), Placement::Knv, State::repeat(0.1), 1).unwrap(),
             ),
             Estimator::Ekf(
                 Ekf::new(m, EstimatorConfig::default().ekf(), State::repeat(0.1), 1).unwrap(),
@@ -677,7 +726,9 @@ mod tests {
     #[test]
     fn bad_configs_are_rejected() {
         let m = Pendulum::paper();
-        assert!(NonlinearObserver::new(m, poles(), State::repeat(f64::NAN), 1).is_err());
+        assert!(
+            NonlinearObserver::new(m, poles(), Placement::Knv, State::repeat(f64::NAN), 1).is_err()
+        );
         let bad = EkfConfig {
             r: [0.0, 1.0],
             ..EstimatorConfig::default().ekf()
