@@ -742,6 +742,26 @@ impl BatchPlant {
         self.consts.len() * std::mem::size_of::<f64>()
     }
 
+    /// Replaces pendulum `i`'s model (its constants, by the same expressions as `new`), e.g.
+    /// new parameters at an episode reset (`crate::vec_env`). The batch must hold one model
+    /// per pendulum, or be a single pendulum; the other pendulums are untouched.
+    pub fn set_model(&mut self, i: usize, model: &Pendulum) -> Result<(), BatchError> {
+        if i >= self.n || (self.shared && self.n != 1) {
+            return Err(BatchError::BadLength {
+                what: "set_model (an index of a batch with one model per pendulum)",
+                expected: self.n,
+                got: i,
+            });
+        }
+        let npad = self.consts.len() / NC;
+        // Lane i; the padding lanes copy the last pendulum (all lanes for a single one).
+        let lanes = if i + 1 == self.n { i..npad } else { i..i + 1 };
+        for (c, v) in constants(model).iter().enumerate() {
+            self.consts[c * npad + lanes.start..c * npad + lanes.end].fill(*v);
+        }
+        Ok(())
+    }
+
     /// Sets the state (4 n values) and t = 0.
     pub fn reset(&mut self, x0: &[f64]) -> Result<(), BatchError> {
         if x0.len() != self.state.len() {

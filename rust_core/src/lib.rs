@@ -20,6 +20,7 @@ pub mod place;
 pub mod plant;
 pub mod rng;
 pub mod sweep;
+pub mod vec_env;
 
 pub use closed_loop::{ClosedLoop, LoopConfig, LoopResult};
 pub use config::{Config, ConfigError};

@@ -1,0 +1,1282 @@
+//! Reinforcement-learning environments on the batch kernel: N rotary pendulums with their
+//! rewards, terminations, sensors and autoresets, all stepped in one call.
+//!
+//! One step of env i with the action a (volts), in this order:
+//!
+//! 1. `u = clamp(a, -V_max, V_max)` with the V_max of the episode's parameters;
+//! 2. `x_{k+1}`: the state after holding u over `dt` (RK4, `substeps`; the batch kernel);
+//! 3. on `x_{k+1} = [θ, α, θ̇, α̇]` (α = 0 upright, θ counting whole turns):
+//!    - reward `r = w_upright (1 + cos α) / 2 - w_voltage (u / V_max)^2 - w_arm_speed θ̇^2
+//!      - w_arm_travel θ^2`;
+//!    - `terminated = |wrap(α)| > alpha_limit or |θ| > theta_limit` (each only if set);
+//!    - `truncated = k + 1 >= round(duration / dt)` (the episode's step count);
+//! 4. the observation: the sensor measures `y = quantize([θ, α]) + noise` (the core's
+//!    [`Sensor`]) from `x_{k+1}`, i.e. after the step the action caused; the observation kind
+//!    makes the measurement vector from y and the true rates (see [`ObsKind`]); with
+//!    `obs_delay = d` the observation carries the measurement taken d steps earlier (a rig's
+//!    sensor latency); with `last_action` the applied u is appended (not delayed: the
+//!    controller knows its own output).
+//!
+//! Autoreset (gymnasium 1.x's modes): `next_step` resets an env at the step after the one
+//! that ended its episode (its action is ignored, reward 0, neither flag set, the
+//! observation is the new episode's first); `same_step` resets it within the step that ended
+//! it (the observation is the new episode's first, the final one is written to `final_obs`);
+//! `disabled` never resets inside `step`.
+//!
+//! A reset draws the initial state `x0 + x0_spread * (2 U - 1)` (four uniforms U from the
+//! env's episode stream, a seeded [`Rng`]), seeds the sensor's noise from the same stream,
+//! and takes the env's pending parameters if it has any (domain randomization: the caller
+//! draws the next episode's parameters ahead; [`Pendulum::new`] recomputes every derived
+//! constant from them). Every env's computation depends only on its own seed, parameters and
+//! actions: the same bits whatever N, the chunking or the thread count.
+//!
+//! The envs are split into chunks of [`CHUNK`] pendulums, each a single-threaded
+//! [`BatchPlant`]; a step is one parallel pass over the chunks that integrates a chunk and
+//! then scores and observes it while its state is in cache. Nothing is allocated in `step`
+//! by this module.
+
+use crate::batch::{sin_cos, BatchError, BatchPlant, Kernel};
+use crate::blocks::{Sensor, SensorConfig};
+use crate::config::{validate, ConfigError};
+use crate::model::{wrap_angle, Pendulum, State};
+use crate::rng::Rng;
+use rayon::prelude::*;
+use std::f64::consts::PI;
+use std::fmt;
+use wide::f64x4;
+
+/// Pendulums per chunk: two kernel tiles; enough work per task to amortize a rayon task, and
+/// 16 tasks at N = 4096 to balance two to eight threads.
+pub const CHUNK: usize = 256;
+/// Longest observation delay, in control periods.
+pub const MAX_DELAY: u32 = 64;
+
+crate::choice! {
+    /// What an observation holds, from the measured angles y = [y_θ, y_α] and the true rates.
+    pub enum ObsKind {
+        SinCos = "sincos": "[cos y_θ, sin y_θ, cos y_α, sin y_α, θ̇, α̇]",
+        Angles = "angles": "[y_θ, wrap(y_α), θ̇, α̇] (wrap to (-π, π], 0 upright)",
+        Measured = "measured": "[y_θ, wrap(y_α)]: the encoder angles only, as a rig gives them"
+    }
+}
+
+crate::choice! {
+    /// When an env whose episode ended starts the next one (gymnasium 1.x's autoreset modes).
+    pub enum Autoreset {
+        NextStep = "next_step": "at the next step: its action is ignored, reward 0, the new first observation",
+        SameStep = "same_step": "within the step that ended it: the new first observation, the final one in final_obs",
+        Disabled = "disabled": "never inside step (reset it yourself)"
+    }
+}
+
+crate::config! {
+    /// Weights of the reward r = upright (1 + cos α) / 2 - voltage (u / V_max)^2
+    /// - arm_speed θ̇^2 - arm_travel θ^2, per control step, on the state the step reached.
+    pub struct RewardConfig {
+        /// Weight of (1 + cos α) / 2: 1 upright, 0 hanging.
+        upright: f64 = 1.0 => "", NonNegative;
+        /// Weight of (u / V_max)^2, the squared voltage as a fraction of the limit.
+        voltage: f64 = 0.05 => "", NonNegative;
+        /// Weight of θ̇^2, the squared arm speed.
+        arm_speed: f64 = 0.002 => "s^2/rad^2", NonNegative;
+        /// Weight of θ^2, the squared arm angle from its zero (θ counts whole turns).
+        arm_travel: f64 = 0.02 => "1/rad^2", NonNegative;
+    }
+}
+
+fn check_env(c: &EnvConfig) -> Result<(), ConfigError> {
+    let steps = (c.duration / c.dt).round();
+    if steps < 1.0 {
+        return Err(ConfigError::new(
+            "duration",
+            format!(
+                "must be at least one control period dt = {}, got {}",
+                c.dt, c.duration
+            ),
+        ));
+    }
+    if steps > f64::from(u32::MAX) {
+        return Err(ConfigError::new(
+            "duration",
+            format!(
+                "duration / dt = {steps:e} steps exceeds {} per episode",
+                u32::MAX
+            ),
+        ));
+    }
+    Ok(())
+}
+
+crate::config! {
+    /// One environment (all envs of a vector share it): timing, episode, start, reward,
+    /// termination, observation, sensor and autoreset.
+    #[cross_check(check_env)]
+    pub struct EnvConfig {
+        /// Control period: the action is held for dt.
+        dt: f64 = 0.01 => "s", Range(1e-5, 1.0);
+        /// RK4 substeps per control period.
+        substeps: u32 = 2 => "", Range(1.0, 1000.0);
+        /// Episode length: truncated after round(duration / dt) steps.
+        duration: f64 = 5.0 => "s", Positive;
+        /// Centre of the initial state [θ, α, θ̇, α̇] (α = 0 upright, π hanging).
+        x0: State = State::new(0.0, PI, 0.0, 0.0) => "rad|rad|rad/s|rad/s", Any;
+        /// Half-widths of the uniform spread around x0 drawn at each reset.
+        x0_spread: [f64; 4] = [0.05; 4] => "rad|rad|rad/s|rad/s", NonNegative;
+        /// Terminated when |α| (wrapped to (-π, π]) exceeds this; absent: never.
+        alpha_limit: Option<f64> = None => "rad", Positive;
+        /// Terminated when |θ| exceeds this (a rig's end stops or cable); absent: never.
+        theta_limit: Option<f64> = None => "rad", Positive;
+        /// The reward's weights.
+        reward: RewardConfig = RewardConfig::default() => "", Any;
+        /// What an observation holds.
+        observation: ObsKind = ObsKind::SinCos => "", Any;
+        /// Append the voltage applied over the last step (0 after a reset).
+        last_action: bool = false => "", Any;
+        /// Sensor latency: the observation carries the measurement of this many steps ago.
+        obs_delay: u32 = 0 => "", Range(0.0, 64.0);
+        /// Standard deviation of the white Gaussian noise on the measured [θ, α].
+        noise_std: [f64; 2] = [0.0; 2] => "rad", NonNegative;
+        /// Encoder resolution of the measured angles (applied before the noise); 0: exact.
+        quantization: f64 = 0.0 => "rad", NonNegative;
+        /// When an env whose episode ended is reset.
+        autoreset: Autoreset = Autoreset::NextStep => "", Any;
+    }
+}
+
+impl EnvConfig {
+    /// The swing-up task (the default): from hanging, no termination, 5 s episodes.
+    pub fn swing_up() -> Self {
+        Self::default()
+    }
+
+    /// The balance task: from near upright, terminated when |α| passes 0.35 rad (20 deg).
+    pub fn balance() -> Self {
+        Self {
+            x0: State::zeros(),
+            x0_spread: [0.1, 0.05, 0.05, 0.05],
+            alpha_limit: Some(0.35),
+            ..Self::default()
+        }
+    }
+
+    /// The defaults of a task by name: "swing_up" or "balance".
+    pub fn for_task(task: &str) -> Option<Self> {
+        match task {
+            "swing_up" => Some(Self::swing_up()),
+            "balance" => Some(Self::balance()),
+            _ => None,
+        }
+    }
+
+    /// Steps per episode, round(duration / dt).
+    pub fn episode_steps(&self) -> u32 {
+        (self.duration / self.dt)
+            .round()
+            .clamp(1.0, f64::from(u32::MAX)) as u32
+    }
+
+    /// Values of the measurement part of an observation.
+    pub fn measurement_dim(&self) -> usize {
+        match self.observation {
+            ObsKind::SinCos => 6,
+            ObsKind::Angles => 4,
+            ObsKind::Measured => 2,
+        }
+    }
+
+    /// Values of an observation.
+    pub fn obs_dim(&self) -> usize {
+        self.measurement_dim() + usize::from(self.last_action)
+    }
+
+    /// The sensor measures exactly (no noise, no quantization).
+    fn exact_sensor(&self) -> bool {
+        self.noise_std == [0.0; 2] && self.quantization == 0.0
+    }
+}
+
+/// Why a call was refused (nothing changed) or failed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EnvError {
+    Config(ConfigError),
+    /// An action is not finite.
+    BadAction {
+        index: usize,
+        value: f64,
+    },
+    /// A buffer or argument does not have the size the call needs.
+    BadLength {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    /// An env index out of range.
+    BadIndex {
+        what: &'static str,
+        index: usize,
+    },
+    /// A reset state is not finite.
+    BadState {
+        index: usize,
+        value: f64,
+    },
+    /// Pending parameters need a vector built with one model per env.
+    SharedModel,
+    /// An env's state became non-finite (dt too large for its parameters): the vector is
+    /// left part-stepped and must be reset.
+    Diverged {
+        env: usize,
+    },
+    /// A step after a divergence, before a full reset.
+    NeedsReset,
+    /// The batch kernel refused (should not happen: the arguments are checked here).
+    Batch(BatchError),
+}
+
+impl fmt::Display for EnvError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Config(e) => write!(f, "{e}"),
+            Self::BadAction { index, value } => {
+                write!(f, "actions[{index}] = {value} is not finite")
+            }
+            Self::BadLength {
+                what,
+                expected,
+                got,
+            } => write!(f, "{what} must have {expected} values, got {got}"),
+            Self::BadIndex { what, index } => write!(f, "{what}: env index {index} out of range"),
+            Self::BadState { index, value } => write!(
+                f,
+                "state[{}, {}] = {value} is not finite",
+                index / 4,
+                index % 4
+            ),
+            Self::SharedModel => write!(
+                f,
+                "this vector shares one model across its envs; build it with one model per env \
+                 to give envs their own parameters"
+            ),
+            Self::Diverged { env } => write!(
+                f,
+                "env {env}: the state became non-finite (use more substeps or a smaller dt); \
+                 reset the environment"
+            ),
+            Self::NeedsReset => write!(f, "an earlier step diverged: reset every env first"),
+            Self::Batch(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for EnvError {}
+
+impl From<ConfigError> for EnvError {
+    fn from(e: ConfigError) -> Self {
+        Self::Config(e)
+    }
+}
+
+/// The outputs of [`VecEnv::step`], one row per env (`obs` and `final_obs`: `obs_dim` values
+/// a row).
+pub struct StepOut<'a> {
+    pub obs: &'a mut [f32],
+    pub reward: &'a mut [f64],
+    pub terminated: &'a mut [bool],
+    pub truncated: &'a mut [bool],
+    /// Envs reset within this step (they took their pending parameters).
+    pub reset: &'a mut [bool],
+    /// Same-step autoreset: the last observation of each env whose episode ended; other
+    /// rows are left as they were.
+    pub final_obs: &'a mut [f32],
+}
+
+/// What every env of the vector shares, derived once from the configuration.
+#[derive(Debug, Clone)]
+struct Layout {
+    cfg: EnvConfig,
+    max_steps: u32,
+    mdim: usize,
+    odim: usize,
+    /// Ring entries per env: obs_delay + 1.
+    ring: usize,
+    exact_sensor: bool,
+}
+
+/// One env's evolving state besides its pendulum.
+#[derive(Debug, Clone)]
+struct Slot {
+    /// The episode stream: initial states and each episode's noise seed.
+    rng: Rng,
+    sensor: Sensor,
+    /// Parameters for the next episode, taken at its reset.
+    pending: Option<Pendulum>,
+    /// V_max of this episode's parameters.
+    v_max: f64,
+    steps: u32,
+    /// The last step ended the episode.
+    done: bool,
+    last_u: f64,
+    /// Next ring entry to write.
+    head: usize,
+}
+
+/// The envs `start .. start + slots.len()`, integrated by their own single-threaded batch.
+#[derive(Debug)]
+struct Chunk {
+    start: usize,
+    batch: BatchPlant,
+    /// Each env's current parameters (for queries and resets; not read in the step).
+    models: Vec<Pendulum>,
+    slots: Vec<Slot>,
+    /// The kernel's output buffer, swapped with the batch state after each step.
+    next: Vec<f64>,
+    /// The applied (clamped) inputs.
+    u: Vec<f64>,
+    /// Measurements kept for the delay: `ring` entries of `mdim` values per env.
+    ring: Vec<f32>,
+    /// sin and cos of each env's [θ, α] after the step: [sin θ, cos θ, sin α, cos α].
+    trig: Vec<[f64; 4]>,
+}
+
+/// [sin a, cos a, sin b, cos b] by the batch's vectorized sin/cos (within 2 eps of libm's).
+#[inline]
+fn trig2(a: f64, b: f64) -> [f64; 4] {
+    let (s, c) = sin_cos(f64x4::new([a, b, 0.0, 0.0]));
+    let (s, c) = (s.to_array(), c.to_array());
+    [s[0], c[0], s[1], c[1]]
+}
+
+/// [`trig2`] of [θ, α] for every row of an n x 4 state, four rows per vector call.
+fn trig_rows(state: &[f64], out: &mut [[f64; 4]]) {
+    let mut rows = state.chunks_exact(16).zip(out.chunks_exact_mut(4));
+    for (x, t) in &mut rows {
+        let (st, ct) = sin_cos(f64x4::new([x[0], x[4], x[8], x[12]]));
+        let (sa, ca) = sin_cos(f64x4::new([x[1], x[5], x[9], x[13]]));
+        let (st, ct, sa, ca) = (st.to_array(), ct.to_array(), sa.to_array(), ca.to_array());
+        for j in 0..4 {
+            t[j] = [st[j], ct[j], sa[j], ca[j]];
+        }
+    }
+    let done = out.len() / 4 * 4;
+    for (x, t) in state[4 * done..].chunks_exact(4).zip(&mut out[done..]) {
+        *t = trig2(x[0], x[1]);
+    }
+}
+
+/// A chunk with its actions and output rows, as the step's iterators hand them out.
+type ChunkArgs<'a> = (
+    &'a mut Chunk,
+    &'a [f64],
+    &'a mut [f32],
+    &'a mut [f64],
+    &'a mut [bool],
+    &'a mut [bool],
+    &'a mut [bool],
+    &'a mut [f32],
+);
+
+/// Output rows of one chunk.
+struct ChunkOut<'a> {
+    obs: &'a mut [f32],
+    reward: &'a mut [f64],
+    terminated: &'a mut [bool],
+    truncated: &'a mut [bool],
+    reset: &'a mut [bool],
+    final_obs: &'a mut [f32],
+}
+
+impl Chunk {
+    fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// Env i's measurement of its state x (`trig`: sin and cos of its true θ and α), written
+    /// into `m` (`mdim` values).
+    #[inline]
+    fn measure(slot: &mut Slot, lay: &Layout, x: &[f64], trig: &[f64; 4], m: &mut [f32]) {
+        let y = if lay.exact_sensor {
+            [x[0], x[1]]
+        } else {
+            slot.sensor.measure(&State::new(x[0], x[1], x[2], x[3]))
+        };
+        match lay.cfg.observation {
+            ObsKind::SinCos => {
+                let [st, ct, sa, ca] = if lay.exact_sensor {
+                    *trig
+                } else {
+                    trig2(y[0], y[1])
+                };
+                for (mi, v) in m.iter_mut().zip([ct, st, ca, sa, x[2], x[3]]) {
+                    *mi = v as f32;
+                }
+            }
+            ObsKind::Angles => {
+                for (mi, v) in m.iter_mut().zip([y[0], wrap_angle(y[1]), x[2], x[3]]) {
+                    *mi = v as f32;
+                }
+            }
+            ObsKind::Measured => {
+                m[0] = y[0] as f32;
+                m[1] = wrap_angle(y[1]) as f32;
+            }
+        }
+    }
+
+    /// Measures env i at its current state and writes its observation; `fill` (a reset)
+    /// fills the whole delay line with this measurement.
+    #[inline]
+    fn observe(&mut self, i: usize, lay: &Layout, trig: &[f64; 4], fill: bool, obs: &mut [f32]) {
+        let slot = &mut self.slots[i];
+        let x = &self.batch.state[4 * i..4 * i + 4];
+        let md = lay.mdim;
+        if lay.ring == 1 {
+            Self::measure(slot, lay, x, trig, &mut obs[..md]);
+        } else {
+            let ring = &mut self.ring[i * lay.ring * md..(i + 1) * lay.ring * md];
+            let at = if fill { 0 } else { slot.head };
+            Self::measure(slot, lay, x, trig, &mut ring[at * md..(at + 1) * md]);
+            if fill {
+                let (first, rest) = ring.split_at_mut(md);
+                for e in rest.chunks_exact_mut(md) {
+                    e.copy_from_slice(first);
+                }
+                slot.head = 0;
+            } else {
+                slot.head = (slot.head + 1) % lay.ring;
+            }
+            // After the write, the entry at `head` is the oldest: obs_delay steps old.
+            obs[..md].copy_from_slice(&ring[slot.head * md..(slot.head + 1) * md]);
+        }
+        if lay.cfg.last_action {
+            obs[md] = slot.last_u as f32;
+        }
+    }
+
+    /// Starts env i's next episode: draws its initial state (or takes `given`), seeds its
+    /// noise, takes its pending parameters, and writes its first observation.
+    fn reset_env(&mut self, i: usize, lay: &Layout, given: Option<&[f64]>, obs: &mut [f32]) {
+        let cfg = &lay.cfg;
+        let slot = &mut self.slots[i];
+        let mut x = [0.0; 4];
+        for (j, xj) in x.iter_mut().enumerate() {
+            *xj = cfg.x0[j] + cfg.x0_spread[j] * (2.0 * slot.rng.uniform() - 1.0);
+        }
+        // The draws above are taken even for a given state, so that later episodes do not
+        // depend on whether one was given.
+        if let Some(g) = given {
+            x.copy_from_slice(g);
+        }
+        slot.sensor.set_rng(Rng::new(slot.rng.next_u64()));
+        if let Some(m) = slot.pending.take() {
+            // Cannot fail: pending parameters are only accepted for per-env batches.
+            let _ = self.batch.set_model(i, &m);
+            slot.v_max = m.params().V_max;
+            self.models[i] = m;
+        }
+        slot.steps = 0;
+        slot.done = false;
+        slot.last_u = 0.0;
+        self.batch.state[4 * i..4 * i + 4].copy_from_slice(&x);
+        self.observe(i, lay, &trig2(x[0], x[1]), true, obs);
+    }
+
+    fn step(
+        &mut self,
+        lay: &Layout,
+        actions: &[f64],
+        out: ChunkOut<'_>,
+    ) -> Result<usize, EnvError> {
+        let cfg = &lay.cfg;
+        let next_step = cfg.autoreset == Autoreset::NextStep;
+        for ((u, s), a) in self.u.iter_mut().zip(&self.slots).zip(actions) {
+            // A finished env's action is ignored under next-step autoreset (it is reset below).
+            *u = if next_step && s.done {
+                0.0
+            } else {
+                a.clamp(-s.v_max, s.v_max)
+            };
+        }
+        self.batch
+            .advance_into(&self.u, cfg.dt, false, &mut self.next)
+            .map_err(|e| match e {
+                BatchError::Diverged { pendulum, .. } => EnvError::Diverged {
+                    env: self.start + pendulum,
+                },
+                e => EnvError::Batch(e),
+            })?;
+        // `advance_into` wrote the whole new state: make it the batch's without a copy.
+        std::mem::swap(&mut self.batch.state, &mut self.next);
+        trig_rows(&self.batch.state, &mut self.trig);
+        let w = &cfg.reward;
+        let od = lay.odim;
+        let mut resets = 0;
+        for i in 0..self.len() {
+            let obs = &mut out.obs[i * od..(i + 1) * od];
+            if next_step && self.slots[i].done {
+                self.reset_env(i, lay, None, obs);
+                out.reward[i] = 0.0;
+                out.terminated[i] = false;
+                out.truncated[i] = false;
+                out.reset[i] = true;
+                resets += 1;
+                continue;
+            }
+            let u = self.u[i];
+            let x = &self.batch.state[4 * i..4 * i + 4];
+            let (th, al, td) = (x[0], x[1], x[2]);
+            let trig = self.trig[i];
+            let ca = trig[3];
+            let slot = &mut self.slots[i];
+            slot.steps += 1;
+            slot.last_u = u;
+            let un = u / slot.v_max;
+            out.reward[i] = w.upright * 0.5 * (1.0 + ca)
+                - w.voltage * un * un
+                - w.arm_speed * td * td
+                - w.arm_travel * th * th;
+            let terminated = cfg.alpha_limit.is_some_and(|l| wrap_angle(al).abs() > l)
+                || cfg.theta_limit.is_some_and(|l| th.abs() > l);
+            let truncated = slot.steps >= lay.max_steps;
+            let done = terminated || truncated;
+            slot.done = done;
+            out.terminated[i] = terminated;
+            out.truncated[i] = truncated;
+            out.reset[i] = false;
+            self.observe(i, lay, &trig, false, obs);
+            if done && cfg.autoreset == Autoreset::SameStep {
+                out.final_obs[i * od..(i + 1) * od].copy_from_slice(obs);
+                self.reset_env(i, lay, None, obs);
+                out.reset[i] = true;
+                resets += 1;
+            }
+        }
+        Ok(resets)
+    }
+}
+
+/// N environments stepped together. See the module docs.
+#[derive(Debug)]
+pub struct VecEnv {
+    lay: Layout,
+    n: usize,
+    per_env: bool,
+    chunks: Vec<Chunk>,
+    pool: Option<rayon::ThreadPool>,
+    threads: usize,
+    broken: bool,
+}
+
+impl VecEnv {
+    /// `n` envs with the parameters `models` (one for all, or one per env). `per_env`: give
+    /// every env its own model slot, so that pending parameters can replace it at a reset
+    /// (implied by `models.len() == n > 1`). `threads`: None, one per core; 1, the calling
+    /// thread only. Every env is reset once, with episode stream i, before this returns.
+    pub fn new(
+        config: EnvConfig,
+        models: &[Pendulum],
+        n: usize,
+        per_env: bool,
+        threads: Option<usize>,
+    ) -> Result<Self, EnvError> {
+        validate(&config)?;
+        if models.len() != 1 && models.len() != n {
+            return Err(EnvError::BadLength {
+                what: "models",
+                expected: n,
+                got: models.len(),
+            });
+        }
+        let per_env = per_env || models.len() > 1;
+        let sensor = Sensor::new(SensorConfig {
+            noise_std: config.noise_std,
+            quantization: config.quantization,
+            seed: 0,
+        })?;
+        let lay = Layout {
+            max_steps: config.episode_steps(),
+            mdim: config.measurement_dim(),
+            odim: config.obs_dim(),
+            ring: config.obs_delay.min(MAX_DELAY) as usize + 1,
+            exact_sensor: config.exact_sensor(),
+            cfg: config,
+        };
+        let model = |i: usize| models[if models.len() == 1 { 0 } else { i }];
+        let mut chunks = Vec::with_capacity(n.div_ceil(CHUNK));
+        for start in (0..n).step_by(CHUNK) {
+            let len = CHUNK.min(n - start);
+            let ms: Vec<Pendulum> = (start..start + len).map(model).collect();
+            let x0: Vec<f64> = (0..len)
+                .flat_map(|_| lay.cfg.x0.iter().copied().collect::<Vec<_>>())
+                .collect();
+            let n_models = if per_env { len } else { 1 };
+            let batch = BatchPlant::from_models(
+                n_models,
+                |j| ms[j],
+                x0,
+                lay.cfg.substeps,
+                Some(1),
+                Kernel::best(),
+            )
+            .map_err(EnvError::Batch)?;
+            let slots = ms
+                .iter()
+                .enumerate()
+                .map(|(j, m)| Slot {
+                    rng: Rng::new((start + j) as u64),
+                    sensor: sensor.clone(),
+                    pending: None,
+                    v_max: m.params().V_max,
+                    steps: 0,
+                    done: false,
+                    last_u: 0.0,
+                    head: 0,
+                })
+                .collect();
+            chunks.push(Chunk {
+                start,
+                batch,
+                models: ms,
+                slots,
+                next: vec![0.0; 4 * len],
+                u: vec![0.0; len],
+                ring: vec![0.0; len * lay.ring * lay.mdim],
+                trig: vec![[0.0; 4]; len],
+            });
+        }
+        let threads = threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |v| v.get()))
+            .max(1);
+        let pool = if threads > 1 && chunks.len() > 1 {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .map_err(|_| EnvError::BadLength {
+                        what: "threads",
+                        expected: 1,
+                        got: threads,
+                    })?,
+            )
+        } else {
+            None
+        };
+        let mut env = Self {
+            lay,
+            n,
+            per_env,
+            chunks,
+            pool,
+            threads,
+            broken: false,
+        };
+        let mut obs = vec![0.0f32; n * env.lay.odim];
+        env.reset(None, None, &mut obs)?;
+        Ok(env)
+    }
+
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    pub fn config(&self) -> &EnvConfig {
+        &self.lay.cfg
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.lay.odim
+    }
+
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Whether envs can be given their own parameters ([`Self::set_pending`]).
+    pub fn per_env(&self) -> bool {
+        self.per_env
+    }
+
+    fn locate(&self, i: usize, what: &'static str) -> Result<(usize, usize), EnvError> {
+        if i < self.n {
+            Ok((i / CHUNK, i % CHUNK))
+        } else {
+            Err(EnvError::BadIndex { what, index: i })
+        }
+    }
+
+    /// Restarts env i's episode stream from `seed` (the next reset draws from it).
+    pub fn seed(&mut self, i: usize, seed: u64) -> Result<(), EnvError> {
+        let (c, j) = self.locate(i, "seed")?;
+        self.chunks[c].slots[j].rng = Rng::new(seed);
+        Ok(())
+    }
+
+    /// Parameters for env i's next episode (replacing any pending ones).
+    pub fn set_pending(&mut self, i: usize, model: Pendulum) -> Result<(), EnvError> {
+        if !self.per_env {
+            return Err(EnvError::SharedModel);
+        }
+        let (c, j) = self.locate(i, "set_pending")?;
+        self.chunks[c].slots[j].pending = Some(model);
+        Ok(())
+    }
+
+    /// Env i's current parameters.
+    pub fn model(&self, i: usize) -> Result<&Pendulum, EnvError> {
+        let (c, j) = self.locate(i, "model")?;
+        Ok(&self.chunks[c].models[j])
+    }
+
+    /// Env i's state [θ, α, θ̇, α̇].
+    pub fn state(&self, i: usize) -> Result<[f64; 4], EnvError> {
+        let (c, j) = self.locate(i, "state")?;
+        let s = &self.chunks[c].batch.state[4 * j..4 * j + 4];
+        Ok([s[0], s[1], s[2], s[3]])
+    }
+
+    /// Steps env i has taken in its episode.
+    pub fn episode_steps(&self, i: usize) -> Result<u32, EnvError> {
+        let (c, j) = self.locate(i, "episode_steps")?;
+        Ok(self.chunks[c].slots[j].steps)
+    }
+
+    /// Resets the envs of `mask` (None: all) and writes their first observations into their
+    /// rows of `obs` (`n * obs_dim`; other rows untouched). `states` (`4 n` values, None:
+    /// drawn) gives initial states; rows of envs outside the mask are ignored.
+    pub fn reset(
+        &mut self,
+        mask: Option<&[bool]>,
+        states: Option<&[f64]>,
+        obs: &mut [f32],
+    ) -> Result<(), EnvError> {
+        let (n, od) = (self.n, self.lay.odim);
+        check_len("obs", n * od, obs.len())?;
+        if let Some(m) = mask {
+            check_len("mask", n, m.len())?;
+        }
+        if let Some(s) = states {
+            check_len("states", 4 * n, s.len())?;
+            let bad = (0..n)
+                .filter(|&i| mask.is_none_or(|m| m[i]))
+                .flat_map(|i| 4 * i..4 * i + 4)
+                .find(|&k| !s[k].is_finite());
+            if let Some(k) = bad {
+                return Err(EnvError::BadState {
+                    index: k,
+                    value: s[k],
+                });
+            }
+        }
+        for c in &mut self.chunks {
+            for j in 0..c.len() {
+                let i = c.start + j;
+                if mask.is_some_and(|m| !m[i]) {
+                    continue;
+                }
+                let given = states.map(|s| &s[4 * i..4 * i + 4]);
+                c.reset_env(j, &self.lay, given, &mut obs[i * od..(i + 1) * od]);
+            }
+        }
+        if mask.is_none_or(|m| m.iter().all(|&b| b)) {
+            self.broken = false;
+        }
+        Ok(())
+    }
+
+    /// One step of every env with `actions` (n volts): see the module docs. Returns how many
+    /// envs were reset within the step. A non-finite action is refused before anything
+    /// changes.
+    pub fn step(&mut self, actions: &[f64], out: StepOut<'_>) -> Result<usize, EnvError> {
+        let (n, od) = (self.n, self.lay.odim);
+        if self.broken {
+            return Err(EnvError::NeedsReset);
+        }
+        check_len("actions", n, actions.len())?;
+        check_len("obs", n * od, out.obs.len())?;
+        check_len("final_obs", n * od, out.final_obs.len())?;
+        for (what, len) in [
+            ("reward", out.reward.len()),
+            ("terminated", out.terminated.len()),
+            ("truncated", out.truncated.len()),
+            ("reset", out.reset.len()),
+        ] {
+            check_len(what, n, len)?;
+        }
+        if let Some(i) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(EnvError::BadAction {
+                index: i,
+                value: actions[i],
+            });
+        }
+        let lay = &self.lay;
+        let fold = |acc: Result<usize, EnvError>, r: Result<usize, EnvError>| match (acc, r) {
+            (Err(a), Err(b)) => Err(first_error(a, b)),
+            (Err(e), _) | (_, Err(e)) => Err(e),
+            (Ok(a), Ok(b)) => Ok(a + b),
+        };
+        let StepOut {
+            obs,
+            reward,
+            terminated,
+            truncated,
+            reset,
+            final_obs,
+        } = out;
+        let one = |(c, a, obs, reward, terminated, truncated, reset, final_obs): ChunkArgs<'_>| {
+            c.step(
+                lay,
+                a,
+                ChunkOut {
+                    obs,
+                    reward,
+                    terminated,
+                    truncated,
+                    reset,
+                    final_obs,
+                },
+            )
+        };
+        // One task per chunk; the first error by env index, else the total reset count.
+        let result = match &self.pool {
+            Some(pool) => pool.install(|| {
+                (
+                    self.chunks.par_iter_mut(),
+                    actions.par_chunks(CHUNK),
+                    obs.par_chunks_mut(CHUNK * od),
+                    reward.par_chunks_mut(CHUNK),
+                    terminated.par_chunks_mut(CHUNK),
+                    truncated.par_chunks_mut(CHUNK),
+                    reset.par_chunks_mut(CHUNK),
+                    final_obs.par_chunks_mut(CHUNK * od),
+                )
+                    .into_par_iter()
+                    .map(one)
+                    .reduce(|| Ok(0), fold)
+            }),
+            None => self
+                .chunks
+                .iter_mut()
+                .zip(actions.chunks(CHUNK))
+                .zip(obs.chunks_mut(CHUNK * od))
+                .zip(reward.chunks_mut(CHUNK))
+                .zip(terminated.chunks_mut(CHUNK))
+                .zip(truncated.chunks_mut(CHUNK))
+                .zip(reset.chunks_mut(CHUNK))
+                .zip(final_obs.chunks_mut(CHUNK * od))
+                .map(|(((((((c, a), o), r), te), tr), re), f)| one((c, a, o, r, te, tr, re, f)))
+                .fold(Ok(0), fold),
+        };
+        if result.is_err() {
+            // Some chunks have stepped and others not: only a reset makes the vector whole.
+            self.broken = true;
+        }
+        result
+    }
+}
+
+fn first_error(a: EnvError, b: EnvError) -> EnvError {
+    match (&a, &b) {
+        (EnvError::Diverged { env: x }, EnvError::Diverged { env: y }) if y < x => b,
+        _ => a,
+    }
+}
+
+fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), EnvError> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(EnvError::BadLength {
+            what,
+            expected,
+            got,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Params, Plant};
+
+    /// Buffers for one step of n envs.
+    struct Bufs {
+        obs: Vec<f32>,
+        reward: Vec<f64>,
+        terminated: Vec<bool>,
+        truncated: Vec<bool>,
+        reset: Vec<bool>,
+        final_obs: Vec<f32>,
+    }
+
+    impl Bufs {
+        fn new(n: usize, od: usize) -> Self {
+            Self {
+                obs: vec![0.0; n * od],
+                reward: vec![0.0; n],
+                terminated: vec![false; n],
+                truncated: vec![false; n],
+                reset: vec![false; n],
+                final_obs: vec![0.0; n * od],
+            }
+        }
+
+        fn out(&mut self) -> StepOut<'_> {
+            StepOut {
+                obs: &mut self.obs,
+                reward: &mut self.reward,
+                terminated: &mut self.terminated,
+                truncated: &mut self.truncated,
+                reset: &mut self.reset,
+                final_obs: &mut self.final_obs,
+            }
+        }
+    }
+
+    fn noisy(autoreset: Autoreset) -> EnvConfig {
+        EnvConfig {
+            duration: 0.3,
+            noise_std: [2e-3, 3e-3],
+            quantization: 1e-3,
+            obs_delay: 2,
+            last_action: true,
+            autoreset,
+            ..EnvConfig::balance()
+        }
+    }
+
+    fn random_model(rng: &mut Rng) -> Pendulum {
+        let p = Params::paper();
+        let p = p.with("m_p", p.m_p * (0.7 + 0.6 * rng.uniform())).unwrap();
+        let p = p.with("L_r", p.L_r * (0.7 + 0.6 * rng.uniform())).unwrap();
+        let p = p.with("V_max", 3.0 + 3.0 * rng.uniform()).unwrap();
+        Pendulum::new(p).unwrap()
+    }
+
+    /// Runs `steps` random steps, giving each env new parameters after every reset (drawn
+    /// from a per-env generator, as the Python layer does); returns every output.
+    fn trajectory(
+        cfg: &EnvConfig,
+        envs: &mut [VecEnv],
+        steps: usize,
+        seed: u64,
+    ) -> (Vec<f32>, Vec<f64>, [Vec<bool>; 3], Vec<f32>) {
+        let n: usize = envs.iter().map(|e| e.n()).sum();
+        let od = cfg.obs_dim();
+        let mut draws: Vec<Rng> = (0..n).map(|i| Rng::new(1000 + i as u64)).collect();
+        let mut act = Rng::new(seed);
+        let mut all = (Vec::new(), Vec::new(), [vec![], vec![], vec![]], Vec::new());
+        // env index -> (vector, index inside it)
+        let map: Vec<(usize, usize)> = envs
+            .iter()
+            .enumerate()
+            .flat_map(|(v, e)| (0..e.n()).map(move |j| (v, j)))
+            .collect();
+        for (i, &(v, j)) in map.iter().enumerate() {
+            envs[v].seed(j, 77 + i as u64).unwrap();
+            envs[v].set_pending(j, random_model(&mut draws[i])).unwrap();
+        }
+        for e in envs.iter_mut() {
+            let mut obs = vec![0.0; e.n() * od];
+            e.reset(None, None, &mut obs).unwrap();
+            all.0.extend(obs);
+        }
+        for (i, &(v, j)) in map.iter().enumerate() {
+            envs[v].set_pending(j, random_model(&mut draws[i])).unwrap();
+        }
+        let mut bufs: Vec<Bufs> = envs.iter().map(|e| Bufs::new(e.n(), od)).collect();
+        for _ in 0..steps {
+            let a: Vec<f64> = (0..n).map(|_| 14.0 * act.uniform() - 7.0).collect();
+            let mut k = 0;
+            for (e, b) in envs.iter_mut().zip(&mut bufs) {
+                e.step(&a[k..k + e.n()], b.out()).unwrap();
+                k += e.n();
+            }
+            for b in &bufs {
+                all.0.extend(&b.obs);
+                all.1.extend(&b.reward);
+                all.2[0].extend(&b.terminated);
+                all.2[1].extend(&b.truncated);
+                all.2[2].extend(&b.reset);
+                all.3.extend(&b.final_obs);
+            }
+            let flags: Vec<bool> = bufs.iter().flat_map(|b| b.reset.clone()).collect();
+            for (i, &(v, j)) in map.iter().enumerate() {
+                if flags[i] {
+                    envs[v].set_pending(j, random_model(&mut draws[i])).unwrap();
+                }
+            }
+        }
+        all
+    }
+
+    #[test]
+    fn a_vector_is_n_single_envs_bit_for_bit() {
+        for mode in [Autoreset::NextStep, Autoreset::SameStep] {
+            let cfg = noisy(mode);
+            let m = Pendulum::paper();
+            let n = CHUNK + 37; // two chunks, the second partial
+            let mut vector = [VecEnv::new(cfg.clone(), &[m], n, true, Some(2)).unwrap()];
+            let mut singles: Vec<VecEnv> = (0..n)
+                .map(|_| VecEnv::new(cfg.clone(), &[m], 1, true, Some(1)).unwrap())
+                .collect();
+            let a = trajectory(&cfg, &mut vector, 120, 5);
+            let b = trajectory(&cfg, &mut singles, 120, 5);
+            assert!(a
+                .1
+                .iter()
+                .zip(&b.1)
+                .all(|(x, y)| x.to_bits() == y.to_bits()));
+            assert_eq!(a.0, b.0);
+            assert_eq!(a.2, b.2);
+            assert_eq!(a.3, b.3);
+            // Episodes ended (terminations and truncations) and envs were reset.
+            let count = |v: &Vec<bool>| v.iter().filter(|&&r| r).count();
+            let [te, tr, re] = &a.2;
+            assert!(
+                count(te) > n / 4 && count(tr) > n / 4,
+                "{} {}",
+                count(te),
+                count(tr)
+            );
+            let ended: Vec<bool> = te.iter().zip(tr).map(|(a, b)| *a || *b).collect();
+            // Every ended episode is reset: in the same step, or the next one (the last
+            // step's endings are reset after the run).
+            let (ended, reset) = (count(&ended), count(re));
+            assert!(reset <= ended && reset + n >= ended, "{reset} {ended}");
+        }
+    }
+
+    #[test]
+    fn threads_do_not_change_results() {
+        let cfg = noisy(Autoreset::NextStep);
+        let m = Pendulum::paper();
+        let n = 3 * CHUNK + 5;
+        let mut one = [VecEnv::new(cfg.clone(), &[m], n, true, Some(1)).unwrap()];
+        let mut two = [VecEnv::new(cfg.clone(), &[m], n, true, Some(2)).unwrap()];
+        assert_eq!(
+            trajectory(&cfg, &mut one, 50, 9),
+            trajectory(&cfg, &mut two, 50, 9)
+        );
+    }
+
+    #[test]
+    fn reward_termination_and_observation_follow_the_formulas() {
+        let cfg = EnvConfig {
+            observation: ObsKind::Angles,
+            x0_spread: [0.0; 4],
+            x0: State::new(0.2, 0.3, -0.1, 0.5),
+            ..EnvConfig::balance()
+        };
+        let m = Pendulum::paper();
+        let mut env = VecEnv::new(cfg.clone(), &[m], 1, false, Some(1)).unwrap();
+        let mut plant = Plant::new(m, cfg.x0, cfg.substeps);
+        let mut b = Bufs::new(1, 4);
+        let w = &cfg.reward;
+        for k in 0..200 {
+            let a = if k % 2 == 0 { 9.0 } else { -2.0 }; // 9 V is clamped to V_max = 6
+            env.step(&[a], b.out()).unwrap();
+            let x = *plant.step(a.clamp(-6.0, 6.0), cfg.dt).unwrap();
+            let s = env.state(0).unwrap();
+            // The batch's vectorized sin/cos is within 2 eps of libm's.
+            assert!((0..4).all(|j| (s[j] - x[j]).abs() < 1e-9 * (1.0 + x[j].abs())));
+            let u = a.clamp(-6.0, 6.0) / 6.0;
+            let r = w.upright * 0.5 * (1.0 + s[1].cos())
+                - w.voltage * u * u
+                - w.arm_speed * s[2] * s[2]
+                - w.arm_travel * s[0] * s[0];
+            // cos by the batch's vectorized sin/cos: within 2 eps of libm's.
+            assert!((b.reward[0] - r).abs() < 1e-15, "{} {r}", b.reward[0]);
+            let want = [s[0], wrap_angle(s[1]), s[2], s[3]].map(|v| v as f32);
+            assert_eq!(b.obs, want);
+            assert_eq!(b.terminated[0], wrap_angle(s[1]).abs() > 0.35);
+            if b.terminated[0] {
+                assert!(k > 0);
+                // The next step is the reset (next-step autoreset): reward 0, x0 observed.
+                env.step(&[5.0], b.out()).unwrap();
+                assert!(b.reset[0] && !b.terminated[0] && b.reward[0] == 0.0);
+                assert_eq!(env.state(0).unwrap(), [0.2, 0.3, -0.1, 0.5]);
+                assert_eq!(env.episode_steps(0).unwrap(), 0);
+                return;
+            }
+        }
+        panic!("the pendulum never fell past the limit");
+    }
+
+    #[test]
+    fn delay_carries_the_measurement_of_d_steps_ago() {
+        let base = EnvConfig {
+            observation: ObsKind::Measured,
+            last_action: true,
+            duration: 10.0,
+            ..EnvConfig::swing_up()
+        };
+        let delayed = EnvConfig {
+            obs_delay: 3,
+            ..base.clone()
+        };
+        let m = Pendulum::paper();
+        let mut a = VecEnv::new(base, &[m], 1, false, Some(1)).unwrap();
+        let mut b = VecEnv::new(delayed, &[m], 1, false, Some(1)).unwrap();
+        let (mut ba, mut bb) = (Bufs::new(1, 3), Bufs::new(1, 3));
+        let mut now = Vec::new();
+        let mut obs0 = vec![0.0; 3];
+        a.reset(None, None, &mut obs0).unwrap();
+        b.reset(None, None, &mut obs0).unwrap();
+        for k in 0..20 {
+            let u = (k as f64 * 0.7).sin() * 5.0;
+            a.step(&[u], ba.out()).unwrap();
+            b.step(&[u], bb.out()).unwrap();
+            now.push(ba.obs.clone());
+            let want = if k >= 3 { &now[k - 3][..2] } else { &obs0[..2] };
+            assert_eq!(&bb.obs[..2], want, "step {k}");
+            // The last action is the one just applied, not delayed.
+            assert_eq!(bb.obs[2], u as f32);
+        }
+    }
+
+    #[test]
+    fn pending_parameters_are_recomputed_models() {
+        // A reset with new parameters integrates exactly as a fresh plant of them.
+        let cfg = EnvConfig {
+            x0_spread: [0.0; 4],
+            ..EnvConfig::swing_up()
+        };
+        let p = Params::paper().with("L_p", 0.2).unwrap();
+        let m = Pendulum::new(p).unwrap();
+        let mut env = VecEnv::new(cfg.clone(), &[Pendulum::paper()], 1, true, Some(1)).unwrap();
+        let mut fresh = VecEnv::new(cfg.clone(), &[m], 1, false, Some(1)).unwrap();
+        env.set_pending(0, m).unwrap();
+        let mut obs = vec![0.0; 6];
+        env.reset(None, None, &mut obs).unwrap();
+        assert_eq!(env.model(0).unwrap().params().L_p, 0.2);
+        let (mut b1, mut b2) = (Bufs::new(1, 6), Bufs::new(1, 6));
+        for k in 0..50 {
+            let u = if k < 10 { 3.0 } else { -3.0 };
+            env.step(&[u], b1.out()).unwrap();
+            fresh.step(&[u], b2.out()).unwrap();
+            assert_eq!(env.state(0).unwrap(), fresh.state(0).unwrap());
+        }
+        // A shared vector refuses per-env parameters.
+        let mut shared = VecEnv::new(cfg, &[Pendulum::paper()], 3, false, Some(1)).unwrap();
+        assert_eq!(shared.set_pending(1, m), Err(EnvError::SharedModel));
+    }
+
+    #[test]
+    fn bad_input_changes_nothing() {
+        let cfg = EnvConfig::swing_up();
+        let mut env = VecEnv::new(cfg, &[Pendulum::paper()], 3, false, Some(1)).unwrap();
+        let before: Vec<_> = (0..3).map(|i| env.state(i).unwrap()).collect();
+        let mut b = Bufs::new(3, 6);
+        assert!(matches!(
+            env.step(&[0.0, f64::NAN, 0.0], b.out()),
+            Err(EnvError::BadAction { index: 1, .. })
+        ));
+        assert!(matches!(
+            env.step(&[0.0, 0.0], b.out()),
+            Err(EnvError::BadLength { .. })
+        ));
+        let after: Vec<_> = (0..3).map(|i| env.state(i).unwrap()).collect();
+        assert_eq!(before, after);
+        assert!(env.step(&[0.0; 3], b.out()).is_ok());
+        let mut obs = vec![0.0; 18];
+        assert!(matches!(
+            env.reset(None, Some(&[f64::INFINITY; 12]), &mut obs),
+            Err(EnvError::BadState { index: 0, .. })
+        ));
+        let bad = EnvConfig {
+            duration: 1e-9,
+            ..EnvConfig::swing_up()
+        };
+        assert!(matches!(
+            VecEnv::new(bad, &[Pendulum::paper()], 1, false, None),
+            Err(EnvError::Config(ConfigError { ref field, .. })) if field == "duration"
+        ));
+    }
+
+    #[test]
+    fn divergence_is_reported_and_needs_a_reset() {
+        let cfg = EnvConfig {
+            dt: 1.0,
+            substeps: 1,
+            x0: State::new(0.0, 0.0, 50.0, 80.0),
+            x0_spread: [0.0; 4],
+            duration: 100.0,
+            ..EnvConfig::swing_up()
+        };
+        let mut env = VecEnv::new(cfg, &[Pendulum::paper()], 2, false, Some(1)).unwrap();
+        let mut b = Bufs::new(2, 6);
+        let mut err = None;
+        for _ in 0..50 {
+            if let Err(e) = env.step(&[6.0, 6.0], b.out()) {
+                err = Some(e);
+                break;
+            }
+        }
+        assert!(
+            matches!(err, Some(EnvError::Diverged { env: 0 })),
+            "{err:?}"
+        );
+        assert_eq!(env.step(&[0.0; 2], b.out()), Err(EnvError::NeedsReset));
+        let mut obs = vec![0.0; 12];
+        env.reset(None, None, &mut obs).unwrap();
+        assert!(env.step(&[0.0; 2], b.out()).is_ok());
+    }
+}
+
+#[cfg(test)]
+mod probe {
+    use super::*;
+
+    /// `cargo test --release vec_env::probe -- --ignored --nocapture`: env-steps/s of the
+    /// default swing-up at N = 4096 (a rate, printed; not a test of speed).
+    #[test]
+    #[ignore]
+    fn rate() {
+        for threads in [1, 2] {
+            let n = 4096;
+            let mut env = VecEnv::new(
+                EnvConfig::swing_up(),
+                &[Pendulum::paper()],
+                n,
+                false,
+                Some(threads),
+            )
+            .unwrap();
+            let od = env.obs_dim();
+            let (mut obs, mut fo) = (vec![0.0f32; n * od], vec![0.0f32; n * od]);
+            let (mut r, mut te, mut tr, mut re) =
+                (vec![0.0; n], vec![false; n], vec![false; n], vec![false; n]);
+            let a: Vec<f64> = (0..n).map(|i| ((i * 7919) % 13) as f64 - 6.0).collect();
+            let steps = 2000;
+            let t0 = std::time::Instant::now();
+            for _ in 0..steps {
+                env.step(
+                    &a,
+                    StepOut {
+                        obs: &mut obs,
+                        reward: &mut r,
+                        terminated: &mut te,
+                        truncated: &mut tr,
+                        reset: &mut re,
+                        final_obs: &mut fo,
+                    },
+                )
+                .unwrap();
+            }
+            let el = t0.elapsed().as_secs_f64();
+            eprintln!(
+                "threads {threads}: {:.1} M env-steps/s",
+                (n * steps) as f64 / el / 1e6
+            );
+            // The kernel alone, the same chunks, one thread.
+            let c = &mut env.chunks[0];
+            let t0 = std::time::Instant::now();
+            for _ in 0..steps * 16 {
+                c.batch
+                    .advance_into(&c.u, 0.01, false, &mut c.next)
+                    .unwrap();
+            }
+            let k = t0.elapsed().as_secs_f64() / (steps * 16 * CHUNK) as f64;
+            eprintln!("kernel alone: {:.1} ns per env-step on one thread", k * 1e9);
+        }
+    }
+}
