@@ -145,6 +145,7 @@ fn energy(params: &Bound<'_, PyAny>, x: &Bound<'_, PyAny>) -> PyResult<f64> {
 mod batch;
 mod closed_loop;
 mod config;
+mod envs;
 mod plant;
 mod sweep;
 
@@ -159,6 +160,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     batch::register(m)?;
     closed_loop::register(m)?;
     sweep::register(m)?;
+    envs::register(m)?;
     m.add("STATE_NAMES", rotpen_core::STATE_NAMES.to_vec())?;
     Ok(())
 }
