@@ -296,15 +296,33 @@ impl VecEnv {
         final_obs: &Bound<'_, PyAny>,
     ) -> PyResult<usize> {
         let (n, od) = (self.inner.n(), self.inner.obs_dim());
-        let a = floats(actions, "actions")?;
-        if a.len() != n || !(a.ndim() == 1 || (a.ndim() == 2 && a.shape()[1] == 1)) {
-            return Err(value_error(format!(
-                "actions must have shape ({n},) or ({n}, 1), got {:?}",
-                a.shape()
-            )));
+        let shape_ok = |s: &[usize]| s == [n] || s == [n, 1];
+        let bad_shape = |s: &[usize]| {
+            value_error(format!(
+                "actions must have shape ({n},) or ({n}, 1), got {s:?}"
+            ))
+        };
+        // float32 (gymnasium's action dtype) is read as it is, without a numpy conversion.
+        match actions.cast::<PyArrayDyn<f32>>() {
+            Ok(a) if a.is_c_contiguous() => {
+                if !shape_ok(a.shape()) {
+                    return Err(bad_shape(a.shape()));
+                }
+                let a = a.readonly();
+                let v = a.as_slice().map_err(|e| value_error(e.to_string()))?;
+                for (d, s) in self.actions.iter_mut().zip(v) {
+                    *d = f64::from(*s);
+                }
+            }
+            _ => {
+                let a = floats(actions, "actions")?;
+                if !shape_ok(a.shape()) {
+                    return Err(bad_shape(a.shape()));
+                }
+                self.actions
+                    .copy_from_slice(a.as_slice().map_err(|e| value_error(e.to_string()))?);
+            }
         }
-        self.actions
-            .copy_from_slice(a.as_slice().map_err(|e| value_error(e.to_string()))?);
         let mut o = out_array::<f32>(obs, "obs", &[n, od], "float32")?;
         let mut f = out_array::<f32>(final_obs, "final_obs", &[n, od], "float32")?;
         let mut r = out_array::<f64>(reward, "reward", &[n], "float64")?;

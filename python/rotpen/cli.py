@@ -70,6 +70,12 @@ def _cosim(args) -> int:
     return cosim.main(args.rest)
 
 
+def _animate(args) -> int:
+    from . import animate
+
+    return animate.run_args(args)
+
+
 def _bench(args) -> int:
     from . import bench
 
@@ -184,6 +190,15 @@ def parser() -> argparse.ArgumentParser:
                    ).set_defaults(func=_params)
     for name, (_, text) in PASSTHROUGH.items():
         sub.add_parser(name, help=text, add_help=False)
+    an = sub.add_parser("animate", help="draw a run's CSV as an animated GIF (or MP4 with ffmpeg)",
+                        formatter_class=fmt,
+                        description="Draw a run's CSV (columns t, theta, alpha; u and mode when present) as an "
+                                    "animation of the rig: a three-quarter view with dials for theta and alpha, "
+                                    "the voltage and the time. The suffix of --out picks GIF or MP4.")
+    from .animate import add_arguments
+
+    add_arguments(an)
+    an.set_defaults(func=_animate)
     sw = sub.add_parser("sweep", help="a Monte Carlo / design sweep of a scenario or a study", formatter_class=fmt,
                         description="Run many cases of a scenario (or a shipped study) with fields varied; one row "
                                     "per case. SPEC (JSON): a list (grid), {\"linspace\": [lo, hi, num]}, "

@@ -1280,3 +1280,32 @@ mod probe {
         }
     }
 }
+
+#[cfg(test)]
+mod probe_trig {
+    use super::*;
+
+    #[test]
+    #[ignore]
+    fn trig_cost() {
+        let n = 4096;
+        let state: Vec<f64> = (0..4 * n).map(|i| (i as f64 * 0.37).sin() * 3.0).collect();
+        let mut out = vec![[0.0; 4]; n];
+        let reps = 2000;
+        let t0 = std::time::Instant::now();
+        for _ in 0..reps {
+            trig_rows(std::hint::black_box(&state), &mut out);
+        }
+        let a = t0.elapsed().as_secs_f64() / (reps * n) as f64;
+        let t0 = std::time::Instant::now();
+        for _ in 0..reps {
+            for (x, t) in std::hint::black_box(&state).chunks_exact(4).zip(&mut out) {
+                let (st, ct) = x[0].sin_cos();
+                let (sa, ca) = x[1].sin_cos();
+                *t = [st, ct, sa, ca];
+            }
+        }
+        let b = t0.elapsed().as_secs_f64() / (reps * n) as f64;
+        eprintln!("per env: wide {:.1} ns, libm {:.1} ns", a * 1e9, b * 1e9);
+    }
+}

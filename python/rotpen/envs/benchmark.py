@@ -1,0 +1,167 @@
+"""Speed of the environments against gymnasium's own, in one process, as ratios.
+
+Contenders, in env-steps per second (random actions drawn up front and cycled, so the rate is
+the env's, not the action sampler's; every step includes the reward, termination, observation
+and autoresets):
+
+- ``rotpen/SwingUp-v0`` as the native vector env (``vectorization_mode="vector_entry_point"``)
+  at N = 4096 on 2 threads and on 1;
+- the same env as gymnasium's ``SyncVectorEnv`` over N single envs and ``AsyncVectorEnv``
+  over 2 worker processes, and the single env from a Python loop (``gymnasium.make``, with
+  gymnasium's default wrappers);
+- gymnasium's classic ``Pendulum-v1`` vectorized the same ways (it has no vector entry point).
+
+``run(seconds)`` returns {"results": {name: row}, "ratios": [...], "notes": {...}} in the
+layout of `rotpen.bench` (a row: size, work, seconds, rate, cpu_per_wall, desc), for
+``rotpen bench``; ``python -m rotpen.envs.benchmark`` prints the table.
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+from ..bench import _measure, _table
+from . import register
+
+VECTOR_N = 4096
+SYNC_N = 16
+ASYNC_N = 2
+
+
+def _vector(env_id: str, n: int, threads: int | None, mode: str, **kw: Any) -> gym.vector.VectorEnv:
+    if mode == "vector_entry_point":
+        return gym.make_vec(env_id, num_envs=n, vectorization_mode=mode, threads=threads, **kw)
+    return gym.make_vec(env_id, num_envs=n, vectorization_mode=mode, **kw)
+
+
+def _vector_case(env_id: str, n: int, mode: str, threads: int | None = None,
+                 **kw: Any) -> Callable[[int], Callable[[], None]]:
+    env = _vector(env_id, n, threads, mode, **kw)
+    rng = np.random.default_rng(0)
+    acts = [np.asarray(rng.uniform(env.single_action_space.low, env.single_action_space.high, (n, 1)),
+                       dtype=env.action_space.dtype) for _ in range(16)]
+    env.reset(seed=0)
+
+    def make(steps: int) -> Callable[[], None]:
+        def go() -> None:
+            step = env.step
+            for k in range(steps):
+                step(acts[k & 15])
+        return go
+    make.env = env  # type: ignore[attr-defined]
+    return make
+
+
+def _single_case(env_id: str, **kw: Any) -> Callable[[int], Callable[[], None]]:
+    env = gym.make(env_id, **kw)
+    space = env.action_space
+    rng = np.random.default_rng(0)
+    acts = [np.asarray(rng.uniform(space.low, space.high), dtype=space.dtype) for _ in range(16)]
+    env.reset(seed=0)
+
+    def make(steps: int) -> Callable[[], None]:
+        def go() -> None:
+            step, reset = env.step, env.reset
+            for k in range(steps):
+                _, _, terminated, truncated, _ = step(acts[k & 15])
+                if terminated or truncated:
+                    reset()
+        return go
+    make.env = env  # type: ignore[attr-defined]
+    return make
+
+
+def run(seconds: float = 1.0, log: Callable[[str], None] = print, asynchronous: bool = True) -> dict[str, Any]:
+    """Measures every contender for about `seconds` each; see the module docs."""
+    register()
+    res: dict[str, dict[str, Any]] = {}
+    notes: dict[str, str] = {}
+
+    def record(name: str, desc: str, make: Callable[[int], Callable[[], None]], per_call: int,
+               start: int = 10) -> None:
+        r = _measure(make, lambda s: s * per_call, seconds, start)
+        r["desc"] = desc
+        res[name] = r
+        log(f"  {name:<34} {r['rate']:>14,.0f} env-steps/s")
+        env = getattr(make, "env", None)
+        if env is not None:
+            env.close()
+
+    log("environments (env-steps/s)")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium's advice on action-space scaling
+        sw = "rotpen/SwingUp-v0"
+        for threads in (2, 1):
+            record(f"rotpen_vector_n{VECTOR_N}_t{threads}",
+                   f"{sw} vector_entry_point, N = {VECTOR_N}, {threads} thread(s)",
+                   _vector_case(sw, VECTOR_N, "vector_entry_point", threads), VECTOR_N)
+        record(f"rotpen_sync_n{SYNC_N}", f"{sw} gymnasium SyncVectorEnv over {SYNC_N} single envs",
+               _vector_case(sw, SYNC_N, "sync"), SYNC_N)
+        record("rotpen_single", f"{sw} gymnasium.make, a Python step loop", _single_case(sw), 1, 100)
+        record(f"pendulum_v1_sync_n{SYNC_N}", f"gymnasium Pendulum-v1 SyncVectorEnv over {SYNC_N} envs",
+               _vector_case("Pendulum-v1", SYNC_N, "sync"), SYNC_N)
+        record("pendulum_v1_single", "gymnasium Pendulum-v1 gymnasium.make, a Python step loop",
+               _single_case("Pendulum-v1"), 1, 100)
+        if asynchronous:
+            try:
+                record(f"rotpen_async_n{ASYNC_N}", f"{sw} gymnasium AsyncVectorEnv, {ASYNC_N} worker processes",
+                       _vector_case(sw, ASYNC_N, "async"), ASYNC_N)
+                record(f"pendulum_v1_async_n{ASYNC_N}",
+                       f"gymnasium Pendulum-v1 AsyncVectorEnv, {ASYNC_N} worker processes",
+                       _vector_case("Pendulum-v1", ASYNC_N, "async"), ASYNC_N)
+            except Exception as e:  # pragma: no cover - depends on multiprocessing support
+                notes["async"] = f"AsyncVectorEnv skipped: {type(e).__name__}: {e}"
+        notes["pendulum_v1"] = "Pendulum-v1 has no vector entry point in gymnasium; its vectorizations are sync/async"
+    return {"results": res, "ratios": ratios(res), "notes": notes}
+
+
+def ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """The target rows: (name, measured, target, met) in `rotpen.bench`'s layout."""
+    vec, vec1 = f"rotpen_vector_n{VECTOR_N}_t2", f"rotpen_vector_n{VECTOR_N}_t1"
+    rows: list[dict[str, Any]] = []
+
+    def add(name: str, num: str, den: str, target: float) -> None:
+        if num in res and den in res:
+            r = res[num]["rate"] / res[den]["rate"]
+            rows.append({"name": name, "num": num, "den": den, "ratio": r, "target": target, "met": r >= target})
+        else:
+            rows.append({"name": name, "num": num, "den": den, "ratio": None, "target": target, "met": None})
+
+    if vec in res:
+        r = res[vec]["rate"] / 1e6
+        rows.append({"name": f"vector env N={VECTOR_N}, 2 threads (M env-steps/s)", "ratio": r, "target": 20.0,
+                     "met": r >= 20.0})
+    add("vector env vs SyncVectorEnv of the single env", vec, f"rotpen_sync_n{SYNC_N}", 50.0)
+    add("vector env 2 threads vs 1 thread", vec, vec1, 1.5)
+    add("vector env vs Pendulum-v1 SyncVectorEnv", vec, f"pendulum_v1_sync_n{SYNC_N}", 50.0)
+    add("single env vs Pendulum-v1 single env", "rotpen_single", "pendulum_v1_single", 1.0)
+    add("SyncVectorEnv: rotpen vs Pendulum-v1", f"rotpen_sync_n{SYNC_N}", f"pendulum_v1_sync_n{SYNC_N}", 1.0)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m rotpen.envs.benchmark", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=1.0, help="target time per contender")
+    ap.add_argument("--no-async", action="store_true", help="skip the AsyncVectorEnv contenders")
+    args = ap.parse_args(argv)
+    out = run(args.seconds, log=lambda s: print(s, file=sys.stderr, flush=True), asynchronous=not args.no_async)
+    out["machine"] = {"cpus": None, "loadavg_at_end": None}
+    try:
+        import os
+
+        out["machine"] = {"cpus": os.cpu_count(), "loadavg_at_end": os.getloadavg()}
+    except OSError:  # pragma: no cover
+        pass
+    print(_table(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,28 @@
+"""It learns: the cross-entropy method over a linear policy on the vector env balances the
+pendulum from scratch, and the learned gains then run the paper's tracking scenario as its
+controller, compared with the paper's K in one table (printed with pytest -s)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gymnasium")
+
+from rotpen.envs import learn  # noqa: E402
+
+
+def test_cem_learns_to_balance_and_track():
+    res = learn.cross_entropy(generations=10, population=48, episodes=4, seed=0, threads=2)
+    first, last = res.history[0], res.history[-1]
+    # From scratch (gains drawn around zero): the first generation drops the pendulum, the last holds it.
+    assert first["elite_return"] < 0.8 * first["max_return"]
+    assert last["elite_return"] > 0.99 * last["max_return"]
+    fresh = learn.evaluate(res.k, episodes=64, seed=999)
+    assert fresh["upright_share"] == 1.0
+    paper, learned, table = learn.compare(res.k)
+    print("\n" + table)
+    assert learned["all_waypoints"] and learned["upright_throughout"]
+    assert learned["max_abs_alpha_deg"] < 15 and learned["max_abs_u"] <= 6.0
+    assert paper["all_waypoints"]
+    assert not np.allclose(res.k, [-13.98, 293.8, -8.33, 31.38], rtol=0.2)  # its own gains, not the paper's
