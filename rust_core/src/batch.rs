@@ -180,6 +180,48 @@ pub fn sin_cos(x: f64x4) -> (f64x4, f64x4) {
     sin_cos_lanes(x)
 }
 
+/// sin and cos of every value of `x` into `sin` and `cos` (the shortest length of the three)
+/// by [`sin_cos_lanes`] on the widest lanes this CPU runs: the same bits on every lane type.
+/// For callers outside the kernel (the environments' observations, `crate::vec_env`).
+pub fn sin_cos_slice(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (just checked).
+        return unsafe { sin_cos_slice_avx2(x, sin, cos) };
+    }
+    sin_cos_slice_lanes::<f64x4>(x, sin, cos)
+}
+
+/// [`sin_cos_slice_lanes`] on AVX2 lanes.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sin_cos_slice_avx2(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    sin_cos_slice_lanes::<Pair<avx2::Avx4>>(x, sin, cos)
+}
+
+#[inline(always)]
+fn sin_cos_slice_lanes<L: Lane>(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    let n = x.len().min(sin.len()).min(cos.len());
+    let (w, full) = (L::W, n / L::W * L::W);
+    for i in (0..full).step_by(w) {
+        let (s, c) = sin_cos_lanes(L::load(&x[i..]));
+        s.store(&mut sin[i..]);
+        c.store(&mut cos[i..]);
+    }
+    if full < n {
+        let (mut xs, mut sa, mut ca) = ([0.0; PAD], [0.0; PAD], [0.0; PAD]);
+        xs[..n - full].copy_from_slice(&x[full..n]);
+        let (s, c) = sin_cos_lanes(L::load(&xs));
+        s.store(&mut sa);
+        c.store(&mut ca);
+        sin[full..n].copy_from_slice(&sa[..n - full]);
+        cos[full..n].copy_from_slice(&ca[..n - full]);
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Lanes.
 // ---------------------------------------------------------------------------------------------

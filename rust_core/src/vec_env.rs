@@ -35,7 +35,7 @@
 //! then scores and observes it while its state is in cache. Nothing is allocated in `step`
 //! by this module.
 
-use crate::batch::{sin_cos, BatchError, BatchPlant, Kernel};
+use crate::batch::{sin_cos_slice, BatchError, BatchPlant, Kernel};
 use crate::blocks::{Sensor, SensorConfig};
 use crate::config::{validate, ConfigError};
 use crate::model::{wrap_angle, Pendulum, State};
@@ -43,7 +43,6 @@ use crate::rng::Rng;
 use rayon::prelude::*;
 use std::f64::consts::PI;
 use std::fmt;
-use wide::f64x4;
 
 /// Pendulums per chunk: two kernel tiles; enough work per task to amortize a rayon task, and
 /// 16 tasks at N = 4096 to balance two to eight threads.
@@ -302,22 +301,28 @@ struct Layout {
     exact_sensor: bool,
 }
 
-/// One env's evolving state besides its pendulum.
-#[derive(Debug, Clone)]
+/// What one env's step reads and writes besides its pendulum (compact: a step streams
+/// through these; the rarely used parts live in `Chunk::cold`).
+#[derive(Debug, Clone, Copy)]
 struct Slot {
+    /// V_max of this episode's parameters.
+    v_max: f64,
+    last_u: f64,
+    steps: u32,
+    /// Next ring entry to write.
+    head: u32,
+    /// The last step ended the episode.
+    done: bool,
+}
+
+/// One env's parts that only resets and noisy measurements touch.
+#[derive(Debug, Clone)]
+struct Cold {
     /// The episode stream: initial states and each episode's noise seed.
     rng: Rng,
     sensor: Sensor,
     /// Parameters for the next episode, taken at its reset.
     pending: Option<Pendulum>,
-    /// V_max of this episode's parameters.
-    v_max: f64,
-    steps: u32,
-    /// The last step ended the episode.
-    done: bool,
-    last_u: f64,
-    /// Next ring entry to write.
-    head: usize,
 }
 
 /// The envs `start .. start + slots.len()`, integrated by their own single-threaded batch.
@@ -328,38 +333,58 @@ struct Chunk {
     /// Each env's current parameters (for queries and resets; not read in the step).
     models: Vec<Pendulum>,
     slots: Vec<Slot>,
+    cold: Vec<Cold>,
     /// The kernel's output buffer, swapped with the batch state after each step.
     next: Vec<f64>,
     /// The applied (clamped) inputs.
     u: Vec<f64>,
     /// Measurements kept for the delay: `ring` entries of `mdim` values per env.
     ring: Vec<f32>,
-    /// sin and cos of each env's [θ, α] after the step: [sin θ, cos θ, sin α, cos α].
-    trig: Vec<[f64; 4]>,
+    /// sin and cos of each env's [θ, α] after the step.
+    trig: Trig,
 }
 
 /// [sin a, cos a, sin b, cos b] by the batch's vectorized sin/cos (within 2 eps of libm's).
 #[inline]
 fn trig2(a: f64, b: f64) -> [f64; 4] {
-    let (s, c) = sin_cos(f64x4::new([a, b, 0.0, 0.0]));
-    let (s, c) = (s.to_array(), c.to_array());
+    let (mut s, mut c) = ([0.0; 2], [0.0; 2]);
+    sin_cos_slice(&[a, b], &mut s, &mut c);
     [s[0], c[0], s[1], c[1]]
 }
 
-/// [`trig2`] of [θ, α] for every row of an n x 4 state, four rows per vector call.
-fn trig_rows(state: &[f64], out: &mut [[f64; 4]]) {
-    let mut rows = state.chunks_exact(16).zip(out.chunks_exact_mut(4));
-    for (x, t) in &mut rows {
-        let (st, ct) = sin_cos(f64x4::new([x[0], x[4], x[8], x[12]]));
-        let (sa, ca) = sin_cos(f64x4::new([x[1], x[5], x[9], x[13]]));
-        let (st, ct, sa, ca) = (st.to_array(), ct.to_array(), sa.to_array(), ca.to_array());
-        for j in 0..4 {
-            t[j] = [st[j], ct[j], sa[j], ca[j]];
+/// Scratch of [`Chunk::trig`]: the angles of a chunk, θ then α, and their sin and cos.
+#[derive(Debug)]
+struct Trig {
+    angles: Vec<f64>,
+    sin: Vec<f64>,
+    cos: Vec<f64>,
+}
+
+impl Trig {
+    fn new(len: usize) -> Self {
+        Self {
+            angles: vec![0.0; 2 * len],
+            sin: vec![0.0; 2 * len],
+            cos: vec![0.0; 2 * len],
         }
     }
-    let done = out.len() / 4 * 4;
-    for (x, t) in state[4 * done..].chunks_exact(4).zip(&mut out[done..]) {
-        *t = trig2(x[0], x[1]);
+
+    /// sin and cos of every row's [θ, α] of an n x 4 state, in one vector pass.
+    fn compute(&mut self, state: &[f64]) {
+        let n = self.angles.len() / 2;
+        let (th, al) = self.angles.split_at_mut(n);
+        for ((x, t), a) in state.chunks_exact(4).zip(th).zip(al) {
+            *t = x[0];
+            *a = x[1];
+        }
+        sin_cos_slice(&self.angles, &mut self.sin, &mut self.cos);
+    }
+
+    /// [sin θ, cos θ, sin α, cos α] of row i.
+    #[inline]
+    fn row(&self, i: usize) -> [f64; 4] {
+        let n = self.angles.len() / 2;
+        [self.sin[i], self.cos[i], self.sin[n + i], self.cos[n + i]]
     }
 }
 
@@ -392,12 +417,12 @@ impl Chunk {
 
     /// Env i's measurement of its state x (`trig`: sin and cos of its true θ and α), written
     /// into `m` (`mdim` values).
-    #[inline]
-    fn measure(slot: &mut Slot, lay: &Layout, x: &[f64], trig: &[f64; 4], m: &mut [f32]) {
+    #[inline(always)]
+    fn measure(sensor: &mut Sensor, lay: &Layout, x: &[f64], trig: &[f64; 4], m: &mut [f32]) {
         let y = if lay.exact_sensor {
             [x[0], x[1]]
         } else {
-            slot.sensor.measure(&State::new(x[0], x[1], x[2], x[3]))
+            sensor.measure(&State::new(x[0], x[1], x[2], x[3]))
         };
         match lay.cfg.observation {
             ObsKind::SinCos => {
@@ -424,17 +449,18 @@ impl Chunk {
 
     /// Measures env i at its current state and writes its observation; `fill` (a reset)
     /// fills the whole delay line with this measurement.
-    #[inline]
+    #[inline(always)]
     fn observe(&mut self, i: usize, lay: &Layout, trig: &[f64; 4], fill: bool, obs: &mut [f32]) {
         let slot = &mut self.slots[i];
+        let sensor = &mut self.cold[i].sensor;
         let x = &self.batch.state[4 * i..4 * i + 4];
         let md = lay.mdim;
         if lay.ring == 1 {
-            Self::measure(slot, lay, x, trig, &mut obs[..md]);
+            Self::measure(sensor, lay, x, trig, &mut obs[..md]);
         } else {
             let ring = &mut self.ring[i * lay.ring * md..(i + 1) * lay.ring * md];
-            let at = if fill { 0 } else { slot.head };
-            Self::measure(slot, lay, x, trig, &mut ring[at * md..(at + 1) * md]);
+            let at = if fill { 0 } else { slot.head as usize };
+            Self::measure(sensor, lay, x, trig, &mut ring[at * md..(at + 1) * md]);
             if fill {
                 let (first, rest) = ring.split_at_mut(md);
                 for e in rest.chunks_exact_mut(md) {
@@ -442,10 +468,11 @@ impl Chunk {
                 }
                 slot.head = 0;
             } else {
-                slot.head = (slot.head + 1) % lay.ring;
+                slot.head = (slot.head + 1) % lay.ring as u32;
             }
             // After the write, the entry at `head` is the oldest: obs_delay steps old.
-            obs[..md].copy_from_slice(&ring[slot.head * md..(slot.head + 1) * md]);
+            let h = slot.head as usize;
+            obs[..md].copy_from_slice(&ring[h * md..(h + 1) * md]);
         }
         if lay.cfg.last_action {
             obs[md] = slot.last_u as f32;
@@ -456,18 +483,19 @@ impl Chunk {
     /// noise, takes its pending parameters, and writes its first observation.
     fn reset_env(&mut self, i: usize, lay: &Layout, given: Option<&[f64]>, obs: &mut [f32]) {
         let cfg = &lay.cfg;
-        let slot = &mut self.slots[i];
+        let cold = &mut self.cold[i];
         let mut x = [0.0; 4];
         for (j, xj) in x.iter_mut().enumerate() {
-            *xj = cfg.x0[j] + cfg.x0_spread[j] * (2.0 * slot.rng.uniform() - 1.0);
+            *xj = cfg.x0[j] + cfg.x0_spread[j] * (2.0 * cold.rng.uniform() - 1.0);
         }
         // The draws above are taken even for a given state, so that later episodes do not
         // depend on whether one was given.
         if let Some(g) = given {
             x.copy_from_slice(g);
         }
-        slot.sensor.set_rng(Rng::new(slot.rng.next_u64()));
-        if let Some(m) = slot.pending.take() {
+        cold.sensor.set_rng(Rng::new(cold.rng.next_u64()));
+        let slot = &mut self.slots[i];
+        if let Some(m) = cold.pending.take() {
             // Cannot fail: pending parameters are only accepted for per-env batches.
             let _ = self.batch.set_model(i, &m);
             slot.v_max = m.params().V_max;
@@ -490,10 +518,11 @@ impl Chunk {
         let next_step = cfg.autoreset == Autoreset::NextStep;
         for ((u, s), a) in self.u.iter_mut().zip(&self.slots).zip(actions) {
             // A finished env's action is ignored under next-step autoreset (it is reset below).
+            // max/min rather than clamp: the actions are checked finite, and this vectorizes.
             *u = if next_step && s.done {
                 0.0
             } else {
-                a.clamp(-s.v_max, s.v_max)
+                a.max(-s.v_max).min(s.v_max)
             };
         }
         self.batch
@@ -506,7 +535,7 @@ impl Chunk {
             })?;
         // `advance_into` wrote the whole new state: make it the batch's without a copy.
         std::mem::swap(&mut self.batch.state, &mut self.next);
-        trig_rows(&self.batch.state, &mut self.trig);
+        self.trig.compute(&self.batch.state);
         let w = &cfg.reward;
         let od = lay.odim;
         let mut resets = 0;
@@ -524,7 +553,7 @@ impl Chunk {
             let u = self.u[i];
             let x = &self.batch.state[4 * i..4 * i + 4];
             let (th, al, td) = (x[0], x[1], x[2]);
-            let trig = self.trig[i];
+            let trig = self.trig.row(i);
             let ca = trig[3];
             let slot = &mut self.slots[i];
             slot.steps += 1;
@@ -620,16 +649,19 @@ impl VecEnv {
             .map_err(EnvError::Batch)?;
             let slots = ms
                 .iter()
-                .enumerate()
-                .map(|(j, m)| Slot {
-                    rng: Rng::new((start + j) as u64),
+                .map(|m| Slot {
+                    v_max: m.params().V_max,
+                    last_u: 0.0,
+                    steps: 0,
+                    head: 0,
+                    done: false,
+                })
+                .collect();
+            let cold = (start..start + len)
+                .map(|i| Cold {
+                    rng: Rng::new(i as u64),
                     sensor: sensor.clone(),
                     pending: None,
-                    v_max: m.params().V_max,
-                    steps: 0,
-                    done: false,
-                    last_u: 0.0,
-                    head: 0,
                 })
                 .collect();
             chunks.push(Chunk {
@@ -637,10 +669,11 @@ impl VecEnv {
                 batch,
                 models: ms,
                 slots,
+                cold,
                 next: vec![0.0; 4 * len],
                 u: vec![0.0; len],
                 ring: vec![0.0; len * lay.ring * lay.mdim],
-                trig: vec![[0.0; 4]; len],
+                trig: Trig::new(len),
             });
         }
         let threads = threads
@@ -706,7 +739,7 @@ impl VecEnv {
     /// Restarts env i's episode stream from `seed` (the next reset draws from it).
     pub fn seed(&mut self, i: usize, seed: u64) -> Result<(), EnvError> {
         let (c, j) = self.locate(i, "seed")?;
-        self.chunks[c].slots[j].rng = Rng::new(seed);
+        self.chunks[c].cold[j].rng = Rng::new(seed);
         Ok(())
     }
 
@@ -716,7 +749,7 @@ impl VecEnv {
             return Err(EnvError::SharedModel);
         }
         let (c, j) = self.locate(i, "set_pending")?;
-        self.chunks[c].slots[j].pending = Some(model);
+        self.chunks[c].cold[j].pending = Some(model);
         Ok(())
     }
 
@@ -1046,6 +1079,25 @@ mod tests {
     }
 
     #[test]
+    fn sin_cos_slice_is_the_kernels_sin_cos() {
+        use crate::batch::{sin_cos_lanes, TRIG_ABS_BOUND, TRIG_REL_BOUND};
+        let mut rng = Rng::new(3);
+        for n in [0, 1, 3, 7, 8, 9, 31, 257] {
+            let x: Vec<f64> = (0..n).map(|_| 40.0 * rng.uniform() - 20.0).collect();
+            let (mut s, mut c) = (vec![0.0; n], vec![0.0; n]);
+            sin_cos_slice(&x, &mut s, &mut c);
+            for i in 0..n {
+                let (ls, lc) = sin_cos_lanes(wide::f64x4::splat(x[i]));
+                assert_eq!(s[i].to_bits(), ls.to_array()[0].to_bits());
+                assert_eq!(c[i].to_bits(), lc.to_array()[0].to_bits());
+                let (ws, wc) = x[i].sin_cos();
+                assert!((s[i] - ws).abs() <= TRIG_REL_BOUND * ws.abs() + TRIG_ABS_BOUND);
+                assert!((c[i] - wc).abs() <= TRIG_REL_BOUND * wc.abs() + TRIG_ABS_BOUND);
+            }
+        }
+    }
+
+    #[test]
     fn threads_do_not_change_results() {
         let cfg = noisy(Autoreset::NextStep);
         let m = Pendulum::paper();
@@ -1226,58 +1278,48 @@ mod tests {
 mod probe {
     use super::*;
 
-    /// `cargo test --release vec_env::probe -- --ignored --nocapture`: env-steps/s of the
-    /// default swing-up at N = 4096 (a rate, printed; not a test of speed).
+    /// `PROBE_THREADS=1 cargo test --release vec_env::probe -- --ignored --nocapture`: runs
+    /// 2000 steps of the default swing-up at N = 4096 and prints the wall rate (for `perf stat`
+    /// comparisons of variants; not a test of speed).
     #[test]
     #[ignore]
     fn rate() {
-        for threads in [1, 2] {
-            let n = 4096;
-            let mut env = VecEnv::new(
-                EnvConfig::swing_up(),
-                &[Pendulum::paper()],
-                n,
-                false,
-                Some(threads),
+        let threads = std::env::var("PROBE_THREADS").map_or(2, |v| v.parse().unwrap_or(2));
+        let n = 4096;
+        let mut env = VecEnv::new(
+            EnvConfig::swing_up(),
+            &[Pendulum::paper()],
+            n,
+            false,
+            Some(threads),
+        )
+        .unwrap();
+        let od = env.obs_dim();
+        let (mut obs, mut fo) = (vec![0.0f32; n * od], vec![0.0f32; n * od]);
+        let (mut r, mut te, mut tr, mut re) =
+            (vec![0.0; n], vec![false; n], vec![false; n], vec![false; n]);
+        let a: Vec<f64> = (0..n).map(|i| ((i * 7919) % 13) as f64 - 6.0).collect();
+        let steps = 2000;
+        let t0 = std::time::Instant::now();
+        for _ in 0..steps {
+            env.step(
+                &a,
+                StepOut {
+                    obs: &mut obs,
+                    reward: &mut r,
+                    terminated: &mut te,
+                    truncated: &mut tr,
+                    reset: &mut re,
+                    final_obs: &mut fo,
+                },
             )
             .unwrap();
-            let od = env.obs_dim();
-            let (mut obs, mut fo) = (vec![0.0f32; n * od], vec![0.0f32; n * od]);
-            let (mut r, mut te, mut tr, mut re) =
-                (vec![0.0; n], vec![false; n], vec![false; n], vec![false; n]);
-            let a: Vec<f64> = (0..n).map(|i| ((i * 7919) % 13) as f64 - 6.0).collect();
-            let steps = 2000;
-            let t0 = std::time::Instant::now();
-            for _ in 0..steps {
-                env.step(
-                    &a,
-                    StepOut {
-                        obs: &mut obs,
-                        reward: &mut r,
-                        terminated: &mut te,
-                        truncated: &mut tr,
-                        reset: &mut re,
-                        final_obs: &mut fo,
-                    },
-                )
-                .unwrap();
-            }
-            let el = t0.elapsed().as_secs_f64();
-            eprintln!(
-                "threads {threads}: {:.1} M env-steps/s",
-                (n * steps) as f64 / el / 1e6
-            );
-            // The kernel alone, the same chunks, one thread.
-            let c = &mut env.chunks[0];
-            let t0 = std::time::Instant::now();
-            for _ in 0..steps * 16 {
-                c.batch
-                    .advance_into(&c.u, 0.01, false, &mut c.next)
-                    .unwrap();
-            }
-            let k = t0.elapsed().as_secs_f64() / (steps * 16 * CHUNK) as f64;
-            eprintln!("kernel alone: {:.1} ns per env-step on one thread", k * 1e9);
         }
+        let el = t0.elapsed().as_secs_f64();
+        eprintln!(
+            "threads {threads}: {:.1} M env-steps/s",
+            (n * steps) as f64 / el / 1e6
+        );
     }
 }
 
@@ -1285,16 +1327,19 @@ mod probe {
 mod probe_trig {
     use super::*;
 
+    /// `cargo test --release probe_trig -- --ignored --nocapture`: the observation trig per
+    /// env, this module's against libm's (printed; not a test of speed).
     #[test]
     #[ignore]
     fn trig_cost() {
         let n = 4096;
         let state: Vec<f64> = (0..4 * n).map(|i| (i as f64 * 0.37).sin() * 3.0).collect();
         let mut out = vec![[0.0; 4]; n];
+        let mut trig = Trig::new(n);
         let reps = 2000;
         let t0 = std::time::Instant::now();
         for _ in 0..reps {
-            trig_rows(std::hint::black_box(&state), &mut out);
+            trig.compute(std::hint::black_box(&state));
         }
         let a = t0.elapsed().as_secs_f64() / (reps * n) as f64;
         let t0 = std::time::Instant::now();
@@ -1304,8 +1349,44 @@ mod probe_trig {
                 let (sa, ca) = x[1].sin_cos();
                 *t = [st, ct, sa, ca];
             }
+            std::hint::black_box(&out);
         }
         let b = t0.elapsed().as_secs_f64() / (reps * n) as f64;
-        eprintln!("per env: wide {:.1} ns, libm {:.1} ns", a * 1e9, b * 1e9);
+        eprintln!("per env: lanes {:.1} ns, libm {:.1} ns", a * 1e9, b * 1e9);
+    }
+}
+
+#[cfg(test)]
+mod probe_kernel {
+    use super::*;
+
+    /// `cargo test --release probe_kernel -- --ignored --nocapture`: the batch kernel on one
+    /// chunk, 1000 one-step calls (how the envs use it) against one 1000-step call (printed).
+    #[test]
+    #[ignore]
+    fn calls() {
+        let x0: Vec<f64> = (0..CHUNK)
+            .flat_map(|i| [0.0, 0.01 * i as f64, 0.0, 0.0])
+            .collect();
+        let b = BatchPlant::new(&[Pendulum::paper()], x0, 2, Some(1), Kernel::best()).unwrap();
+        let u1 = vec![0.5; CHUNK];
+        let u = vec![0.5; CHUNK * 1000];
+        let mut out = vec![0.0; 4 * CHUNK];
+        for _ in 0..3 {
+            let t0 = std::time::Instant::now();
+            for _ in 0..1000 {
+                b.advance_into(&u1, 0.01, false, &mut out).unwrap();
+            }
+            let one = t0.elapsed().as_secs_f64();
+            let t0 = std::time::Instant::now();
+            b.advance_into(&u, 0.01, false, &mut out).unwrap();
+            let run = t0.elapsed().as_secs_f64();
+            let per = |s: f64| s / (1000 * CHUNK) as f64 * 1e9;
+            eprintln!(
+                "substeps 2: {:.1} ns per pendulum-step in 1-step calls, {:.1} in one 1000-step call",
+                per(one),
+                per(run)
+            );
+        }
     }
 }
