@@ -102,7 +102,7 @@ class Scene:
         self.bob, = ax.plot([], [], "o", color=_PEND, ms=8)
         ax.plot(*self._xy(np.array([[0, 0, self.h]])), "o", color="0.2", ms=5, zorder=6)
         if title:
-            self.fig.text(0.35, 0.965, title, ha="center", va="center", fontsize=9)
+            self.fig.text(0.5, 0.965, title, ha="center", va="center", fontsize=9)
         self.clock = self.fig.text(0.02, 0.03, "", fontsize=9, family="monospace")
         self.mode = self.fig.text(0.02, 0.09, "", fontsize=9, color="#6a3d9a")
         # Dials: the arm from above, the pendulum along the arm.
