@@ -10,7 +10,7 @@ Gaussian to the best fifth. Then the learned gains drive ``rotpen.run("tracking"
 controller (fed the error to the reference, as the paper's K is) and are compared with the
 paper's K in one table::
 
-    python -m rotpen.envs.learn            # ~10 s on two cores
+    python -m rotpen.envs.learn            # a few seconds on two cores
 
 The policy is trained at the scenario's control period (1 ms) and integration (RK4, 2
 substeps) so that the comparison is like for like.
@@ -129,7 +129,7 @@ def controller(k: np.ndarray) -> Callable[[float, tuple, tuple], float]:
 
 #: Metrics of the comparison table: (key, label, format).
 TABLE = [
-    ("success", "success (all requirements the run checks)", "{}"),
+    ("success", "success (ran to the end, upright throughout)", "{}"),
     ("waypoints_reached", "waypoints reached (of 4)", "{}"),
     ("max_abs_alpha_deg", "max |alpha| [deg]", "{:.2f}"),
     ("max_abs_u", "max |u| [V]", "{:.2f}"),
