@@ -466,6 +466,7 @@ mod batch;
 mod blocks;
 mod closed_loop;
 mod config;
+mod envs;
 mod plant;
 mod sweep;
 
@@ -482,6 +483,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     blocks::register(m)?;
     closed_loop::register(m)?;
     sweep::register(m)?;
+    envs::register(m)?;
     m.add("STATE_NAMES", rotpen_core::STATE_NAMES.to_vec())?;
     Ok(())
 }

@@ -420,20 +420,21 @@ def case_bad_values(h: Child) -> None:
         h.expect(h.f("fmi3GetFloat32")(c, vrs(VR_THETA), 1, (ct.c_float * 1)(), 1), ERROR, "no Float32")
         h.expect(h.f("fmi3SetFloat32")(c, None, 0, None, 0), OK, "empty Float32 request")
         h.expect(h.f("fmi3GetUInt64")(c, vrs(VR_THETA), 1, (ct.c_uint64 * 1)(), 1), ERROR, "no UInt64")
-    # A parameter that violates its constraint only at initialization (K_g must be > 0).
-    h.expect(_set(h, c, 12 + 8, 0.0), OK, "K_g = 0 is within min")
+    # A parameter that violates its constraint only at initialization (eta_m in (0, 1]: 0 is the
+    # variable's min, and the open end is the model's check).
+    h.expect(_set(h, c, 12 + 9, 0.0), OK, "eta_m = 0 is within min")
     if h.prefix == "fmi2":
         h.expect(h.f("fmi2SetupExperiment")(c, 0, 0.0, 0.0, 0, 0.0), OK, "setup")
         h.expect(h.f("fmi2EnterInitializationMode")(c), OK, "enter init")
-        h.expect(h.f("fmi2ExitInitializationMode")(c), ERROR, "invalid K_g at exit")
-        h.check(h.logged("K_g"), "K_g not named")
-        h.expect(_set(h, c, 12 + 8, 70.0), OK, "fix K_g")
+        h.expect(h.f("fmi2ExitInitializationMode")(c), ERROR, "invalid eta_m at exit")
+        h.check(h.logged("eta_m"), "eta_m not named")
+        h.expect(_set(h, c, 12 + 9, 0.69), OK, "fix eta_m")
         h.expect(h.f("fmi2ExitInitializationMode")(c), OK, "exit after fix")
     else:
         h.expect(h.f("fmi3EnterInitializationMode")(c, False, 0.0, 0.0, False, 0.0), OK, "enter init")
-        h.expect(h.f("fmi3ExitInitializationMode")(c), ERROR, "invalid K_g at exit")
-        h.check(h.logged("K_g"), "K_g not named")
-        h.expect(_set(h, c, 12 + 8, 70.0), OK, "fix K_g")
+        h.expect(h.f("fmi3ExitInitializationMode")(c), ERROR, "invalid eta_m at exit")
+        h.check(h.logged("eta_m"), "eta_m not named")
+        h.expect(_set(h, c, 12 + 9, 0.69), OK, "fix eta_m")
         h.expect(h.f("fmi3ExitInitializationMode")(c), OK, "exit after fix")
     # Bad steps leave the instance usable.
     for dt in (0.0, -1e-3, nan, inf):

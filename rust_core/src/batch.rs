@@ -323,6 +323,48 @@ macro_rules! lane_trig {
 lane_trig!(FastTrig, sin_cos_lanes);
 lane_trig!(ExactTrig, sin_cos_libm);
 
+/// sin and cos of every value of `x` into `sin` and `cos` (the shortest length of the three)
+/// by [`sin_cos_lanes`] on the widest lanes this CPU runs: the same bits on every lane type.
+/// For callers outside the kernel (the environments' observations, `crate::vec_env`).
+pub fn sin_cos_slice(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (just checked).
+        return unsafe { sin_cos_slice_avx2(x, sin, cos) };
+    }
+    sin_cos_slice_lanes::<f64x4>(x, sin, cos)
+}
+
+/// [`sin_cos_slice_lanes`] on AVX2 lanes.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sin_cos_slice_avx2(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    sin_cos_slice_lanes::<Pair<avx2::Avx4>>(x, sin, cos)
+}
+
+#[inline(always)]
+fn sin_cos_slice_lanes<L: Lane>(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    let n = x.len().min(sin.len()).min(cos.len());
+    let (w, full) = (L::W, n / L::W * L::W);
+    for i in (0..full).step_by(w) {
+        let (s, c) = sin_cos_lanes(L::load(&x[i..]));
+        s.store(&mut sin[i..]);
+        c.store(&mut cos[i..]);
+    }
+    if full < n {
+        let (mut xs, mut sa, mut ca) = ([0.0; PAD], [0.0; PAD], [0.0; PAD]);
+        xs[..n - full].copy_from_slice(&x[full..n]);
+        let (s, c) = sin_cos_lanes(L::load(&xs));
+        s.store(&mut sa);
+        c.store(&mut ca);
+        sin[full..n].copy_from_slice(&sa[..n - full]);
+        cos[full..n].copy_from_slice(&ca[..n - full]);
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Lanes.
 // ---------------------------------------------------------------------------------------------
@@ -1404,6 +1446,51 @@ impl BatchPlant {
     /// Bytes held for the model constants (8 per pendulum, padded).
     pub fn constants_bytes(&self) -> usize {
         self.consts.len() * std::mem::size_of::<f64>()
+    }
+
+    /// Replaces pendulum `i`'s model (its constants, by the same expressions as `new`), e.g.
+    /// new parameters at an episode reset (`crate::vec_env`). The batch must hold one model
+    /// per pendulum, or be a single pendulum; the other pendulums are untouched.
+    pub fn set_model(&mut self, i: usize, model: &Pendulum) -> Result<(), BatchError> {
+        if i >= self.n || (self.shared && self.n != 1) {
+            return Err(BatchError::BadLength {
+                what: "set_model (an index of a batch with one model per pendulum)",
+                expected: self.n,
+                got: i,
+            });
+        }
+        let npad = self.npad;
+        // Lane i; the padding lanes copy the last pendulum (all lanes for a single one).
+        let lanes = if i + 1 == self.n { i..npad } else { i..i + 1 };
+        for (c, v) in model.constants().to_array().iter().enumerate() {
+            self.consts[c * npad + lanes.start..c * npad + lanes.end].fill(*v);
+        }
+        // The step limit is the smallest over the models: lower it, or find it again when the
+        // pendulum that set it got a model with a larger one.
+        let h = model.h_max();
+        if h < self.h_max.0 {
+            self.h_max = (h, i);
+        } else if self.h_max.1 == i {
+            self.h_max = (0..self.n)
+                .map(|j| (self.constants_at(j).h_max(), j))
+                .fold((f64::INFINITY, 0), |a, b| if b.0 < a.0 { b } else { a });
+        }
+        Ok(())
+    }
+
+    /// The model constants of pendulum `i` as stored.
+    fn constants_at(&self, i: usize) -> ModelConstants<f64> {
+        let at = |c: usize| self.consts[c * self.npad + if self.shared { 0 } else { i }];
+        ModelConstants {
+            a1: at(0),
+            c1: at(1),
+            h12: at(2),
+            h22: at(3),
+            gt: at(4),
+            kv: at(5),
+            br_eff: at(6),
+            bp: at(7),
+        }
     }
 
     /// Sets the state (4 n values) and t = 0.
