@@ -12,8 +12,8 @@ import sys
 import rotpen
 
 
-def compose(name):
-    b = rotpen.blocks.from_scenario(name)
+def compose(scenario):
+    b = rotpen.blocks.from_scenario(scenario)   # a shipped name, a TOML path or a dict
     dt, rows, running = b.dt, [], b.swing_up is None   # the reference runs from the catch on
     for k in range(b.steps):
         t = k * dt

@@ -15,6 +15,7 @@ use rotpen_core::config::{set_path, validate};
 use rotpen_core::metrics::{Node, Summarizer, Summary};
 use rotpen_core::sweep::{run_case, Case};
 use rotpen_core::{Params, Pendulum, NUM_PARAMS};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// A leaf of a flattened summary: its kind and value.
 enum Leaf {
@@ -129,18 +130,41 @@ fn columns<'py>(py: Python<'py>, summaries: &[Summary]) -> PyResult<Bound<'py, P
     PyTuple::new(py, [cols.into_any(), kinds.into_any()])
 }
 
-fn pool(threads: usize) -> PyResult<Option<rayon::ThreadPool>> {
+/// Most threads a sweep call may ask for (more is a typo, not a machine).
+const MAX_THREADS: usize = 1024;
+
+/// A rayon pool of `threads` threads (None: rayon's global pool, all cores), built once per
+/// thread count and kept: a sweep calls the core once per chunk, and building a pool costs
+/// a few hundred microseconds.
+fn pool(threads: usize) -> PyResult<Option<Arc<rayon::ThreadPool>>> {
+    type Pools = Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>>;
+    static POOLS: OnceLock<Pools> = OnceLock::new();
     if threads == 0 {
         return Ok(None);
     }
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map(Some)
-        .map_err(|e| value_error(format!("threads: {e}")))
+    if threads > MAX_THREADS {
+        return Err(value_error(format!(
+            "threads must be at most {MAX_THREADS} (0 = all cores), got {threads}"
+        )));
+    }
+    let mut pools = POOLS
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    if let Some((_, p)) = pools.iter().find(|(n, _)| *n == threads) {
+        return Ok(Some(p.clone()));
+    }
+    let p = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| value_error(format!("threads: {e}")))?,
+    );
+    pools.push((threads, p.clone()));
+    Ok(Some(p))
 }
 
-fn in_pool<T: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> T + Send) -> T {
+fn in_pool<T: Send>(pool: &Option<Arc<rayon::ThreadPool>>, f: impl FnOnce() -> T + Send) -> T {
     match pool {
         Some(p) => p.install(f),
         None => f(),

@@ -63,6 +63,13 @@ def test_threads_and_chunks_do_not_change_rows():
     b = S.sweep("swing-up", vary=SWING, n=2, seed=3, threads=2, chunk_size=4, progress=False)
     pd.testing.assert_frame_equal(a, b, check_exact=True)
     assert len(a) == 6 and a["case_id"].tolist() == list(range(6))
+    # One case per chunk, two chunks in flight at once: the same rows, in order.
+    done = []
+    c = S.sweep("swing-up", vary=SWING, n=2, seed=3, chunk_size=1, progress=lambda d, t: done.append(d))
+    pd.testing.assert_frame_equal(a, c, check_exact=True)
+    assert done == [1, 2, 3, 4, 5, 6]
+    with pytest.raises(ValueError, match="threads must be at most 1024"):
+        S.sweep("swing-up", vary=SWING, n=1, threads=100_000, progress=False)
 
 
 @pytest.fixture(scope="module")

@@ -1,13 +1,16 @@
 """``rotpen bench``: rotpen against the alternatives on the same model and the same work.
 
-Every contender integrates the same nonlinear plant (the constants of ``Pendulum::new``),
+Every plant contender integrates the same nonlinear plant (the constants of ``Pendulum::new``),
 RK4 with the input held over each dt = 1 ms step (SciPy and python-control: RK45 with
-``max_step = dt``), in this one process, one after the other. The work per contender is
-scaled so that each takes about ``--seconds`` (best of 3 timed repeats); rates are in
-pendulum-steps per second. Prints a table of rates and of the target ratios; ``--json PATH``
-writes everything.
+``max_step = dt``), in this one process. Then whole closed loops (Rust, with Python in the
+loop, composed of blocks in Python), sweeps end to end against the batch alone, and the
+gymnasium environments. The work per contender is scaled so that one call takes about
+``--seconds`` / 20; contenders compared with each other are called in alternation for about
+``--seconds`` each and keep their best call. A rate is per second of pendulum steps, control
+ticks or env steps, as the row says. Prints a table of rates and of the target ratios;
+``--json PATH`` writes everything.
 
-    python -m rotpen.bench [--seconds 1.0] [--json PATH] [--no-fmu] [--no-memory]
+    python -m rotpen.bench [--seconds 1.0] [--json PATH] [--no-fmu] [--no-memory] [--no-envs]
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -229,8 +233,8 @@ def _ramp(steps: int, n: int | None = None) -> np.ndarray:
     return u if n is None else np.ascontiguousarray(np.broadcast_to(u[:, None], (steps, n)))
 
 
-def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
-                   log: Callable[[str], None] = print) -> dict[str, Any]:
+def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, envs: bool = True,
+                   sweep_cases: int = 2000, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Runs every available contender; returns {"results": {name: {...}}, "ratios": [...], ...}."""
     p = Params.paper()
     c = constants(p)
@@ -241,7 +245,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
     def record(name: str, desc: str, r: dict[str, Any]) -> None:
         r["desc"] = desc
         res[name] = r
-        log(f"  {name:<28} {r['rate']:>14,.0f} steps/s  ({r['work']:,} steps in {r['seconds']:.3f} s)")
+        log(f"  {name:<28} {r['rate']:>14,.0f} /s  ({r['work']:,} in {r['seconds']:.3f} s)")
 
     log("single pendulum (steps/s)")
 
@@ -349,19 +353,39 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
             record("fmu_fmpy_fmi2_cs", "RotpenPlant FMI 2.0 co-simulation FMU stepped through fmpy's FMU2Slave", r)
 
     log("whole closed loop in Rust (control steps/s)")
-    for key, est in (("closed_loop_linear_observer", "linear"), ("closed_loop_nl_observer", "nonlinear")):
-        def make_loop(steps, est=est):
-            from . import scenario
+    record("closed_loop_linear_observer", "scenario 'observer' (linear observer, noise, tracking), one run_loop call",
+           _measure(_rust_loop("linear"), lambda s: s, seconds, 1000))
+    timed = _measure_group({"structural": (_rust_loop("nonlinear", "structural"), lambda s: s, 1000, 1 << 40),
+                            "knv": (_rust_loop("nonlinear", "knv"), lambda s: s, 1000, 1 << 40)}, seconds)
+    record("closed_loop_nl_observer", "the same with the nonlinear observer, its gain placed per step in closed "
+           "form (placement = 'structural', the default)", timed["structural"])
+    record("closed_loop_nl_observer_knv", "the same, the gain placed per step by KNV (placement = 'knv'; timed "
+           "alternating with the row above)", timed["knv"])
 
-            sc = scenario.load("observer")
-            sc["estimator"]["kind"] = est
-            sc["duration"] = steps * sc["dt"]
-            params, design = scenario.models(sc)
-            cfg = scenario.loop_part(sc)
-            return lambda: _core.run_loop(params, cfg, design)
+    log("Python in the loop (control ticks/s, scenario 'observer')")
+    timed = _measure_group(_python_loop_specs(), seconds)
+    for key, desc in (("run_builtin", "rotpen.run('observer'): the whole run (loop, metrics, Run), built-in K"),
+                      ("run_python_controller", "rotpen.run('observer', controller=f), f(t, x, r) returning 0.0"),
+                      ("python_calls_f", "f(t, x, r) alone, called once per tick from a Python for-loop")):
+        record(key, desc + " (the three timed alternating)", timed[key])
+    composed = _composed_loop_spec()
+    if isinstance(composed, str):
+        notes["composed_loop"] = composed
+    else:
+        record("composed_blocks_loop", "docs/compose.py: the loop written in Python over rotpen.blocks and Plant",
+               _measure(composed, lambda s: s, seconds, 1000))
 
-        record(key, f"scenario 'observer' ({est} observer, noise, tracking), one run_loop call",
-               _measure(make_loop, lambda s: s, seconds, 1000))
+    log(f"sweeps: {sweep_cases:,} swing-up cases of 5 s end to end against the batch alone (closed-loop ticks/s)")
+    for threads in (1, 2):
+        timed = _measure_group(_sweep_specs(threads, 5.0, sweep_cases), seconds)
+        record(f"sweep_e2e_t{threads}", f"rotpen.sweep('swing-up', {sweep_cases:,} cases of 5 s, mu and m_p drawn), "
+               f"{threads} thread(s), end to end: plan, chunks, core calls, DataFrame", timed["e2e"])
+        record(f"sweep_batch_t{threads}", f"the same cases in one _core.run_sweep call, {threads} thread(s) (timed "
+               "alternating with the row above)", timed["batch"])
+    timed = _measure_group(_sweep_specs(2, 0.001, 20_000), seconds)
+    record("sweep_e2e_1tick", "rotpen.sweep of 20,000 1-tick cases end to end, 2 threads (the Python side's share)",
+           timed["e2e"])
+    record("sweep_batch_1tick", "the same 1-tick cases in one _core.run_sweep call, 2 threads", timed["batch"])
 
     if fmu:
         r = _native_fmu_host(log)
@@ -461,10 +485,111 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True,
     record("numpy_rk4_batch", "NumPy-vectorized RK4 over the batch",
            _measure(np_batch, lambda s: s * BATCH_N, seconds, 2, cap=BATCH_STEPS))
 
-    out: dict[str, Any] = {"results": res, "notes": notes, "ratios": _ratios(res), "machine": _machine()}
+    ratios = _ratios(res)
+    if envs:
+        try:
+            from .envs import benchmark as env_bench
+        except ImportError as e:
+            notes["envs"] = f"environments skipped ({e})"
+        else:
+            r = env_bench.run(seconds, log)
+            res.update(r["results"])
+            ratios += r["ratios"]
+            notes.update(r["notes"])
+    out: dict[str, Any] = {"results": res, "notes": notes, "ratios": ratios, "machine": _machine()}
     if memory:
         out["memory"] = _memory_probe(log)
     return out
+
+
+def _rust_loop(estimator: str, placement: str | None = None) -> Callable[[int], Callable[[], Any]]:
+    """Scenario 'observer' with this estimator as one Rust run_loop call of `steps` ticks."""
+    from . import scenario
+
+    def make(steps: int) -> Callable[[], Any]:
+        sc = scenario.load("observer")
+        sc["estimator"]["kind"] = estimator
+        if placement is not None:
+            sc["estimator"]["placement"] = placement
+        sc["duration"] = steps * sc["dt"]
+        params, design = scenario.models(sc)
+        cfg = scenario.loop_part(sc)
+        return lambda: _core.run_loop(params, cfg, design)
+    return make
+
+
+def _zero_volts(t: float, x: tuple, r: tuple) -> float:
+    """The trivial controller of the Python-in-the-loop rows."""
+    return 0.0
+
+
+def _python_loop_specs() -> dict[str, Spec]:
+    """rotpen.run with the built-in controller, with a trivial Python one, and that
+    controller's calls alone: the loop's own cost per tick is the difference."""
+    from . import scenario
+
+    def run(controller: Any) -> Callable[[int], Callable[[], Any]]:
+        def make(steps: int) -> Callable[[], Any]:
+            sc = scenario.load("observer")
+            sc["duration"] = steps * sc["dt"]
+            return lambda: scenario.run(sc, controller=controller)
+        return make
+
+    def calls(steps: int) -> Callable[[], Any]:
+        x, r = (0.0, 0.1, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)
+
+        def go() -> None:
+            f = _zero_volts
+            for k in range(steps):
+                f(k * DT, x, r)
+        return go
+    return {"run_builtin": (run(None), lambda s: s, 1000, 1 << 40),
+            "run_python_controller": (run(_zero_volts), lambda s: s, 1000, 1 << 40),
+            "python_calls_f": (calls, lambda s: s, 1000, 1 << 40)}
+
+
+def _composed_loop_spec() -> Callable[[int], Callable[[], Any]] | str:
+    """docs/compose.py's loop on scenario 'observer', from the source tree (not in a wheel)."""
+    import importlib.util
+
+    from .fmu import source_root
+
+    try:
+        path = source_root() / "docs" / "compose.py"
+    except RuntimeError:
+        return "composed loop skipped: docs/compose.py is in the source tree, not found here"
+    spec = importlib.util.spec_from_file_location("rotpen_docs_compose", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+
+    def make(steps: int) -> Callable[[], Any]:
+        from . import scenario
+
+        sc = scenario.load("observer")
+        sc["duration"] = steps * sc["dt"]
+        return lambda: module.compose(sc)
+    return make
+
+
+def _sweep_specs(threads: int, duration: float, n: int) -> dict[str, Spec]:
+    """rotpen.sweep of `n` swing-up cases of `duration` s end to end, and the same cases
+    (built once) in one core call; the work is their ticks."""
+    from . import scenario
+    from .sweeps import Plan, cases, sweep
+
+    sc = scenario.load("swing-up")
+    sc["duration"] = duration
+    vary = {"swing_up.mu": {"uniform": [40, 80]}, "params.m_p": {"rel_pct": 10}}
+    ticks = round(duration / sc["dt"])
+
+    def e2e(n: int) -> Callable[[], Any]:
+        return lambda: sweep(sc, vary=vary, n=n, seed=1, progress=False, threads=threads)
+
+    def batch(n: int) -> Callable[[], Any]:
+        plan = Plan(sc, vary, n, 1, False)
+        work = cases.chunk(plan, np.arange(len(plan)))
+        return lambda: cases.run(work, threads)
+    return {"e2e": (e2e, lambda n: n * ticks, n, n), "batch": (batch, lambda n: n * ticks, n, n)}
 
 
 def _fmu_contender(p: Params, seconds: float, log: Callable[[str], None]) -> dict[str, Any] | str:
@@ -588,7 +713,26 @@ def _ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         r = res["plant_step_python_loop"]["rate"]
         rows.append({"name": "Plant.step loop rate (M steps/s, target >= 4)", "ratio": r / 1e6, "target": 4.0,
                      "met": r >= 4e6})
-    for key, target in (("closed_loop_linear_observer", 2e6), ("closed_loop_nl_observer", 5e5)):
+    add("nonlinear observer loop: structural vs KNV placement", "closed_loop_nl_observer",
+        "closed_loop_nl_observer_knv", 1.0)
+    for t in (1, 2):
+        add(f"sweep end to end vs the batch alone, {t} thread(s)", f"sweep_e2e_t{t}", f"sweep_batch_t{t}", 0.9)
+    if "sweep_e2e_1tick" in res:
+        # Ticks per case are 1 here, so 1 / rate is seconds per case.
+        us = 1e6 * (1 / res["sweep_e2e_1tick"]["rate"] - 1 / res["sweep_batch_1tick"]["rate"])
+        rows.append({"name": "sweep: Python's cost per case (us, target <= 20)", "ratio": us, "target": 20.0,
+                     "met": us <= 20.0})
+    if "run_python_controller" in res:
+        ns = 1e9 * (1 / res["run_python_controller"]["rate"] - 1 / res["run_builtin"]["rate"]
+                    - 1 / res["python_calls_f"]["rate"])
+        rows.append({"name": "run(controller=f): loop cost per tick beyond f (ns, target <= 1000)", "ratio": ns,
+                     "target": 1000.0, "met": ns <= 1000.0})
+        add("run(controller=f) vs the built-in controller", "run_python_controller", "run_builtin", 0.5)
+    if "composed_blocks_loop" in res:
+        us = 1e6 / res["composed_blocks_loop"]["rate"]
+        rows.append({"name": "composed loop of blocks in Python (us/tick, target <= 10)", "ratio": us,
+                     "target": 10.0, "met": us <= 10.0})
+    for key, target in (("closed_loop_linear_observer", 2e6), ("closed_loop_nl_observer", 2e6)):
         if key in res:
             r = res[key]["rate"]
             rows.append({"name": f"{key} (M steps/s, target >= {target / 1e6:g})", "ratio": r / 1e6,
@@ -660,14 +804,14 @@ def _memory_probe(log: Callable[[str], None]) -> dict[str, Any]:
 
 
 def _table(out: dict[str, Any]) -> str:
-    lines = [f"{'contender':<28} {'steps/s':>16} {'ns/step':>10} {'cpu/wall':>8}   description", "-" * 110]
+    lines = [f"{'contender':<28} {'per second':>16} {'ns each':>10} {'cpu/wall':>8}   description", "-" * 110]
     for name, r in out["results"].items():
         lines.append(f"{name:<28} {r['rate']:>16,.0f} {1e9 / r['rate']:>10.1f} {r['cpu_per_wall']:>8.2f}   {r['desc']}")
-    lines += ["", f"{'target':<52} {'measured':>12} {'target':>10}  met", "-" * 84]
+    lines += ["", f"{'target':<60} {'measured':>12} {'target':>10}  met", "-" * 92]
     for row in out["ratios"]:
         v = "n/a" if row["ratio"] is None else f"{row['ratio']:,.2f}"
         met = "-" if row["met"] is None else ("yes" if row["met"] else "NO")
-        lines.append(f"{row['name']:<52} {v:>12} {row['target']:>10,.1f}  {met}")
+        lines.append(f"{row['name']:<60} {v:>12} {row['target']:>10,.1f}  {met}")
     for k, v in out["notes"].items():
         lines.append(f"note ({k}): {v}")
     load = out["machine"].get("loadavg_at_end")
@@ -683,18 +827,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH", help="also write the results as JSON")
     ap.add_argument("--no-fmu", action="store_true", help="skip the FMU (building it runs cargo)")
     ap.add_argument("--no-memory", action="store_true", help="skip the 1 M-pendulum memory probe")
+    ap.add_argument("--no-envs", action="store_true", help="skip the gymnasium environments (rotpen.envs)")
+    ap.add_argument("--sweep-cases", type=int, default=2000, metavar="N",
+                    help="cases of the 5-second sweep rows (default 2000; 20000 is the issue's map, ~40 s a call)")
     args = ap.parse_args(argv)
     if not args.seconds > 0:
         ap.error("--seconds must be > 0")
+    if args.sweep_cases < 1:
+        ap.error("--sweep-cases must be >= 1")
     t0 = time.perf_counter()
-    out = run_benchmarks(args.seconds, fmu=not args.no_fmu, memory=not args.no_memory,
+    out = run_benchmarks(args.seconds, fmu=not args.no_fmu, memory=not args.no_memory, envs=not args.no_envs,
+                         sweep_cases=args.sweep_cases,
                          log=lambda s: print(s, file=sys.stderr, flush=True))
     out["wall_seconds"] = time.perf_counter() - t0
     print(_table(out))
     print(f"(bench wall time {out['wall_seconds']:.0f} s)")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
+        from .record import write_atomic
+
+        write_atomic(Path(args.json), lambda f: json.dump(out, f, indent=2))
     return 0
 
 

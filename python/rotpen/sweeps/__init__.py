@@ -30,7 +30,7 @@ import numpy as np
 from . import backends
 from .plan import MAX_CASES, Field, Plan
 from .plots import label, plot_hist, plot_map, plot_study, plot_success
-from .store import Store, concat, frame, pandas
+from .store import Gather, Store, frame, pandas
 from .studies import STUDY_DIR, is_study, load_study, studies, study_args
 
 __all__ = ["MAX_CASES", "STUDY_DIR", "Field", "Plan", "is_study", "label", "load_study", "plot_hist", "plot_map",
@@ -82,26 +82,23 @@ def sweep(
     if backend != "local":
         client = backend if backends.is_client(backend) else backends.connect(backend)
         own = None if client is backend else client
-    frames: list = []
-    kinds: dict[str, str] = {}
+    gathered = Gather()
     bar = backends.Progress(len(plan), len(done), progress, f"sweep {plan.base['name']}")
     try:
         stream = (backends.local(plan, todo, chunk_size, threads) if client is None
                   else backends.dask(client, plan, todo, chunk_size, threads))
         for cols, chunk_kinds in stream:
-            df = frame(cols, chunk_kinds)
-            kinds.update(chunk_kinds)
             if store is not None:
-                store.add(df, chunk_kinds)
+                store.add(frame(cols, chunk_kinds), chunk_kinds)
             else:
-                frames.append(df)
-            bar.update(len(df))
+                gathered.add(cols, chunk_kinds)
+            bar.update(len(cols["case_id"]))
     finally:
         bar.close()
         result = store.finalize() if store is not None else None
         if own is not None:
             own.close()
-    df = result if result is not None else concat(frames, kinds)
+    df = result if result is not None else gathered.frame()
     inputs = ["case_id", *[c for f in plan.fields for c in df.columns if c == f.path or c.startswith(f.path + "[")]]
     return df[inputs + [c for c in df.columns if c not in inputs]]
 

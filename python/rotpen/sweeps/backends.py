@@ -1,6 +1,6 @@
 """Where chunks run: this machine (one core call per chunk, all cores) or a Dask cluster
 (one task per chunk; a killed worker's chunk is rerun by Dask). Rows reach the caller chunk by
-chunk, in completion order; the store sorts them."""
+chunk (locally in order, from Dask in completion order); the store sorts them."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, Callable
 
 import numpy as np
@@ -46,10 +47,32 @@ def chunks(todo: list[int], size: int) -> Iterator[np.ndarray]:
 
 
 def local(plan: Plan, todo: list[int], chunk_size: int | None, threads: int | None) -> Iterator[dict]:
+    """Chunks through the core on this machine, two in flight: while one chunk's last cases
+    leave a core idle, the next chunk's fill it (both calls share one rayon pool and release
+    the GIL). Rows come back in chunk order."""
     ncpu = os.cpu_count() or 1
     size = chunk_size or max(2 * ncpu, min(4096, math.ceil(len(todo) / 20)))
-    for ids in chunks(todo, size):
-        yield run_chunk((cases.inputs(plan, ids), cases.chunk(plan, ids)), ids, 0 if threads is None else threads)
+    nthreads = 0 if threads is None else threads
+    pending = chunks(todo, size)
+
+    def submit(pool: ThreadPoolExecutor) -> Future | None:
+        ids = next(pending, None)
+        if ids is None:
+            return None
+        return pool.submit(run_chunk, (cases.inputs(plan, ids), cases.chunk(plan, ids)), ids, nthreads)
+
+    pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="rotpen-sweep")
+    try:
+        flight = [f for f in (submit(pool), submit(pool)) if f is not None]
+        while flight:
+            cols = flight.pop(0).result()
+            nxt = submit(pool)
+            if nxt is not None:
+                flight.append(nxt)
+            yield cols
+    finally:
+        # On an error or an interrupt, a chunk already in the core finishes; none starts.
+        pool.shutdown(wait=False, cancel_futures=True)
 
 
 def dask(client, plan: Plan, todo: list[int], chunk_size: int | None, threads: int | None) -> Iterator[dict]:

@@ -138,6 +138,43 @@ def concat(frames: list, kinds: dict[str, str]):
     return normalize(typed(df.sort_values("case_id", kind="stable").reset_index(drop=True), kinds))
 
 
+class Gather:
+    """A sweep's chunks kept in memory as their columns and made one DataFrame at the end: a
+    DataFrame per chunk costs pandas milliseconds, which small chunks cannot afford."""
+
+    def __init__(self) -> None:
+        self.chunks: list[tuple[int, dict]] = []
+        self.kinds: dict[str, str] = {}
+
+    def add(self, cols: dict, kinds: dict[str, str]) -> None:
+        self.kinds.update(kinds)
+        self.chunks.append((len(cols["case_id"]), cols))
+
+    def frame(self):
+        if not self.chunks:
+            return concat([], self.kinds)
+        names = list(dict.fromkeys(c for _, cols in self.chunks for c in cols))
+        ids = np.concatenate([np.asarray(cols["case_id"], dtype=np.int64) for _, cols in self.chunks])
+        order = np.argsort(ids, kind="stable")
+        out = {}
+        for c in names:
+            kind = self.kinds.get(c, "number")
+            if all(c in cols for _, cols in self.chunks) and kind in ("number", "integer"):
+                v = np.concatenate([np.asarray(cols[c], dtype=DTYPES[kind]) for _, cols in self.chunks])
+            elif kind in ("number", "integer"):  # a column some chunks lack: NaN there
+                v = np.concatenate([np.asarray(cols[c], dtype=float) if c in cols else np.full(n, np.nan)
+                                    for n, cols in self.chunks])
+                kind = "number"
+            else:
+                v = np.empty(len(ids), dtype=object)
+                at = 0
+                for n, cols in self.chunks:
+                    v[at:at + n] = list(cols[c]) if c in cols else [None] * n
+                    at += n
+            out[c] = column(v[order], kind)
+        return normalize(pandas().DataFrame(out))
+
+
 class Store:
     def __init__(self, out: str | Path, spec: dict, resume: bool, overwrite: bool = False):
         self.pd = pandas()
