@@ -4,6 +4,7 @@
 
 use crate::instance::{Instance, Interface, Mode};
 use crate::model::StepError;
+use crate::model::VarType;
 use crate::spec::LOG_CATEGORIES;
 use crate::xml::FmiVersion;
 use std::cell::UnsafeCell;
@@ -385,27 +386,55 @@ pub unsafe fn slice<'a, T>(p: *const T, n: usize, what: &str) -> Result<&'a [T],
     Ok(std::slice::from_raw_parts(p, n))
 }
 
-/// `n` values converted from an importer's array, in a buffer allocated fallibly: a length
-/// no array can have is an error, not an allocation failure (which aborts the process).
-pub fn values<T: Copy>(src: &[T], conv: impl Fn(T) -> f64) -> Result<Vec<f64>, String> {
-    let mut v = buffer(src.len())?;
-    v.extend(src.iter().map(|&x| conv(x)));
-    Ok(v)
-}
+/// Values per get/set call held on the stack; a longer call gets a buffer allocated fallibly
+/// (a length no array can have is an error, not an allocation failure, which aborts).
+const STACK_VALUES: usize = 32;
 
-/// An empty buffer with room for `n` values (see [`values`]); [`zeroed`] fills it.
-pub fn buffer(n: usize) -> Result<Vec<f64>, String> {
-    let mut v = Vec::new();
-    v.try_reserve_exact(n)
+/// Runs `f` on a zeroed scratch buffer of `n` values: on the stack for the few values a
+/// master passes before and after every step (no allocation on that path), else on the heap.
+fn with_scratch<R>(n: usize, f: impl FnOnce(&mut [f64]) -> R) -> Result<R, String> {
+    let mut stack = [0.0; STACK_VALUES];
+    if n <= STACK_VALUES {
+        return Ok(f(&mut stack[..n]));
+    }
+    let mut heap = Vec::new();
+    heap.try_reserve_exact(n)
         .map_err(|_| format!("{n} values do not fit in memory (is the length right?)"))?;
-    Ok(v)
+    heap.resize(n, 0.0);
+    Ok(f(&mut heap))
 }
 
-/// `n` zeros, allocated fallibly.
-pub fn zeroed(n: usize) -> Result<Vec<f64>, String> {
-    let mut v = buffer(n)?;
-    v.resize(n, 0.0);
-    Ok(v)
+/// GetReal/GetInteger/...: the values of `vrs` of type `ty`, converted into `out`.
+pub fn get_values<T>(
+    inst: &mut Instance,
+    ty: VarType,
+    vrs: &[u32],
+    out: &mut [T],
+    conv: impl Fn(f64) -> T,
+) -> Result<(), String> {
+    with_scratch(vrs.len(), |buf| {
+        inst.get(ty, vrs, buf)?;
+        for (o, &x) in out.iter_mut().zip(buf.iter()) {
+            *o = conv(x);
+        }
+        Ok(())
+    })?
+}
+
+/// SetReal/SetInteger/...: `src`, converted, into the variables `vrs` of type `ty`.
+pub fn set_values<T: Copy>(
+    inst: &mut Instance,
+    ty: VarType,
+    vrs: &[u32],
+    src: &[T],
+    conv: impl Fn(T) -> f64,
+) -> Result<(), String> {
+    with_scratch(src.len(), |buf| {
+        for (d, &x) in buf.iter_mut().zip(src) {
+            *d = conv(x);
+        }
+        inst.set(ty, vrs, buf)
+    })?
 }
 
 /// Mutable counterpart of [`slice`].
@@ -680,6 +709,50 @@ pub mod state {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::spec::by_name;
+
+    #[test]
+    fn get_and_set_convert_few_values_on_the_stack_and_many_on_the_heap() {
+        let mut inst = Instance::new(
+            by_name("RotpenClosedLoop").unwrap(),
+            Interface::CoSimulation,
+        );
+        let reals: Vec<u32> = (0..inst.spec.vars.len())
+            .filter(|&i| inst.spec.vars[i].ty == VarType::Real)
+            .map(|i| i as u32)
+            .collect();
+        assert!(reals.len() > STACK_VALUES, "the heap path is exercised");
+        for n in [1, STACK_VALUES, reals.len()] {
+            let mut out = vec![f32::NAN; n];
+            get_values(&mut inst, VarType::Real, &reals[..n], &mut out, |x| {
+                x as f32
+            })
+            .unwrap();
+            let mut want = vec![0.0; n];
+            inst.get(VarType::Real, &reals[..n], &mut want).unwrap();
+            assert!(
+                out.iter().zip(&want).all(|(a, b)| *a == *b as f32),
+                "n = {n}"
+            );
+        }
+        let settable = reals
+            .iter()
+            .copied()
+            .find(|&k| {
+                inst.set(VarType::Real, &[k], &[inst.vals.var[k as usize]])
+                    .is_ok()
+            })
+            .unwrap();
+        set_values(&mut inst, VarType::Real, &[settable], &[0.5f32], f64::from).unwrap();
+        assert_eq!(inst.vals.var[settable as usize], 0.5);
+        let before = inst.vals.clone();
+        // A refused value in a long call writes nothing.
+        let many: Vec<u32> = vec![settable; STACK_VALUES + 1];
+        let mut vals = vec![0.0; many.len()];
+        vals[STACK_VALUES] = f64::NAN;
+        assert!(set_values(&mut inst, VarType::Real, &many, &vals, |x| x).is_err());
+        assert_eq!(inst.vals.var, before.var);
+    }
 
     #[test]
     fn state_handles_are_looked_up_never_dereferenced_and_die_with_their_owner() {

@@ -8,8 +8,8 @@
 #![allow(non_snake_case, clippy::missing_safety_doc, clippy::too_many_arguments)]
 
 use crate::component::{
-    call, put, slice, slice_mut, state, string, zeroed, CallResult, Component, Fmi2Logger, Logger,
-    Status,
+    call, get_values, put, set_values, slice, slice_mut, state, string, CallResult, Component,
+    Fmi2Logger, Logger, Status,
 };
 use crate::instance::{Instance, Interface, Mode, ANY_MODE};
 use crate::model::{StepError, VarType};
@@ -219,12 +219,7 @@ unsafe fn get<Tc: Copy>(
 ) -> CallResult {
     let vrs = slice(vr, n, "vr")?;
     let out = slice_mut(out, n, "value")?;
-    let mut buf = zeroed(n)?;
-    c.inst.get(ty, vrs, &mut buf)?;
-    for (o, x) in out.iter_mut().zip(buf) {
-        *o = conv(x);
-    }
-    Ok(())
+    Ok(get_values(&mut c.inst, ty, vrs, out, conv)?)
 }
 
 unsafe fn set<Tc: Copy>(
@@ -236,8 +231,13 @@ unsafe fn set<Tc: Copy>(
     conv: impl Fn(Tc) -> f64,
 ) -> CallResult {
     let vrs = slice(vr, n, "vr")?;
-    let vals = crate::component::values(slice(values, n, "value")?, conv)?;
-    Ok(c.inst.set(ty, vrs, &vals)?)
+    Ok(set_values(
+        &mut c.inst,
+        ty,
+        vrs,
+        slice(values, n, "value")?,
+        conv,
+    )?)
 }
 
 fn no_strings(c: &Component, vr: *const Vr, n: usize) -> CallResult {

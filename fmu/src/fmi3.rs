@@ -7,8 +7,8 @@
 #![allow(non_snake_case, clippy::missing_safety_doc, clippy::too_many_arguments)]
 
 use crate::component::{
-    call, put, slice, slice_mut, state, string, zeroed, CallResult, Component, Fmi3Logger, Logger,
-    Status,
+    call, get_values, put, set_values, slice, slice_mut, state, string, CallResult, Component,
+    Fmi3Logger, Logger, Status,
 };
 use crate::instance::{Instance, Interface, Mode, ANY_MODE};
 use crate::model::VarType;
@@ -275,12 +275,7 @@ unsafe fn get<Tc: Copy>(
     }
     let vrs = slice(vr, nvr, "valueReferences")?;
     let out = slice_mut(out, n, "values")?;
-    let mut buf = zeroed(n)?;
-    c.inst.get(ty, vrs, &mut buf)?;
-    for (o, x) in out.iter_mut().zip(buf) {
-        *o = conv(x);
-    }
-    Ok(())
+    Ok(get_values(&mut c.inst, ty, vrs, out, conv)?)
 }
 
 unsafe fn set<Tc: Copy>(
@@ -299,8 +294,13 @@ unsafe fn set<Tc: Copy>(
         .into());
     }
     let vrs = slice(vr, nvr, "valueReferences")?;
-    let vals = crate::component::values(slice(values, n, "values")?, conv)?;
-    Ok(c.inst.set(ty, vrs, &vals)?)
+    Ok(set_values(
+        &mut c.inst,
+        ty,
+        vrs,
+        slice(values, n, "values")?,
+        conv,
+    )?)
 }
 
 /// The answer for a type the unit has no variables of: OK for an empty request, else an

@@ -222,21 +222,16 @@ impl Instance {
                 values.len()
             ));
         }
-        let mut rows = Vec::new();
-        rows.try_reserve_exact(vrs.len())
-            .map_err(|_| format!("{} values do not fit in memory", vrs.len()))?;
+        // Check every value before writing any, so a refused call changes nothing; no
+        // allocation unless a tunable parameter changes while running (the hot path of a
+        // master is fmiSetReal of an input before every step).
+        let mut params = false;
+        let mut tunable = false;
         for (&vr, &x) in vrs.iter().zip(values) {
             let i = self.row(vr, ty)?;
             self.settable(i)?;
-            self.spec.vars[i].check(x)?;
-            rows.push(i);
-        }
-        let mut v = self.vals.clone();
-        let mut params = false;
-        let mut tunable = false;
-        for (&i, &x) in rows.iter().zip(values) {
-            v.var[i] = x;
             let row = &self.spec.vars[i];
+            row.check(x)?;
             if row.causality == Causality::Parameter {
                 params = true;
                 tunable |= row.variability == Variability::Tunable;
@@ -245,11 +240,32 @@ impl Instance {
         let running = !matches!(self.mode, Mode::Instantiated | Mode::Initialization);
         if running && tunable {
             // Rebuild the cache with the new parameters; keep the old one if they are rejected.
+            let mut v = self.vals.clone();
+            self.write(&mut v, ty, vrs, values)?;
             self.model = Some((self.spec.def.create)(&v)?);
+            self.vals = v;
+        } else {
+            let mut v = std::mem::take(&mut self.vals);
+            let written = self.write(&mut v, ty, vrs, values);
+            self.vals = v;
+            written?;
         }
-        self.vals = v;
         self.params_dirty |= params && !running;
         self.eval_dirty = true;
+        Ok(())
+    }
+
+    /// Writes checked values (`set` checked them) into `v`.
+    fn write(
+        &self,
+        v: &mut Values,
+        ty: VarType,
+        vrs: &[u32],
+        values: &[f64],
+    ) -> Result<(), String> {
+        for (&vr, &x) in vrs.iter().zip(values) {
+            v.var[self.row(vr, ty)?] = x;
+        }
         Ok(())
     }
 
