@@ -172,9 +172,15 @@ def test_bench_smoke(tmp_path, capsys):
     from rotpen import bench
 
     path = tmp_path / "bench.json"
-    assert bench.main(["--seconds", "0.02", "--no-fmu", "--no-memory", "--json", str(path)]) == 0
+    assert bench.main(["--seconds", "0.02", "--no-fmu", "--no-memory", "--no-envs", "--sweep-cases", "8",
+                       "--json", str(path)]) == 0
     out = json.loads(path.read_text())
-    assert {"rust_plant_run", "batchplant_t1", "batchplant_t2", "scipy_solve_ivp_rk45"} <= set(out["results"])
+    assert {"rust_plant_run", "batchplant_t1", "batchplant_t2", "scipy_solve_ivp_rk45", "closed_loop_nl_observer_knv",
+            "run_python_controller", "python_calls_f", "composed_blocks_loop", "sweep_e2e_t1", "sweep_batch_t2",
+            "sweep_e2e_1tick"} <= set(out["results"])
+    names = {r["name"] for r in out["ratios"] if r["ratio"] is not None}
+    assert {"sweep end to end vs the batch alone, 2 thread(s)", "sweep: Python's cost per case (us, target <= 20)",
+            "run(controller=f): loop cost per tick beyond f (ns, target <= 1000)"} <= names
     assert all(r["rate"] > 0 for r in out["results"].values())
     assert "BatchPlant 2 threads vs 1 thread" in capsys.readouterr().out
 

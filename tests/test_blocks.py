@@ -215,3 +215,22 @@ def test_the_nonlinear_observer_feeds_a_python_controller_through_the_swing_up()
     mine = rotpen.run("swing-up-nl-observer", controller=_sat_k(ref.gains["K"]))
     assert mine.metrics["caught"] and not mine.metrics["lost_after_catch"]
     np.testing.assert_allclose(mine["theta"], ref["theta"], atol=1e-9)
+
+
+def test_the_sensor_noise_is_gaussian_with_its_standard_deviation():
+    """An oracle independent of the core's generator: SciPy's normal distribution. The noise is
+    seeded, so this test is deterministic; a sampler that misplaced its tails or wedges fails
+    the Kolmogorov-Smirnov test and the tail counts at this size."""
+    from scipy import stats
+
+    std = [0.5, 2.0]
+    s = blocks.Sensor(noise_std=std, seed=11)
+    y = np.array([s.measure([0.0, 0.0, 0.0, 0.0]) for _ in range(100_000)])
+    for k in range(2):
+        z = y[:, k] / std[k]
+        assert stats.kstest(z, "norm").pvalue > 1e-3, k
+        for c in (2.0, 3.0):
+            expected = 2 * stats.norm.sf(c) * len(z)
+            assert abs(np.sum(np.abs(z) > c) - expected) < 5 * math.sqrt(expected), (k, c)
+    # The two channels are independent of each other.
+    assert abs(np.corrcoef(y[:, 0], y[:, 1])[0, 1]) < 5 / math.sqrt(len(y))

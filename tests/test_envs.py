@@ -393,8 +393,8 @@ def test_sb3_adapter_follows_the_vec_env_contract(monkeypatch):
 
 def test_bench_rows_have_the_bench_layout():
     out = envs.bench(0.02, log=lambda s: None, asynchronous=False)
-    for name in ("rotpen_vector_n4096_t2", "rotpen_vector_n4096_t1", "rotpen_sync_n16", "rotpen_single",
-                 "pendulum_v1_sync_n16", "pendulum_v1_single"):
+    for name in ("rotpen_vector_n4096_t2", "rotpen_vector_n4096_t1", "rotpen_vector_n4096_t2_noisy",
+                 "rotpen_sync_n16", "rotpen_single", "pendulum_v1_sync_n16", "pendulum_v1_single"):
         row = out["results"][name]
         assert row["rate"] > 0 and row["work"] > 0 and row["desc"]
     names = [r["name"] for r in out["ratios"]]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ctypes as ct
 import shutil
+import struct
 import subprocess
 import sys
 import types
@@ -527,7 +528,10 @@ def case_fmu_states(h: Child) -> None:
     d = ct.c_void_p()
     h.expect(h.f(n["de"])(c, junk, 64, ct.byref(d)), ERROR, "deserialize garbage")
     raw = bytearray(bytes(buf))
-    raw[-1] ^= 0x01  # changes the last internal value only: still a valid state
+    # The last internal value is a half-word of the sensor's generator: another whole number
+    # below 2^32 there is still a valid state.
+    last = struct.unpack("<d", raw[-8:])[0]
+    raw[-8:] = struct.pack("<d", (last + 1) % 2**32)
     h.expect(h.f(n["de"])(c, (byte * len(raw)).from_buffer(raw), len(raw), ct.byref(d)), OK, "flipped value")
     h.expect(h.f(n["de"])(c, buf, size.value - 3, ct.byref(d)), ERROR, "truncated state")
     h.expect(h.f(n["free"])(c, ct.byref(d)), OK, "free deserialized")

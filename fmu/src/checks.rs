@@ -48,8 +48,7 @@ pub fn half_words(what: &str, s: &[f64]) -> Result<(), String> {
     Ok(())
 }
 
-/// `Rng::to_slots`: four state words as halves (not all zero: xoshiro would stay at zero),
-/// the spare flag and the spare sample.
+/// `Rng::to_slots`: four state words as halves (not all zero: xoshiro would stay at zero).
 pub fn rng(what: &str, s: &[f64]) -> Result<(), String> {
     if s.len() != Rng::SLOTS {
         return Err(format!(
@@ -58,14 +57,13 @@ pub fn rng(what: &str, s: &[f64]) -> Result<(), String> {
             Rng::SLOTS
         ));
     }
-    half_words(what, &s[..8])?;
-    if s[..8].iter().all(|&x| x == 0.0) {
+    half_words(what, s)?;
+    if s.iter().all(|&x| x == 0.0) {
         return Err(format!(
             "{what}: the generator state is all zero (it would never leave it)"
         ));
     }
-    flag(&format!("{what}[8] (spare flag)"), s[8])?;
-    finite(&format!("{what}[9] (spare sample)"), &s[9..10])
+    Ok(())
 }
 
 /// `Estimator::save`: estimate (4), held-sample flag, held y (2) and u, then the gain or
@@ -157,9 +155,9 @@ mod tests {
         assert!(rng("g", &[0.0; Rng::SLOTS])
             .unwrap_err()
             .contains("all zero"));
-        bad = r;
-        bad[8] = 2.0;
-        assert!(rng("g", &bad).unwrap_err().contains("spare flag"));
+        assert!(rng("g", &r[..7])
+            .unwrap_err()
+            .contains("7 slots, expected 8"));
         assert!(count("k", -1.0, 10.0).is_err() && count("k", f64::NAN, 10.0).is_err());
         assert!(reference("r", &[3.0, 0.0, 0.0, 0.0, 0.0], 3).is_err());
         reference("r", &[2.0, 0.5, 0.1, 1.0, std::f64::consts::TAU], 3).unwrap();

@@ -853,7 +853,7 @@ mod tests {
             (byte(22, 1), "reserved"),
             (with(internal, f64::NAN), "noise samples"),
             (with(internal + 8 * 4, 0.5), "sensor generator"),
-            (with(internal + 8 * 11, 3.0), "sensor generator"),
+            (with(internal + 8 * 10, 2f64.powi(32)), "sensor generator"),
         ];
         let mut b = plant(Interface::CoSimulation);
         let before = b.serialize();

@@ -382,8 +382,9 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
                f"{threads} thread(s), end to end: plan, chunks, core calls, DataFrame", timed["e2e"])
         record(f"sweep_batch_t{threads}", f"the same cases in one _core.run_sweep call, {threads} thread(s) (timed "
                "alternating with the row above)", timed["batch"])
-    timed = _measure_group(_sweep_specs(2, 0.001, 20_000), seconds)
-    record("sweep_e2e_1tick", "rotpen.sweep of 20,000 1-tick cases end to end, 2 threads (the Python side's share)",
+    tiny = 10 * sweep_cases
+    timed = _measure_group(_sweep_specs(2, 0.001, tiny), seconds)
+    record("sweep_e2e_1tick", f"rotpen.sweep of {tiny:,} 1-tick cases end to end, 2 threads (the Python side's share)",
            timed["e2e"])
     record("sweep_batch_1tick", "the same 1-tick cases in one _core.run_sweep call, 2 threads", timed["batch"])
 
@@ -829,7 +830,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-memory", action="store_true", help="skip the 1 M-pendulum memory probe")
     ap.add_argument("--no-envs", action="store_true", help="skip the gymnasium environments (rotpen.envs)")
     ap.add_argument("--sweep-cases", type=int, default=2000, metavar="N",
-                    help="cases of the 5-second sweep rows (default 2000; 20000 is the issue's map, ~40 s a call)")
+                    help="cases of the 5-second sweep rows, ten times as many 1-tick cases (default 2000; "
+                         "20000, a full swing-up map, takes 10-25 s a call)")
     args = ap.parse_args(argv)
     if not args.seconds > 0:
         ap.error("--seconds must be > 0")

@@ -55,6 +55,15 @@ def model_claims() -> list[Claim]:
     out.append(Claim("eig(A - L C) of the observer", "[-5.5, -5, -4.5, -4]",
                      f"{_fmt(eig_l)} (paper's printed L gives {_fmt(eig_pl, 3)})",
                      bool(np.allclose(eig_l, [-5.5, -5, -4.5, -4], rtol=1e-8))))
+    # The loop's L is placed in closed form (estimator.placement = "structural"): another
+    # gain than python-control's (a two-output L is not unique) with the same eigenvalues.
+    sc = scenario.load("observer")
+    sc["duration"] = sc["dt"]
+    l_core = np.asarray(scenario.run(sc).gains["L"])
+    eig_core = np.sort(np.linalg.eigvals(a - l_core @ np.asarray(sys_.C)).real)
+    out.append(Claim(f"L the loop runs with (placement = {sc['estimator']['placement']!r})", "[-5.5, -5, -4.5, -4]",
+                     f"eig {_fmt(eig_core)}, max error {np.max(np.abs(eig_core - [-5.5, -5, -4.5, -4])):.1e}",
+                     bool(np.allclose(eig_core, [-5.5, -5, -4.5, -4], rtol=1e-8))))
     return out
 
 

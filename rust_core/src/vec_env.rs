@@ -342,6 +342,10 @@ struct Chunk {
     ring: Vec<f32>,
     /// sin and cos of each env's [θ, α] after the step.
     trig: Trig,
+    /// With a noisy or quantizing sensor: each env's measured [θ, α] after the step, and
+    /// their sin and cos (the observation's), each in one pass over the chunk.
+    measured: Vec<f64>,
+    measured_trig: Trig,
 }
 
 /// [sin a, cos a, sin b, cos b] by the batch's vectorized sin/cos (within 2 eps of libm's).
@@ -367,6 +371,21 @@ impl Trig {
             sin: vec![0.0; 2 * len],
             cos: vec![0.0; 2 * len],
         }
+    }
+
+    /// sin and cos of α alone of every row of an n x 4 state (what the reward needs when the
+    /// observation is taken from measured angles); read them with [`Trig::cos_alpha`].
+    fn compute_alpha(&mut self, state: &[f64]) {
+        let n = self.angles.len() / 2;
+        for (x, a) in state.chunks_exact(4).zip(&mut self.angles[n..]) {
+            *a = x[1];
+        }
+        sin_cos_slice(&self.angles[n..], &mut self.sin[n..], &mut self.cos[n..]);
+    }
+
+    #[inline]
+    fn cos_alpha(&self, i: usize) -> f64 {
+        self.cos[self.angles.len() / 2 + i]
     }
 
     /// sin and cos of every row's [θ, α] of an n x 4 state, in one vector pass.
@@ -415,22 +434,13 @@ impl Chunk {
         self.slots.len()
     }
 
-    /// Env i's measurement of its state x (`trig`: sin and cos of its true θ and α), written
-    /// into `m` (`mdim` values).
+    /// The observation part of env i's measurement `y` of its state `x` (`trig`: sin and
+    /// cos of y), written into `m` (`mdim` values).
     #[inline(always)]
-    fn measure(sensor: &mut Sensor, lay: &Layout, x: &[f64], trig: &[f64; 4], m: &mut [f32]) {
-        let y = if lay.exact_sensor {
-            [x[0], x[1]]
-        } else {
-            sensor.measure(&State::new(x[0], x[1], x[2], x[3]))
-        };
+    fn write_measurement(lay: &Layout, x: &[f64], y: [f64; 2], trig: &[f64; 4], m: &mut [f32]) {
         match lay.cfg.observation {
             ObsKind::SinCos => {
-                let [st, ct, sa, ca] = if lay.exact_sensor {
-                    *trig
-                } else {
-                    trig2(y[0], y[1])
-                };
+                let [st, ct, sa, ca] = *trig;
                 for (mi, v) in m.iter_mut().zip([ct, st, ca, sa, x[2], x[3]]) {
                     *mi = v as f32;
                 }
@@ -447,20 +457,27 @@ impl Chunk {
         }
     }
 
-    /// Measures env i at its current state and writes its observation; `fill` (a reset)
-    /// fills the whole delay line with this measurement.
+    /// Writes env i's observation from its measurement `y` (and `trig`, sin and cos of y);
+    /// `fill` (a reset) fills the whole delay line with this measurement.
     #[inline(always)]
-    fn observe(&mut self, i: usize, lay: &Layout, trig: &[f64; 4], fill: bool, obs: &mut [f32]) {
+    fn observe(
+        &mut self,
+        i: usize,
+        lay: &Layout,
+        y: [f64; 2],
+        trig: &[f64; 4],
+        fill: bool,
+        obs: &mut [f32],
+    ) {
         let slot = &mut self.slots[i];
-        let sensor = &mut self.cold[i].sensor;
         let x = &self.batch.state[4 * i..4 * i + 4];
         let md = lay.mdim;
         if lay.ring == 1 {
-            Self::measure(sensor, lay, x, trig, &mut obs[..md]);
+            Self::write_measurement(lay, x, y, trig, &mut obs[..md]);
         } else {
             let ring = &mut self.ring[i * lay.ring * md..(i + 1) * lay.ring * md];
             let at = if fill { 0 } else { slot.head as usize };
-            Self::measure(sensor, lay, x, trig, &mut ring[at * md..(at + 1) * md]);
+            Self::write_measurement(lay, x, y, trig, &mut ring[at * md..(at + 1) * md]);
             if fill {
                 let (first, rest) = ring.split_at_mut(md);
                 for e in rest.chunks_exact_mut(md) {
@@ -505,7 +522,14 @@ impl Chunk {
         slot.done = false;
         slot.last_u = 0.0;
         self.batch.state[4 * i..4 * i + 4].copy_from_slice(&x);
-        self.observe(i, lay, &trig2(x[0], x[1]), true, obs);
+        let y = if lay.exact_sensor {
+            [x[0], x[1]]
+        } else {
+            self.cold[i]
+                .sensor
+                .measure(&State::new(x[0], x[1], x[2], x[3]))
+        };
+        self.observe(i, lay, y, &trig2(y[0], y[1]), true, obs);
     }
 
     fn step(
@@ -535,7 +559,30 @@ impl Chunk {
             })?;
         // `advance_into` wrote the whole new state: make it the batch's without a copy.
         std::mem::swap(&mut self.batch.state, &mut self.next);
-        self.trig.compute(&self.batch.state);
+        // Only a sin/cos observation needs the sines and cosines of what is observed.
+        let sin_cos_obs = lay.cfg.observation == ObsKind::SinCos;
+        if lay.exact_sensor && sin_cos_obs {
+            self.trig.compute(&self.batch.state);
+        } else {
+            self.trig.compute_alpha(&self.batch.state);
+        }
+        if !lay.exact_sensor {
+            // Every env observed below is measured first (each draws from its own sensor's
+            // stream, so the order across envs does not matter), and the sin and cos of the
+            // measurements are taken in one vector pass rather than per env.
+            for (i, y) in self.measured.chunks_exact_mut(4).enumerate() {
+                if !(next_step && self.slots[i].done) {
+                    let x = &self.batch.state[4 * i..4 * i + 4];
+                    let m = self.cold[i]
+                        .sensor
+                        .measure(&State::new(x[0], x[1], x[2], x[3]));
+                    y[..2].copy_from_slice(&m);
+                }
+            }
+            if sin_cos_obs {
+                self.measured_trig.compute(&self.measured);
+            }
+        }
         let w = &cfg.reward;
         let od = lay.odim;
         let mut resets = 0;
@@ -553,8 +600,7 @@ impl Chunk {
             let u = self.u[i];
             let x = &self.batch.state[4 * i..4 * i + 4];
             let (th, al, td) = (x[0], x[1], x[2]);
-            let trig = self.trig.row(i);
-            let ca = trig[3];
+            let ca = self.trig.cos_alpha(i);
             let slot = &mut self.slots[i];
             slot.steps += 1;
             slot.last_u = u;
@@ -571,7 +617,14 @@ impl Chunk {
             out.terminated[i] = terminated;
             out.truncated[i] = truncated;
             out.reset[i] = false;
-            self.observe(i, lay, &trig, false, obs);
+            if lay.exact_sensor {
+                let trig = self.trig.row(i);
+                self.observe(i, lay, [th, al], &trig, false, obs);
+            } else {
+                let y = [self.measured[4 * i], self.measured[4 * i + 1]];
+                let mtrig = self.measured_trig.row(i);
+                self.observe(i, lay, y, &mtrig, false, obs);
+            }
             if done && cfg.autoreset == Autoreset::SameStep {
                 out.final_obs[i * od..(i + 1) * od].copy_from_slice(obs);
                 self.reset_env(i, lay, None, obs);
@@ -674,6 +727,8 @@ impl VecEnv {
                 u: vec![0.0; len],
                 ring: vec![0.0; len * lay.ring * lay.mdim],
                 trig: Trig::new(len),
+                measured: vec![0.0; if lay.exact_sensor { 0 } else { 4 * len }],
+                measured_trig: Trig::new(if lay.exact_sensor { 0 } else { len }),
             });
         }
         let threads = threads

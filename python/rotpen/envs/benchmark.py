@@ -5,7 +5,7 @@ the env's, not the action sampler's; every step includes the reward, termination
 and autoresets):
 
 - ``rotpen/SwingUp-v0`` as the native vector env (``vectorization_mode="vector_entry_point"``)
-  at N = 4096 on 2 threads and on 1;
+  at N = 4096 on 2 threads and on 1, and on 2 with sensor noise and quantization;
 - the same env as gymnasium's ``SyncVectorEnv`` over N single envs and ``AsyncVectorEnv``
   over 2 worker processes, and the single env from a Python loop (``gymnasium.make``, with
   gymnasium's default wrappers);
@@ -29,6 +29,8 @@ from ..bench import _measure, _table
 from . import register
 
 VECTOR_N = 4096
+#: The sensor of the noisy vector-env row (the paper's noise level and the SRV02 encoders).
+NOISY = {"noise_std": [2e-3, 2e-3], "quantization": 2 * 3.141592653589793 / 4096}
 SYNC_N = 16
 ASYNC_N = 2
 
@@ -100,6 +102,9 @@ def run(seconds: float = 1.0, log: Callable[[str], None] = print, asynchronous: 
             record(f"rotpen_vector_n{VECTOR_N}_t{threads}",
                    f"{sw} vector_entry_point, N = {VECTOR_N}, {threads} thread(s)",
                    _vector_case(sw, VECTOR_N, "vector_entry_point", threads), VECTOR_N)
+        record(f"rotpen_vector_n{VECTOR_N}_t2_noisy",
+               f"the same, 2 threads, sensor noise and quantization on the observed angles ({NOISY})",
+               _vector_case(sw, VECTOR_N, "vector_entry_point", 2, **NOISY), VECTOR_N)
         record(f"rotpen_sync_n{SYNC_N}", f"{sw} gymnasium SyncVectorEnv over {SYNC_N} single envs",
                _vector_case(sw, SYNC_N, "sync"), SYNC_N)
         record("rotpen_single", f"{sw} gymnasium.make, a Python step loop", _single_case(sw), 1, 100)
@@ -132,10 +137,11 @@ def ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         else:
             rows.append({"name": name, "num": num, "den": den, "ratio": None, "target": target, "met": None})
 
-    if vec in res:
-        r = res[vec]["rate"] / 1e6
-        rows.append({"name": f"vector env N={VECTOR_N}, 2 threads (M env-steps/s)", "ratio": r, "target": 20.0,
-                     "met": r >= 20.0})
+    noisy = f"{vec}_noisy"
+    if noisy in res:
+        r = res[noisy]["rate"] / 1e6
+        rows.append({"name": f"vector env N={VECTOR_N}, 2 threads, with noise (M env-steps/s)", "ratio": r,
+                     "target": 20.0, "met": r >= 20.0})
     add("vector env vs SyncVectorEnv of the single env", vec, f"rotpen_sync_n{SYNC_N}", 50.0)
     add("vector env 2 threads vs 1 thread", vec, vec1, 1.5)
     add("vector env vs Pendulum-v1 SyncVectorEnv", vec, f"pendulum_v1_sync_n{SYNC_N}", 50.0)

@@ -51,7 +51,13 @@ impl Sensor {
     /// The angles as the encoder reports them (quantized), before the noise.
     pub fn quantize(&self, x: &State) -> [f64; 2] {
         let q = self.config.quantization;
-        let round = |a: f64| if q > 0.0 { (a / q).round() * q } else { a };
+        let round = |a: f64| {
+            if q > 0.0 {
+                round_half_away(a / q) * q
+            } else {
+                a
+            }
+        };
         [round(x[0]), round(x[1])]
     }
 
@@ -74,9 +80,60 @@ impl Sensor {
     }
 }
 
+/// `f64::round` (halfway cases away from zero), bit for bit, without its libm call: x86-64's
+/// baseline has no rounding instruction, and the call was a tenth of a quantizing sensor's
+/// cost in the vector environments.
+#[inline]
+fn round_half_away(a: f64) -> f64 {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    let t = a.abs();
+    if !(t < TWO_52) {
+        return a; // already whole, or not finite
+    }
+    // Nearest whole number, halfway cases to even; t - r is exact, so a tie is seen exactly.
+    let r = (t + TWO_52) - TWO_52;
+    let r = if t - r == 0.5 { r + 1.0 } else { r };
+    r.copysign(a)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn round_half_away_is_f64_round() {
+        let mut rng = Rng::new(3);
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            2.5,
+            -2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+            4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            9e15,
+            1e300,
+            f64::MIN_POSITIVE,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            2.0f64.powi(52) - 0.75,
+        ];
+        for _ in 0..200_000 {
+            let scale = 10f64.powi((rng.next_u64() % 18) as i32 - 3);
+            values.push((rng.uniform() - 0.5) * scale);
+            // exact halves and their neighbours
+            let h = (rng.next_u64() % 100_000) as f64 - 50_000.0 + 0.5;
+            values.extend([h, h.next_up(), h.next_down()]);
+        }
+        for a in values {
+            assert_eq!(round_half_away(a).to_bits(), a.round().to_bits(), "{a:e}");
+        }
+        assert!(round_half_away(f64::NAN).is_nan());
+    }
 
     #[test]
     fn noiseless_is_exact_and_quantization_rounds() {
