@@ -138,7 +138,7 @@ macro_rules! param_table {
 
 // name: unit, description, paper, table1, physical range (closed: [min, max]; above: (min, max]).
 param_table! {
-    m_r:   "kg",      "Mass of the rotary arm",                          0.257,  0.257,  closed(1e-6, 1e3);
+    m_r:   "kg",      "Mass of the rotary arm (Table I; the model takes the arm through J_r)", 0.257, 0.257, closed(1e-6, 1e3);
     m_p:   "kg",      "Mass of the pendulum",                            0.127,  0.127,  closed(1e-6, 1e3);
     L_r:   "m",       "Length of the rotary arm (pivot to pendulum axis)", 0.085, 0.085, closed(1e-4, 1e2);
     L_p:   "m",       "Length of the pendulum",                          0.129,  0.129,  closed(1e-4, 1e2);
