@@ -16,6 +16,7 @@ from rotpen import blocks, scenario
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "docs"))
 from compose import compose  # noqa: E402 - the shipped example loop
+from lqr_integral import table as lqr_table  # noqa: E402 - the shipped controller example
 
 COLS = ["t", "theta", "alpha", "theta_dot", "alpha_dot", "u", "theta_ref", "theta_hat", "alpha_hat",
         "theta_dot_hat", "alpha_dot_hat", "y_theta", "y_alpha", "mode"]
@@ -187,27 +188,22 @@ def test_a_python_plant_with_only_its_angles():
 
 
 def test_an_lqr_with_integral_action_against_the_papers_k():
-    """Issue example: an LQR on the arm angle with an integrator, designed with control.lqr on
-    rotpen.linearize, run through rotpen.run(..., controller=...) beside the paper's K."""
-    sys_ = rotpen.linearize()
-    a = np.block([[np.asarray(sys_.A), np.zeros((4, 1))], [-np.eye(1, 4), np.zeros((1, 1))]])
-    b = np.vstack([np.asarray(sys_.B), [[0.0]]])
-    k, _, _ = control.lqr(a, b, np.diag([20.0, 50.0, 1.0, 1.0, 40.0]), np.eye(1))
-    k = np.asarray(k).ravel()
-    state = {"z": 0.0}
+    """Issue example (docs/lqr_integral.py, its table in the README): an LQR with integral
+    action on the arm angle, designed with control.lqr on rotpen.linearize, run through
+    rotpen.run(..., controller=...) beside the paper's K, with and without an input bias."""
+    runs, text = lqr_table()
+    m = {name: r.metrics for name, r in runs.items()}
+    assert all(x["success"] and x["waypoints_reached"] == 4 for x in m.values()), text
 
-    def lqr_i(t, x, r):
-        e = np.array([x[0] - r[0], math.remainder(x[1], 2 * math.pi), x[2], x[3]])
-        u = float(-k[:4] @ e - k[4] * state["z"])
-        state["z"] += (r[0] - x[0]) * 1e-3
-        return u
-
-    paper = rotpen.run("tracking")
-    mine = rotpen.run("tracking", controller=lqr_i)
-    table = {n: (r.metrics["success"], r.metrics["waypoints_reached"], r.metrics["max_abs_u"],
-                 r.metrics["max_overshoot"]) for n, r in (("paper K", paper), ("LQR + integral", mine))}
-    assert table["LQR + integral"][0] and table["LQR + integral"][1] == 4, table
-    assert table["paper K"][1] == 4
+    def final_error(run):
+        last = run["t"] > run["t"][-1] - 0.5
+        return np.degrees(np.max(np.abs(run["theta"] - run["theta_ref"])[last]))
+    # The bias leaves the paper's K a steady arm error (it never settles within 2 %); the
+    # integrator removes it.
+    assert final_error(runs["paper K + 0.3 V"]) > 1.0 and m["paper K + 0.3 V"]["max_settling_time"] == np.inf
+    assert final_error(runs["LQR+I + 0.3 V"]) < 0.05 and final_error(runs["LQR+I"]) < 0.05
+    assert m["paper K"] == rotpen.run("tracking").metrics
+    assert "| paper K | LQR+I | paper K + 0.3 V | LQR+I + 0.3 V" in text
 
 
 def test_the_nonlinear_observer_feeds_a_python_controller_through_the_swing_up():

@@ -59,6 +59,28 @@ def claims_table(claims: list[Claim], width: int = WIDTH) -> str:
     return table([c.row() for c in claims], ["claim", "paper", "ours", "holds"], width)
 
 
+#: Rows of a comparison of runs: (metric key, label, format).
+COMPARED = [
+    ("success", "success (upright to the end)", "{}"),
+    ("waypoints_reached", "waypoints reached", "{}"),
+    ("max_abs_alpha_deg", "max |alpha| [deg]", "{:.2f}"),
+    ("max_abs_u", "max |u| [V]", "{:.2f}"),
+    ("max_overshoot", "max overshoot [%]", "{:.1%}"),
+    ("max_settling_time", "max 2 % settling [s]", "{:.2f}"),
+]
+
+
+def comparison(runs: dict[str, Run], extra: dict[str, list[str]] | None = None,
+               width: int = WIDTH) -> str:
+    """Runs of one scenario side by side, a column per run (e.g. the paper's K against your
+    controller): the metrics of `COMPARED`, after any `extra` rows ({label: one cell per run})."""
+    rows = [[label, *cells] for label, cells in (extra or {}).items()]
+    for key, label, fmt in COMPARED:
+        rows.append([label] + ["-" if r.metrics.get(key) is None else fmt.format(r.metrics[key])
+                               for r in runs.values()])
+    return table(rows, ["", *runs], width)
+
+
 def _num(v: Any, fmt: str = ".3g", unit: str = "") -> str:
     if v is None:
         return "-"

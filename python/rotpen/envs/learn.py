@@ -127,39 +127,17 @@ def controller(k: np.ndarray) -> Callable[[float, tuple, tuple], float]:
     return f
 
 
-#: Metrics of the comparison table: (key, label, format).
-TABLE = [
-    ("success", "success (ran to the end, upright throughout)", "{}"),
-    ("waypoints_reached", "waypoints reached (of 4)", "{}"),
-    ("max_abs_alpha_deg", "max |alpha| [deg]", "{:.2f}"),
-    ("max_abs_u", "max |u| [V]", "{:.2f}"),
-    ("max_overshoot", "max overshoot [%]", "{:.1%}"),
-    ("max_settling_time", "max 2 % settling [s]", "{:.2f}"),
-]
-
-
 def compare(k: np.ndarray, scenario: str = "tracking") -> tuple[dict[str, Any], dict[str, Any], str]:
     """Runs the scenario with the learned gains and with the paper's K; returns both metrics
     and the table."""
     from .. import run
+    from ..report import comparison
 
     learned = run(scenario, controller=controller(k))
     paper = run(scenario)
-    paper_k = np.asarray(paper.gains["K"])
-    rows = [("gains k (u = -k . [theta - theta_ref, alpha, theta_dot, alpha_dot])",
-             np.array2string(paper_k, precision=2), np.array2string(np.asarray(k), precision=2))]
-    for key, label, fmt in TABLE:
-        def cell(m: dict[str, Any], key: str = key, fmt: str = fmt) -> str:
-            v = m.get(key)
-            if v is None:
-                return "-"
-            return fmt.format(v * 1.0 if fmt == "{:.1%}" else v)
-        rows.append((label, cell(paper.metrics), cell(learned.metrics)))
-    w = max(len(r[0]) for r in rows)
-    w1 = max(len(r[1]) for r in rows + [("", "paper's K", "")])
-    lines = [f"{'':<{w}} | {'paper K':<{w1}} | learned (CEM)", "-" * (w + w1 + 20)]
-    lines += [f"{a:<{w}} | {b:<{w1}} | {c}" for a, b, c in rows]
-    return paper.metrics, learned.metrics, "\n".join(lines)
+    gains = {"gains k (u = -k . (x - r), alpha wrapped)":
+             [np.array2string(np.asarray(g), precision=2) for g in (paper.gains["K"], k)]}
+    return paper.metrics, learned.metrics, comparison({"paper K": paper, "learned (CEM)": learned}, gains)
 
 
 def main() -> int:
