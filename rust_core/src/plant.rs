@@ -64,6 +64,40 @@ pub fn check_step(model: &Pendulum, dt: f64, substeps: u32) -> Result<(), StepEr
     }
 }
 
+/// One checked step of `model` from `x` with `u` held for `dt` (as given: no saturation):
+/// what [`Plant::step`] does, for a caller that keeps the state itself (the plant FMU keeps
+/// it among its variables) and need not build a `Plant` for every step.
+pub fn step_from(
+    model: &Pendulum,
+    x: &State,
+    u: f64,
+    dt: f64,
+    substeps: u32,
+) -> Result<State, StepError> {
+    let substeps = substeps.max(1);
+    check_step(model, dt, substeps)?;
+    if !u.is_finite() {
+        return Err(StepError::BadInput(u));
+    }
+    integrate(model, x, u, dt, substeps)
+}
+
+/// RK4 over one step, refusing a result outside the model's valid range (no other checks).
+#[inline]
+fn integrate(
+    model: &Pendulum,
+    x: &State,
+    u: f64,
+    dt: f64,
+    substeps: u32,
+) -> Result<State, StepError> {
+    let next = model.rk4(x, u, dt, substeps);
+    if out_of_range(next.as_slice()).is_some() {
+        return Err(StepError::Diverged);
+    }
+    Ok(next)
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plant {
     pub model: Pendulum,
@@ -98,31 +132,21 @@ impl Plant {
         }
     }
 
-    /// The state after holding `u` for `dt`, without changing the plant (no checks).
-    #[inline]
-    pub fn peek(&self, u: f64, dt: f64) -> State {
-        self.model
-            .rk4(&self.state, self.applied(u), dt, self.substeps)
-    }
-
     /// Advances one control step; on error nothing changes.
     #[inline]
     pub fn step(&mut self, u: f64, dt: f64) -> Result<&State, StepError> {
-        check_step(&self.model, dt, self.substeps)?;
         if !u.is_finite() {
-            return Err(StepError::BadInput(u));
+            return Err(StepError::BadInput(u)); // before saturation, which would clamp an inf
         }
-        self.advance(u, dt)
+        self.state = step_from(&self.model, &self.state, self.applied(u), dt, self.substeps)?;
+        self.t += dt;
+        Ok(&self.state)
     }
 
     /// `step` for arguments already checked: integrates and rejects a divergence.
     #[inline]
     fn advance(&mut self, u: f64, dt: f64) -> Result<&State, StepError> {
-        let next = self.peek(u, dt);
-        if out_of_range(next.as_slice()).is_some() {
-            return Err(StepError::Diverged);
-        }
-        self.state = next;
+        self.state = integrate(&self.model, &self.state, self.applied(u), dt, self.substeps)?;
         self.t += dt;
         Ok(&self.state)
     }

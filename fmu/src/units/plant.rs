@@ -1,7 +1,8 @@
 //! `RotpenPlant`: the nonlinear rotary pendulum, input V_m, the measured angles (the core's
 //! sensor: quantization, seeded Gaussian noise) and the full state as outputs. Co-Simulation
-//! steps with `rotpen_core::Plant::step` (RK4, `substeps` per communication step, input held),
-//! exactly like `rotpen.Plant`; Model Exchange exposes the four states and their derivatives.
+//! steps with `rotpen_core::plant::step_from`, the step of `Plant::step` (RK4, `substeps` per
+//! communication step, input held), exactly like `rotpen.Plant`; Model Exchange exposes the
+//! four states and their derivatives.
 //!
 //! Its parameters are the core's `PlantConfig` (`x0.*`, `substeps`, `saturate`) and
 //! `SensorConfig` (`sensor.*`) rows, and the physical parameters. Noise: Co-Simulation draws
@@ -14,8 +15,9 @@ use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{Sensor, SensorConfig};
 use rotpen_core::closed_loop::PlantConfig;
+use rotpen_core::plant::step_from;
 use rotpen_core::rng::Rng;
-use rotpen_core::{Pendulum, Plant, State, StepError as CoreStepError};
+use rotpen_core::{Pendulum, State, StepError as CoreStepError};
 use std::sync::OnceLock;
 
 struct Layout {
@@ -267,15 +269,15 @@ impl Model for PlantModel {
     }
 
     fn do_step(&self, v: &mut Values, t: f64, h: f64) -> Result<(), StepError> {
-        let mut plant = Plant::new(self.pendulum, state(v), self.plant.substeps);
-        plant.t = t;
         let u = self.input(v);
-        let x = *plant.step(u, h).map_err(|e| match e {
-            CoreStepError::Diverged => StepError::Discard(format!(
-                "the plant diverged in the step from t = {t} by {h} s (V_m = {u})"
-            )),
-            e => StepError::Error(e.to_string()),
-        })?;
+        let x = step_from(&self.pendulum, &state(v), u, h, self.plant.substeps).map_err(
+            |e| match e {
+                CoreStepError::Diverged => StepError::Discard(format!(
+                    "the plant diverged in the step from t = {t} by {h} s (V_m = {u})"
+                )),
+                e => StepError::Error(e.to_string()),
+            },
+        )?;
         let at = layout().state;
         for i in 0..4 {
             v.var[at + i] = x[i];
