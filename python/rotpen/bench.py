@@ -32,6 +32,7 @@ import numpy as np
 
 from . import _core
 from .params import Params
+from .timing import Spec, measure, measure_group, table
 
 DT = 1e-3
 BATCH_N = 4096
@@ -170,63 +171,6 @@ def _numba_kernels() -> dict[str, Callable[..., Any]] | None:
     return {"scalar": scalar_run, "batch": batch_run, "batch_par": batch_run_par, "version": numba.__version__}
 
 
-# ------------------------------------------------------------------------------------------
-# Timing.
-# ------------------------------------------------------------------------------------------
-
-
-def _sized(make: Callable[[int], Callable[[], Any]], seconds: float, start: int,
-           cap: int) -> tuple[int, Callable[[], Any]]:
-    """Scales the size until one call takes about seconds / 10 (or the size reaches cap)."""
-    size = start
-    fn = make(size)
-    fn()  # warm-up (JIT, caches)
-    while True:
-        t0 = time.perf_counter()
-        fn()
-        el = time.perf_counter() - t0
-        if el >= seconds / 20 or size >= cap:
-            return size, fn
-        size = min(cap, max(size * 2, int(size * (seconds / 10) / max(el, 1e-6))))
-        fn = make(size)
-
-
-Spec = tuple[Callable[[int], Callable[[], Any]], Callable[[int], int], int, int]
-
-
-def _measure_group(specs: dict[str, Spec], seconds: float) -> dict[str, dict[str, Any]]:
-    """Times contenders {name: (make, work, start, cap)} that are compared with each other:
-    their calls alternate, round after round, for about `seconds` each, and each keeps its
-    best call. Load that comes and goes then hits all of a group alike, so its ratios hold
-    better than those of contenders timed one after the other."""
-    sized = {k: _sized(make, seconds, start, cap) for k, (make, _, start, cap) in specs.items()}
-    best = dict.fromkeys(specs, float("inf"))
-    spent = dict.fromkeys(specs, 0.0)
-    cpu = dict.fromkeys(specs, 0.0)
-    rounds = 0
-    while rounds < 5 or min(spent.values()) < seconds:
-        for k, (_, fn) in sized.items():
-            c0, t0 = time.process_time(), time.perf_counter()
-            fn()
-            e = time.perf_counter() - t0
-            cpu[k] += time.process_time() - c0
-            best[k], spent[k] = min(best[k], e), spent[k] + e
-        rounds += 1
-    out = {}
-    for k, (_, work, _, _) in specs.items():
-        w = work(sized[k][0])
-        # cpu_per_wall: cores this process kept busy while timed (< threads when others compete).
-        out[k] = {"size": sized[k][0], "work": w, "seconds": best[k], "rate": w / best[k],
-                  "cpu_per_wall": cpu[k] / max(spent[k], 1e-9), "calls": rounds}
-    return out
-
-
-def _measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int], seconds: float,
-             start: int = 1, cap: int = 1 << 40) -> dict[str, Any]:
-    """One contender alone (see `_measure_group`)."""
-    return _measure_group({"x": (make, work, start, cap)}, seconds)["x"]
-
-
 def _ramp(steps: int, n: int | None = None) -> np.ndarray:
     k = np.arange(steps)
     u = 0.5 * np.sin(k * 2e-3)
@@ -271,7 +215,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
     else:
         notes["numba"] = "numba not installed (pip install 'rotpen[numba]'): numba contenders skipped"
         log("  " + notes["numba"])
-    timed = _measure_group(group, seconds)
+    timed = measure_group(group, seconds)
     record("rust_plant_run", "rotpen.Plant.run: Rust RK4 loop, states recorded (timed alternating with numba)",
            timed["rust_plant_run"])
     if nb is not None:
@@ -290,7 +234,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
         return go
 
     record("plant_step_python_loop", "rotpen.Plant.step called from a Python for-loop",
-           _measure(plant_step, lambda s: s, seconds, 1000))
+           measure(plant_step, lambda s: s, seconds, 1000))
 
     def batch1_step(steps):
         us = _ramp(steps)[:, None].copy()
@@ -304,7 +248,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
         return go
 
     record("batchplant_n1_step_loop", "BatchPlant(n=1).step from a Python loop (returns a (1,4) array)",
-           _measure(batch1_step, lambda s: s, seconds, 1000))
+           measure(batch1_step, lambda s: s, seconds, 1000))
 
 
     def pure_python(steps):
@@ -312,7 +256,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
         return lambda: _py_rk4_run(c, tuple(x0), u, DT)
 
     record("pure_python_rk4", "pure-Python RK4 (math module), states recorded",
-           _measure(pure_python, lambda s: s, seconds, 100))
+           measure(pure_python, lambda s: s, seconds, 100))
 
     def scipy_ivp(steps):
         from scipy.integrate import solve_ivp
@@ -325,7 +269,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
         return lambda: solve_ivp(fun, (0.0, steps * DT), x0, method="RK45", max_step=DT, t_eval=t_eval)
 
     record("scipy_solve_ivp_rk45", "scipy.integrate.solve_ivp RK45, max_step = dt, Python RHS",
-           _measure(scipy_ivp, lambda s: s, seconds, 50))
+           measure(scipy_ivp, lambda s: s, seconds, 50))
 
     try:
         import control
@@ -340,7 +284,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
             return lambda: control.input_output_response(sys_, T, u, x0, solve_ivp_kwargs={"max_step": DT})
 
         record("python_control_ioresp", f"python-control {control.__version__} input_output_response on nlsys "
-               "(RK45, max_step = dt)", _measure(pyctl, lambda s: s, seconds, 20))
+               "(RK45, max_step = dt)", measure(pyctl, lambda s: s, seconds, 20))
     except Exception as e:  # pragma: no cover - depends on the environment
         notes["python_control"] = f"skipped: {e}"
 
@@ -354,8 +298,8 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
 
     log("whole closed loop in Rust (control steps/s)")
     record("closed_loop_linear_observer", "scenario 'observer' (linear observer, noise, tracking), one run_loop call",
-           _measure(_rust_loop("linear"), lambda s: s, seconds, 1000))
-    timed = _measure_group({"structural": (_rust_loop("nonlinear", "structural"), lambda s: s, 1000, 1 << 40),
+           measure(_rust_loop("linear"), lambda s: s, seconds, 1000))
+    timed = measure_group({"structural": (_rust_loop("nonlinear", "structural"), lambda s: s, 1000, 1 << 40),
                             "knv": (_rust_loop("nonlinear", "knv"), lambda s: s, 1000, 1 << 40)}, seconds)
     record("closed_loop_nl_observer", "the same with the nonlinear observer, its gain placed per step in closed "
            "form (placement = 'structural', the default)", timed["structural"])
@@ -363,7 +307,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
            "alternating with the row above)", timed["knv"])
 
     log("Python in the loop (control ticks/s, scenario 'observer')")
-    timed = _measure_group(_python_loop_specs(), seconds)
+    timed = measure_group(_python_loop_specs(), seconds)
     for key, desc in (("run_builtin", "rotpen.run('observer'): the whole run (loop, metrics, Run), built-in K"),
                       ("run_python_controller", "rotpen.run('observer', controller=f), f(t, x, r) returning 0.0"),
                       ("python_calls_f", "f(t, x, r) alone, called once per tick from a Python for-loop")):
@@ -373,17 +317,17 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
         notes["composed_loop"] = composed
     else:
         record("composed_blocks_loop", "docs/compose.py: the loop written in Python over rotpen.blocks and Plant",
-               _measure(composed, lambda s: s, seconds, 1000))
+               measure(composed, lambda s: s, seconds, 1000))
 
     log(f"sweeps: {sweep_cases:,} swing-up cases of 5 s end to end against the batch alone (closed-loop ticks/s)")
     for threads in (1, 2):
-        timed = _measure_group(_sweep_specs(threads, 5.0, sweep_cases), seconds)
+        timed = measure_group(_sweep_specs(threads, 5.0, sweep_cases), seconds)
         record(f"sweep_e2e_t{threads}", f"rotpen.sweep('swing-up', {sweep_cases:,} cases of 5 s, mu and m_p drawn), "
                f"{threads} thread(s), end to end: plan, chunks, core calls, DataFrame", timed["e2e"])
         record(f"sweep_batch_t{threads}", f"the same cases in one _core.run_sweep call, {threads} thread(s) (timed "
                "alternating with the row above)", timed["batch"])
     tiny = 10 * sweep_cases
-    timed = _measure_group(_sweep_specs(2, 0.001, tiny), seconds)
+    timed = measure_group(_sweep_specs(2, 0.001, tiny), seconds)
     record("sweep_e2e_1tick", f"rotpen.sweep of {tiny:,} 1-tick cases end to end, 2 threads (the Python side's share)",
            timed["e2e"])
     record("sweep_batch_1tick", "the same 1-tick cases in one _core.run_sweep call, 2 threads", timed["batch"])
@@ -417,18 +361,18 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
         if default != "avx2" and "avx2" in kernels:
             group[f"batchplant_t{threads}_avx2"] = (bp(threads, kernel="avx2"), lambda s: s * BATCH_N, 10,
                                                     BATCH_STEPS)
-        timed = _measure_group(group, seconds)
+        timed = measure_group(group, seconds)
         record(f"batchplant_t{threads}", f"rotpen.BatchPlant ({default} kernel), {threads} thread(s), record=False",
                timed[f"batchplant_t{threads}"])
         if f"batchplant_t{threads}_avx2" in timed:
             record(f"batchplant_t{threads}_avx2", f"rotpen.BatchPlant kernel='avx2', {threads} thread(s), "
                    "record=False (timed alternating with the row above)", timed[f"batchplant_t{threads}_avx2"])
     record("batchplant_t2_record", "rotpen.BatchPlant, 2 threads, record=True (steps, N, 4)",
-           _measure(lambda s: (lambda U, b: lambda: (b.reset(), b.run(U, DT)))(
+           measure(lambda s: (lambda U, b: lambda: (b.reset(), b.run(U, DT)))(
                _ramp(s, BATCH_N), _core.BatchPlant(prow, X0, threads=2)), lambda s: s * BATCH_N, seconds, 10,
                cap=BATCH_STEPS))
     record("batchplant_t1_exact", "rotpen.BatchPlant exact=True (libm sin/cos), 1 thread",
-           _measure(bp(1, True), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+           measure(bp(1, True), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
 
     # One step per call from a Python loop, against run over many steps (the same pendulums),
     # timed alternately; and against run called with one step per call.
@@ -460,7 +404,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
                      "step": (step_loop, lambda s, n=n: s * n, 10, BATCH_STEPS)}
             if (n, threads) == (BATCH_N, 1):
                 group["run1"] = (lambda s: run1_loop(s, BATCH_N), lambda s: s * BATCH_N, 10, BATCH_STEPS)
-            timed = _measure_group(group, seconds)
+            timed = measure_group(group, seconds)
             record(run_name, f"rotpen.BatchPlant N={n}, {threads} thread(s), run (many steps), record=False",
                    timed[run_name])
             record(f"batchplant_step_n{n}_t{threads}", f"BatchPlant.step(u, dt, out) N={n}, {threads} thread(s), "
@@ -476,7 +420,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
                 X = X0.copy()
                 return lambda: nb[key](C, X, U, DT)
             desc = "numba njit batch RK4, 1 thread" if key == "batch" else "numba parallel=True prange, all cores"
-            record(name, desc, _measure(make, lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
+            record(name, desc, measure(make, lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
 
     def np_batch(steps):
         U = _ramp(steps, BATCH_N)
@@ -484,7 +428,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
         return lambda: _np_rk4_batch(cols, X0.T.copy(), U, DT)
 
     record("numpy_rk4_batch", "NumPy-vectorized RK4 over the batch",
-           _measure(np_batch, lambda s: s * BATCH_N, seconds, 2, cap=BATCH_STEPS))
+           measure(np_batch, lambda s: s * BATCH_N, seconds, 2, cap=BATCH_STEPS))
 
     ratios = _ratios(res)
     if envs:
@@ -630,7 +574,7 @@ def _fmu_contender(p: Params, seconds: float, log: Callable[[str], None]) -> dic
                     s.getReal(states)
                 clock["t"] = t
             return go
-        r = _measure(make, lambda n: n, seconds, 100)
+        r = measure(make, lambda n: n, seconds, 100)
         s.terminate()
         s.freeInstance()
         return r
@@ -804,24 +748,6 @@ def _memory_probe(log: Callable[[str], None]) -> dict[str, Any]:
     return m
 
 
-def _table(out: dict[str, Any]) -> str:
-    lines = [f"{'contender':<28} {'per second':>16} {'ns each':>10} {'cpu/wall':>8}   description", "-" * 110]
-    for name, r in out["results"].items():
-        lines.append(f"{name:<28} {r['rate']:>16,.0f} {1e9 / r['rate']:>10.1f} {r['cpu_per_wall']:>8.2f}   {r['desc']}")
-    lines += ["", f"{'target':<60} {'measured':>12} {'target':>10}  met", "-" * 92]
-    for row in out["ratios"]:
-        v = "n/a" if row["ratio"] is None else f"{row['ratio']:,.2f}"
-        met = "-" if row["met"] is None else ("yes" if row["met"] else "NO")
-        lines.append(f"{row['name']:<60} {v:>12} {row['target']:>10,.1f}  {met}")
-    for k, v in out["notes"].items():
-        lines.append(f"note ({k}): {v}")
-    load = out["machine"].get("loadavg_at_end")
-    if load:
-        lines.append(f"load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
-                     f"on {out['machine']['cpus']} cpus (other work on the machine skews the rates)")
-    return "\n".join(lines)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="rotpen bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=1.0, help="target time per contender (default 1.0)")
@@ -842,7 +768,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          sweep_cases=args.sweep_cases,
                          log=lambda s: print(s, file=sys.stderr, flush=True))
     out["wall_seconds"] = time.perf_counter() - t0
-    print(_table(out))
+    print(table(out))
     print(f"(bench wall time {out['wall_seconds']:.0f} s)")
     if args.json:
         from .record import write_atomic

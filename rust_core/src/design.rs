@@ -7,8 +7,7 @@
 //! same model give the same K and L everywhere. python-control's `place` is the independent
 //! check (tests compare the two).
 
-use crate::blocks::estimator::output_matrix;
-use crate::model::{Mat4, Pendulum, State};
+use crate::model::{output_matrix, Mat4, Pendulum, State};
 use crate::place::{place, place_observer_with, Placement};
 use nalgebra::{Complex, SMatrix};
 use std::fmt;

@@ -12,6 +12,13 @@ use std::ops::{Add, Div, Mul, Neg, Sub};
 pub type State = SVector<f64, 4>;
 /// Jacobian df/dx.
 pub type Mat4 = SMatrix<f64, 4, 4>;
+/// The output matrix's shape: two measurements of the four states.
+pub type Mat24 = SMatrix<f64, 2, 4>;
+
+/// C = [I2 0]: theta and alpha are measured (y = C x).
+pub fn output_matrix() -> Mat24 {
+    Mat24::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+}
 
 /// Index names of the state vector.
 pub const STATE_NAMES: [&str; 4] = ["theta", "alpha", "theta_dot", "alpha_dot"];

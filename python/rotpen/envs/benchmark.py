@@ -12,7 +12,7 @@ and autoresets):
 - gymnasium's classic ``Pendulum-v1`` vectorized the same ways (it has no vector entry point).
 
 ``run(seconds)`` returns {"results": {name: row}, "ratios": [...], "notes": {...}} in the
-layout of `rotpen.bench` (a row: size, work, seconds, rate, cpu_per_wall, desc), for
+layout of `rotpen.bench` (`rotpen.timing`) (a row: size, work, seconds, rate, cpu_per_wall, desc), for
 ``rotpen bench``; ``python -m rotpen.envs.benchmark`` prints the table.
 """
 
@@ -25,7 +25,7 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-from ..bench import _measure, _table
+from ..timing import measure, table
 from . import register
 
 VECTOR_N = 4096
@@ -86,7 +86,7 @@ def run(seconds: float = 1.0, log: Callable[[str], None] = print, asynchronous: 
 
     def record(name: str, desc: str, make: Callable[[int], Callable[[], None]], per_call: int,
                start: int = 10) -> None:
-        r = _measure(make, lambda s: s * per_call, seconds, start)
+        r = measure(make, lambda s: s * per_call, seconds, start)
         r["desc"] = desc
         res[name] = r
         log(f"  {name:<34} {r['rate']:>14,.0f} env-steps/s")
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         out["machine"] = {"cpus": os.cpu_count(), "loadavg_at_end": os.getloadavg()}
     except OSError:  # pragma: no cover
         pass
-    print(_table(out))
+    print(table(out))
     return 0
 
 

@@ -12,7 +12,7 @@
 use crate::config::{validate, ConfigError};
 use crate::design::paper_observer_poles;
 use crate::integrate::{rk4, rk4_tv};
-use crate::model::{Mat4, Pendulum, State};
+use crate::model::{output_matrix, Mat4, Pendulum, State};
 #[cfg(test)]
 use crate::place::place_observer;
 use crate::place::{place_observer_with, PlaceError, Placement};
@@ -75,12 +75,6 @@ impl EstimatorConfig {
 }
 
 type Mat42 = SMatrix<f64, 4, 2>;
-type Mat24 = SMatrix<f64, 2, 4>;
-
-/// C = [I2 0]: theta and alpha are measured.
-pub fn output_matrix() -> Mat24 {
-    Mat24::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
-}
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum EstimatorError {

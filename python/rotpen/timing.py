@@ -1,0 +1,81 @@
+"""How rotpen times its contenders (`rotpen bench`, `rotpen.envs.bench`): each call sized to
+a tenth to a twentieth of the time budget, contenders compared with each other called in
+alternation and each keeping its best call, and the cores they kept busy (cpu/wall)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+
+def sized(make: Callable[[int], Callable[[], Any]], seconds: float, start: int,
+          cap: int) -> tuple[int, Callable[[], Any]]:
+    """Scales the size until one call takes at least seconds / 20 (aiming at seconds / 10),
+    or the size reaches cap."""
+    size = start
+    fn = make(size)
+    fn()  # warm-up (JIT, caches)
+    while True:
+        t0 = time.perf_counter()
+        fn()
+        el = time.perf_counter() - t0
+        if el >= seconds / 20 or size >= cap:
+            return size, fn
+        size = min(cap, max(size * 2, int(size * (seconds / 10) / max(el, 1e-6))))
+        fn = make(size)
+
+
+Spec = tuple[Callable[[int], Callable[[], Any]], Callable[[int], int], int, int]
+
+
+def measure_group(specs: dict[str, Spec], seconds: float) -> dict[str, dict[str, Any]]:
+    """Times contenders {name: (make, work, start, cap)} that are compared with each other:
+    their calls alternate, round after round, for about `seconds` each, and each keeps its
+    best call. Load that comes and goes then hits all of a group alike, so its ratios hold
+    better than those of contenders timed one after the other."""
+    ready = {k: sized(make, seconds, start, cap) for k, (make, _, start, cap) in specs.items()}
+    best = dict.fromkeys(specs, float("inf"))
+    spent = dict.fromkeys(specs, 0.0)
+    cpu = dict.fromkeys(specs, 0.0)
+    rounds = 0
+    while rounds < 5 or min(spent.values()) < seconds:
+        for k, (_, fn) in ready.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            fn()
+            e = time.perf_counter() - t0
+            cpu[k] += time.process_time() - c0
+            best[k], spent[k] = min(best[k], e), spent[k] + e
+        rounds += 1
+    out = {}
+    for k, (_, work, _, _) in specs.items():
+        w = work(ready[k][0])
+        # cpu_per_wall: cores this process kept busy while timed (< threads when others compete).
+        out[k] = {"size": ready[k][0], "work": w, "seconds": best[k], "rate": w / best[k],
+                  "cpu_per_wall": cpu[k] / max(spent[k], 1e-9), "calls": rounds}
+    return out
+
+
+def measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int], seconds: float,
+            start: int = 1, cap: int = 1 << 40) -> dict[str, Any]:
+    """One contender alone (see `measure_group`)."""
+    return measure_group({"x": (make, work, start, cap)}, seconds)["x"]
+
+
+def table(out: dict[str, Any]) -> str:
+    """The printed report of `rotpen bench` and `rotpen.envs.bench`: rates, then target ratios."""
+    lines = [f"{'contender':<28} {'per second':>16} {'ns each':>10} {'cpu/wall':>8}   description", "-" * 110]
+    for name, r in out["results"].items():
+        lines.append(f"{name:<28} {r['rate']:>16,.0f} {1e9 / r['rate']:>10.1f} {r['cpu_per_wall']:>8.2f}   {r['desc']}")
+    lines += ["", f"{'target':<60} {'measured':>12} {'target':>10}  met", "-" * 92]
+    for row in out["ratios"]:
+        v = "n/a" if row["ratio"] is None else f"{row['ratio']:,.2f}"
+        met = "-" if row["met"] is None else ("yes" if row["met"] else "NO")
+        lines.append(f"{row['name']:<60} {v:>12} {row['target']:>10,.1f}  {met}")
+    for k, v in out["notes"].items():
+        lines.append(f"note ({k}): {v}")
+    load = out["machine"].get("loadavg_at_end")
+    if load:
+        lines.append(f"load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
+                     f"on {out['machine']['cpus']} cpus (other work on the machine skews the rates)")
+    return "\n".join(lines)
