@@ -64,7 +64,7 @@ impl Rng {
 
     /// Uniform in [0, 1).
     pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+        unit(self.next_u64())
     }
 
     /// Standard normal (ziggurat; see the module docs).
@@ -74,7 +74,7 @@ impl Rng {
             let bits = self.next_u64();
             // The low 8 bits pick the layer; the top 53 (independent of them) make u in [-1, 1).
             let i = (bits & 0xff) as usize;
-            let u = 2.0 * ((bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64)) - 1.0;
+            let u = 2.0 * unit(bits) - 1.0;
             if u.abs() < z.ratio[i] {
                 return u * z.x[i]; // inside layer i's rectangle
             }
@@ -103,6 +103,12 @@ impl Rng {
             }
         }
     }
+}
+
+/// The top 53 bits of a draw as a number in [0, 1).
+#[inline]
+fn unit(bits: u64) -> f64 {
+    (bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
 /// Layers of the ziggurat.
