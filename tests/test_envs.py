@@ -223,10 +223,18 @@ def test_randomization_draws_and_errors():
     r, b = np.array(drawn).T
     assert np.all(np.abs(r / 8.4 - 1) <= 0.1) and np.ptp(r) > 0.5
     assert np.all(b >= 0) and np.ptp(b) > 0  # a negative damping draw is drawn again
+    # Draws in every range whose mass matrix is singular are drawn again too (not a reset error).
+    tiny = gym.make("rotpen/Balance-v0", params={"preset": "paper", "J_r": 1e-4, "J_p": 1e-4},
+                    randomize={"J_r": {"loguniform": [1e-12, 1e-2]}, "J_p": {"loguniform": [1e-12, 1e-2]}})
+    for k in range(20):
+        tiny.reset(seed=k)
+        rotpen._core.validate_params(tiny.unwrapped.params.values)
     for bad, match in [({"nope": {"uniform": [1, 2]}}, "unknown parameter"),
                        ({"m_p": [0.1, 0.2]}, "randomize.m_p: give a distribution"),
                        ({"m_p": {"normal": [0.1, -1]}}, "randomize.m_p"),
                        ({"m_p": {"uniform": [-2, -1]}}, "no valid draw"),
+                       ({"J_r": {"loguniform": [1e-12, 1e-11]}, "J_p": {"loguniform": [1e-12, 1e-11]}},
+                        "no valid draw"),
                        ("m_p", "randomize must be a dict")]:
         with pytest.raises(ValueError, match=match):
             gym.make("rotpen/Balance-v0", randomize=bad).reset(seed=0)
@@ -263,11 +271,10 @@ def test_bad_input_is_a_value_error_naming_it():
 
 
 def test_a_step_beyond_rk4s_stability_limit_is_refused_with_the_substeps_to_use():
-    v = gym.make_vec("rotpen/SwingUp-v0", num_envs=2, vectorization_mode="vector_entry_point", dt=1.0,
-                     substeps=1)
-    v.reset(seed=0)
+    # Refused where it is given: when the vector is made, not at its first step.
     with pytest.raises(ValueError, match="stability limit.*at least 5 substeps"):
-        v.step(np.zeros(2))
+        gym.make_vec("rotpen/SwingUp-v0", num_envs=2, vectorization_mode="vector_entry_point", dt=1.0,
+                     substeps=1)
 
 
 def test_divergence_is_an_error_until_reset():

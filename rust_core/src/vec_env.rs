@@ -38,7 +38,8 @@
 use crate::batch::{sin_cos_slice, BatchError, BatchPlant, Kernel};
 use crate::blocks::{Sensor, SensorConfig};
 use crate::config::{validate, ConfigError};
-use crate::model::{wrap_angle, Pendulum, State};
+use crate::model::{out_of_range, wrap_angle, Pendulum, State, ANGLE_MAX, RATE_MAX};
+use crate::plant::check_step;
 use crate::rng::Rng;
 use rayon::prelude::*;
 use std::f64::consts::PI;
@@ -214,22 +215,29 @@ pub enum EnvError {
         what: &'static str,
         index: usize,
     },
-    /// A reset state is not finite.
+    /// A reset state outside the model's valid range (NaN included).
     BadState {
         index: usize,
         value: f64,
     },
     /// Pending parameters need a vector built with one model per env.
     SharedModel,
-    /// An env's state became non-finite (dt too large for its parameters): the vector is
-    /// left part-stepped and must be reset.
+    /// An env's state left the model's valid range: the vector is left part-stepped and
+    /// must be reset.
     Diverged {
         env: usize,
     },
     /// A step after a divergence, before a full reset.
     NeedsReset,
-    /// The batch kernel refused (should not happen: the arguments are checked here).
+    /// The batch refused (the arguments and every model's RK4 step are checked before, so
+    /// only a state or an allocation can end here).
     Batch(BatchError),
+    /// dt / substeps is beyond an env model's RK4 stability limit (`Pendulum::h_max`).
+    TooLong {
+        env: usize,
+        h: f64,
+        h_max: f64,
+    },
 }
 
 impl fmt::Display for EnvError {
@@ -247,7 +255,8 @@ impl fmt::Display for EnvError {
             Self::BadIndex { what, index } => write!(f, "{what}: env index {index} out of range"),
             Self::BadState { index, value } => write!(
                 f,
-                "state[{}, {}] = {value} is not finite",
+                "state[{}, {}] = {value} is not finite or outside the model's valid range \
+                 (|angles| <= {ANGLE_MAX:e} rad, |rates| <= {RATE_MAX:e} rad/s)",
                 index / 4,
                 index % 4
             ),
@@ -258,8 +267,14 @@ impl fmt::Display for EnvError {
             ),
             Self::Diverged { env } => write!(
                 f,
-                "env {env}: the state became non-finite (use more substeps or a smaller dt); \
-                 reset the environment"
+                "env {env}: the state became non-finite or left the model's valid range (use \
+                 more substeps or a smaller dt); reset the environment"
+            ),
+            Self::TooLong { env, h, h_max } => write!(
+                f,
+                "env {env}: dt / substeps = {h:?} s is beyond RK4's stability limit for its \
+                 parameters ({h_max:.3e} s): use at least {} substeps",
+                (h / h_max).ceil()
             ),
             Self::NeedsReset => write!(f, "an earlier step diverged: reset every env first"),
             Self::Batch(e) => write!(f, "{e}"),
@@ -668,6 +683,9 @@ impl VecEnv {
                 got: models.len(),
             });
         }
+        for (i, m) in models.iter().enumerate() {
+            check_model(&config, i, m)?;
+        }
         let per_env = per_env || models.len() > 1;
         let sensor = Sensor::new(SensorConfig {
             noise_std: config.noise_std,
@@ -804,6 +822,7 @@ impl VecEnv {
             return Err(EnvError::SharedModel);
         }
         let (c, j) = self.locate(i, "set_pending")?;
+        check_model(&self.lay.cfg, i, &model)?;
         self.chunks[c].cold[j].pending = Some(model);
         Ok(())
     }
@@ -845,8 +864,7 @@ impl VecEnv {
             check_len("states", 4 * n, s.len())?;
             let bad = (0..n)
                 .filter(|&i| mask.is_none_or(|m| m[i]))
-                .flat_map(|i| 4 * i..4 * i + 4)
-                .find(|&k| !s[k].is_finite());
+                .find_map(|i| out_of_range(&s[4 * i..4 * i + 4]).map(|j| 4 * i + j));
             if let Some(k) = bad {
                 return Err(EnvError::BadState {
                     index: k,
@@ -959,6 +977,14 @@ impl VecEnv {
         }
         result
     }
+}
+
+/// An env model must take the config's RK4 substep (else every step of it would fail).
+fn check_model(cfg: &EnvConfig, env: usize, model: &Pendulum) -> Result<(), EnvError> {
+    check_step(model, cfg.dt, cfg.substeps).map_err(|e| match e {
+        crate::plant::StepError::TooLong { h, h_max } => EnvError::TooLong { env, h, h_max },
+        e => EnvError::Config(ConfigError::new("dt", e.to_string())),
+    })
 }
 
 fn first_error(a: EnvError, b: EnvError) -> EnvError {
@@ -1268,6 +1294,28 @@ mod tests {
     }
 
     #[test]
+    fn a_model_beyond_the_rk4_limit_is_refused_where_it_is_given() {
+        // Table I's set is stiff (h_max 0.012 s): a 0.05 s step in one substep is beyond it.
+        let cfg = EnvConfig {
+            dt: 0.05,
+            substeps: 1,
+            ..EnvConfig::swing_up()
+        };
+        let stiff = Pendulum::new(Params::table1()).unwrap();
+        assert!(matches!(
+            VecEnv::new(cfg.clone(), &[Pendulum::paper(), stiff], 2, true, Some(1)),
+            Err(EnvError::TooLong { env: 1, .. })
+        ));
+        let mut env = VecEnv::new(cfg, &[Pendulum::paper()], 2, true, Some(1)).unwrap();
+        let e = env.set_pending(1, stiff).unwrap_err();
+        assert!(matches!(e, EnvError::TooLong { env: 1, .. }), "{e}");
+        assert!(e.to_string().contains("at least 5 substeps"), "{e}");
+        let mut obs = vec![0.0; 12];
+        env.reset(None, None, &mut obs).unwrap();
+        assert_eq!(env.model(1).unwrap(), &Pendulum::paper());
+    }
+
+    #[test]
     fn bad_input_changes_nothing() {
         let cfg = EnvConfig::swing_up();
         let mut env = VecEnv::new(cfg, &[Pendulum::paper()], 3, false, Some(1)).unwrap();
@@ -1289,6 +1337,14 @@ mod tests {
             env.reset(None, Some(&[f64::INFINITY; 12]), &mut obs),
             Err(EnvError::BadState { index: 0, .. })
         ));
+        let mut x = [0.0; 12];
+        x[5] = 2e6; // env 1's alpha, beyond the model's valid range
+        let kept = env.state(1).unwrap();
+        assert!(matches!(
+            env.reset(None, Some(&x), &mut obs),
+            Err(EnvError::BadState { index: 5, .. })
+        ));
+        assert_eq!(kept, env.state(1).unwrap());
         let bad = EnvConfig {
             duration: 1e-9,
             ..EnvConfig::swing_up()

@@ -39,8 +39,9 @@ Options (keyword arguments of ``make``/``make_vec``): ``dt``, ``substeps``, ``du
 single env never resets itself); ``params``
 ("paper", "table1", a `rotpen.Params` or {"preset": ..., NAME: value}); ``randomize``
 ({NAME: spec}: any `Params` field drawn per episode with `rotpen.distributions`' vocabulary,
-e.g. {"m_p": {"rel_pct": 10}, "R_m": {"uniform": [7.5, 9.5]}}; draws outside a
-parameter's range are drawn again; the core recomputes every derived constant);
+e.g. {"m_p": {"rel_pct": 10}, "R_m": {"uniform": [7.5, 9.5]}}; a draw the core refuses as a
+model, a parameter outside its range, a singular mass matrix or one too stiff for the RK4
+substep dt / substeps, is drawn again; the core recomputes every derived constant);
 ``render_mode`` ("rgb_array" or "human"); for the vector env ``threads``.
 `OPTIONS` lists the Rust-side options with units, defaults and docs (from the core's schema).
 """
@@ -62,7 +63,7 @@ except ImportError as e:  # pragma: no cover - depends on the installation
     raise ImportError("rotpen.envs needs gymnasium 1.x: pip install 'rotpen[gym]'") from e
 
 from .. import _core, distributions
-from ..params import PARAM_NAMES, PARAM_TABLE, Params
+from ..params import PARAM_NAMES, Params
 
 __all__ = ["IDS", "OPTIONS", "RotpenEnv", "RotpenVectorEnv", "Randomizer", "bench", "env_config", "register"]
 
@@ -72,13 +73,14 @@ IDS = {"rotpen/SwingUp-v0": "swing_up", "rotpen/Balance-v0": "balance"}
 #: The Rust-side options: one dict per field (path, kind, unit, doc, default of SwingUp-v0).
 OPTIONS: list[dict[str, Any]] = _core.env_schema()
 
-_RANGE = {row["name"]: (row["min"], row["max"], row["min_open"]) for row in PARAM_TABLE}
-
-
-def _in_range(name: str, v: float) -> bool:
-    """Whether `v` lies in the parameter's physical range (the table's, owned by the core)."""
-    lo, hi, open_lo = _RANGE[name]
-    return math.isfinite(v) and (v > lo if open_lo else v >= lo) and v <= hi
+def _valid(values: np.ndarray, h: float) -> bool:
+    """Whether the core accepts these 16 values as an env's model: each parameter in its range,
+    the derived constants finite, the mass matrix regular, and the RK4 substep h within the
+    model's stability limit (the checks the env makes when it takes them)."""
+    try:
+        return h <= _core.Plant(values.tolist()).h_max
+    except ValueError:
+        return False
 
 
 def env_config(task: str = "swing_up", **options: Any) -> dict[str, Any]:
@@ -133,19 +135,19 @@ class Randomizer:
     def randomizes(self, name: str) -> bool:
         return any(n == name for _, n, _ in self.specs)
 
-    def draw(self, rng: np.random.Generator, tries: int = 1000) -> np.ndarray:
-        """One episode's 16 values in table order; a draw outside a parameter's range is drawn again."""
+    def draw(self, rng: np.random.Generator, h: float, tries: int = 1000) -> np.ndarray:
+        """One episode's 16 values in table order; a draw the env would refuse as a model (a
+        parameter outside its range, a singular mass matrix, or too stiff for the RK4 substep
+        h) is drawn again."""
         values = np.array(self.nominal.values, dtype=float)
         for _ in range(tries):
-            ok = True
             for i, name, spec in self.specs:
-                v = float(spec.sample(rng, 1, self.nominal[name])[0])
-                values[i] = v
-                ok = ok and _in_range(name, v)
-            if ok:
+                values[i] = float(spec.sample(rng, 1, self.nominal[name])[0])
+            if _valid(values, h):
                 return values
         raise ValueError(f"randomize: no valid draw in {tries} tries (each must lie in its parameter's "
-                         f"range); narrow the distributions of {[n for _, n, _ in self.specs]}")
+                         f"range, give a regular mass matrix and a model RK4 can step at {h:g} s); "
+                         f"narrow the distributions of {[n for _, n, _ in self.specs]}")
 
 
 def _stream(rng: np.random.Generator) -> int:
@@ -225,6 +227,7 @@ class RotpenEnv(gym.Env):
         self._core = _core.VecEnv(task, single, self.nominal, 1, per_env=self._rand.active, threads=1)
         self.config = self._core.config
         self.dt = self.config["dt"]
+        self._substep = self.dt / self.config["substeps"]
         self.action_space, self.observation_space = _spaces(self.config, self.nominal, self._rand)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": round(min(1.0 / self.dt, 60.0))}
@@ -265,7 +268,7 @@ class RotpenEnv(gym.Env):
             self._core.seed([0], [_stream(self.np_random)])
             self._streamed = True
         if self._rand.active:
-            self._core.set_pending([0], self._rand.draw(self.np_random)[None])
+            self._core.set_pending([0], self._rand.draw(self.np_random, self._substep)[None])
         self._core.reset(self._obs, None, states)
         self._last_u = 0.0
         if self.render_mode == "human":
@@ -325,6 +328,7 @@ class RotpenVectorEnv(VectorEnv):
         self.config = self._core.config
         self.num_envs = int(num_envs)
         self.dt = self.config["dt"]
+        self._substep = self.dt / self.config["substeps"]
         self.single_action_space, self.single_observation_space = _spaces(self.config, self.nominal, self._rand)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -356,7 +360,7 @@ class RotpenVectorEnv(VectorEnv):
     def _refill(self, idx: np.ndarray) -> None:
         """Draws the next episode's parameters of the envs `idx` from their generators."""
         if self._rand.active and len(idx):
-            rows = np.array([self._rand.draw(self._gens[i]) for i in idx])
+            rows = np.array([self._rand.draw(self._gens[i], self._substep) for i in idx])
             self._core.set_pending([int(i) for i in idx], rows)
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
