@@ -464,17 +464,8 @@ fn place_poles<'py>(
 }
 
 fn check_placed(closed: &Mat4, poles: &[Complex<f64>; 4]) -> PyResult<()> {
-    use rotpen_core::design::{eigenvalues, pole_error, POLE_TOL};
-    let err = pole_error(&eigenvalues(closed), poles);
-    if err.is_finite() && err <= POLE_TOL {
-        Ok(())
-    } else {
-        Err(value_error(format!(
-            "place: the gain achieves poles {:?} for the requested {poles:?} (relative error \
-             {err:.1e} > {POLE_TOL:e}): the request is numerically out of reach for this model",
-            eigenvalues(closed)
-        )))
-    }
+    rotpen_core::design::check_achieved("place", closed, poles)
+        .map_err(|e| value_error(e.to_string()))
 }
 
 /// An R x C matrix from nested sequences or an array (a length-R vector when C == 1).

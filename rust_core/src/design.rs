@@ -113,7 +113,9 @@ pub fn pole_error(achieved: &[Complex<f64>; 4], requested: &[Complex<f64>; 4]) -
         .fold(0.0, f64::max)
 }
 
-fn check_achieved(
+/// Whether the closed-loop matrix `closed` achieves the `requested` poles within
+/// [`POLE_TOL`]; else an error naming `what`, both pole sets and the error.
+pub fn check_achieved(
     what: &str,
     closed: &Mat4,
     requested: &[Complex<f64>; 4],
