@@ -78,7 +78,8 @@ fn model_row(row: &[f64]) -> Result<Pendulum, String> {
 }
 
 /// The models: one `rotpen.Params` (or 16 numbers) for all, a sequence of N of them, or a
-/// (N, 16) array in table order (streamed from the array, validated up front).
+/// (N, 16) array in table order (streamed from the array, each row validated as the batch is
+/// built).
 enum Models<'py> {
     One(Pendulum),
     List(Vec<Pendulum>),

@@ -96,7 +96,6 @@ def test_blocks_take_the_scenario_fields_and_refuse_bad_ones():
         obs.state = [0.0] * 3
 
 
-K_PAPER = (-13.977, 293.84, -8.328, 31.379)
 
 
 def _sat_k(k, v_max=6.0):

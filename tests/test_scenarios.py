@@ -228,3 +228,13 @@ def test_estimators_on_the_falling_pendulum():
     assert ec["linear"]["alpha_rms"] > 0.5
     assert ec["nonlinear"]["converged_at"] is not None and ec["nonlinear"]["alpha_rms"] < 1e-2
     assert ec["ekf"]["converged_at"] is not None and ec["ekf"]["alpha_rms"] < 1e-2
+
+
+@pytest.mark.parametrize("name", ["observer", "swing-up-nl-observer"])
+def test_metrics_of_a_record_are_the_runs(name):
+    """rotpen.metrics.compute (through score, the entry for any record with the loop's
+    columns) scores a run's own record exactly as the run did."""
+    from rotpen import metrics
+
+    run = rotpen.run(name)
+    assert metrics.compute(run) == run.metrics

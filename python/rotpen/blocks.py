@@ -3,7 +3,7 @@ loop, or put one block (say the nonlinear observer) in front of a real rig.
 
 Each block is the core's own code (no second implementation), built from the same fields as
 its table of a scenario file, steps one control tick, resets, and exposes its evolving state as
-``block.state`` (a tuple of floats; assign it back to restore; blocks also pickle). The hot-path
+``block.state`` (a list of floats; assign it back to restore; blocks also pickle). The hot-path
 calls take and return plain floats and small tuples.
 
 One control tick k at t = k dt, in the order of `rotpen.run` (a loop written in this order

@@ -3,7 +3,7 @@
 Figures are `matplotlib.figure.Figure` objects written with their own canvas: drawing them
 never touches pyplot's backend or its open figures, so ``plt.show()`` and notebooks keep
 working around them. Angles are shown in degrees, the pendulum angle wrapped to (-180, 180]
-(0 upright) in every figure.
+(0 upright) in every closed-loop figure (Fig. 3 shows the open-loop angles as they grow).
 """
 
 from __future__ import annotations

@@ -324,7 +324,8 @@ lane_trig!(FastTrig, sin_cos_lanes);
 lane_trig!(ExactTrig, sin_cos_libm);
 
 /// sin and cos of every value of `x` into `sin` and `cos` (the shortest length of the three)
-/// by [`sin_cos_lanes`] on the widest lanes this CPU runs: the same bits on every lane type.
+/// by [`sin_cos_lanes`] on AVX2 lanes where the CPU has them, else on portable ones: the same
+/// bits on every lane type.
 /// For callers outside the kernel (the environments' observations, `crate::vec_env`).
 pub fn sin_cos_slice(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]

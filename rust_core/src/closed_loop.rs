@@ -25,7 +25,7 @@ use crate::blocks::{
 };
 use crate::config::{validate, ConfigError};
 use crate::model::{Pendulum, State};
-use crate::plant::{check_dt, Plant};
+use crate::plant::Plant;
 use crate::rng::Rng;
 
 crate::choice! {
@@ -728,11 +728,6 @@ pub fn pulse_voltage(pulses: &[Pulse], t: f64, dt: f64) -> f64 {
         .filter(|p| t + eps >= p.start && t + eps < p.start + p.duration)
         .map(|p| p.amplitude)
         .sum()
-}
-
-/// Checks a control period once (for hosts that step a loop themselves).
-pub fn check_period(dt: f64) -> Result<(), ConfigError> {
-    check_dt(dt).map_err(|e| ConfigError::new("dt", e.to_string()))
 }
 
 #[cfg(test)]

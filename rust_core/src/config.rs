@@ -875,8 +875,6 @@ pub fn flat_rows<T: Config>(config: &T, prefix: &str) -> Vec<FlatRow> {
     v.out
 }
 
-const STATE_LABELS: [&str; 4] = ["theta", "alpha", "theta_dot", "alpha_dot"];
-
 struct Flattener {
     path: Path,
     prefix: String,
@@ -985,7 +983,7 @@ impl Visitor for Flattener {
         for (i, xi) in x.iter().enumerate() {
             let (suffix, unit) = match shape {
                 Shape::Vector => (format!("[{}]", i + 1), m.unit_of(i)),
-                Shape::State => (format!(".{}", STATE_LABELS[i]), m.unit_of(i)),
+                Shape::State => (format!(".{}", crate::model::STATE_NAMES[i]), m.unit_of(i)),
                 Shape::Matrix(_, c) => (format!("[{},{}]", i / c + 1, i % c + 1), m.unit_of(i / c)),
             };
             self.row(self.name(m, &suffix), Scalar::Real, *xi, m, unit, m.doc());

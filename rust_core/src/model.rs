@@ -147,21 +147,6 @@ impl ModelConstants<f64> {
         ]
     }
 
-    /// The same constants as lanes (or any [`Real`]).
-    #[inline(always)]
-    pub fn splat<T: Real>(&self) -> ModelConstants<T> {
-        ModelConstants {
-            a1: T::splat(self.a1),
-            c1: T::splat(self.c1),
-            h12: T::splat(self.h12),
-            h22: T::splat(self.h22),
-            gt: T::splat(self.gt),
-            kv: T::splat(self.kv),
-            br_eff: T::splat(self.br_eff),
-            bp: T::splat(self.bp),
-        }
-    }
-
     /// Largest RK4 substep h = dt / substeps that [`crate::Plant`] and the batch accept:
     /// 2.8 / rho, with rho >= the spectral radius of the Jacobian at rest, upright or hanging
     /// (where the mass matrix is smallest): the scaled infinity norm

@@ -45,8 +45,8 @@ use rayon::prelude::*;
 use std::f64::consts::PI;
 use std::fmt;
 
-/// Pendulums per chunk: two kernel tiles; enough work per task to amortize a rayon task, and
-/// 16 tasks at N = 4096 to balance two to eight threads.
+/// Pendulums per chunk: enough work per task to amortize a rayon task, and 16 tasks at
+/// N = 4096 to balance two to eight threads.
 pub const CHUNK: usize = 256;
 /// Longest observation delay, in control periods.
 pub const MAX_DELAY: u32 = 64;
