@@ -242,7 +242,7 @@ impl BatchPlant {
         };
         let threads = match threads.filter(|t| !t.is_none()) {
             None => None,
-            Some(t) => Some(integer(t, "threads", 1, 1024)? as usize),
+            Some(t) => Some(integer(t, "threads", 1, crate::MAX_THREADS)? as usize),
         };
         let exact = exact.map_or(Ok(false), |e| boolean(e, "exact"))?;
         let kernel = kernel_arg(kernel, exact)?;

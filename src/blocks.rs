@@ -40,26 +40,6 @@ fn config_of<T: Config>(
     Ok(cfg)
 }
 
-/// Four numbers as a state: a 4-tuple of floats (fast path), a list or an array.
-fn state4(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<State> {
-    if let Ok((a, b, c, d)) = obj.extract::<(f64, f64, f64, f64)>() {
-        let x = State::new(a, b, c, d);
-        if x.iter().all(|v| v.is_finite()) {
-            return Ok(x);
-        }
-    }
-    crate::state(obj, name)
-}
-
-fn pair(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; 2]> {
-    if let Ok((a, b)) = obj.extract::<(f64, f64)>() {
-        if a.is_finite() && b.is_finite() {
-            return Ok([a, b]);
-        }
-    }
-    crate::fixed::<2>(obj, name)
-}
-
 fn finite(x: f64, name: &str) -> PyResult<f64> {
     crate::scalar(x, name)
 }
@@ -99,7 +79,7 @@ impl Sensor {
 
     /// y = (theta, alpha) measured from the state x (draws the next noise samples).
     fn measure(&mut self, x: &Bound<'_, PyAny>) -> PyResult<(f64, f64)> {
-        let y = self.inner.measure(&state4(x, "x")?);
+        let y = self.inner.measure(&crate::state(x, "x")?);
         Ok((y[0], y[1]))
     }
 
@@ -172,7 +152,7 @@ impl Reference {
     /// The output at this tick for the state the controller sees, then advances by dt:
     /// (theta_ref, waypoint index, the waypoint it approaches).
     fn step(&mut self, x: &Bound<'_, PyAny>, dt: f64) -> PyResult<(f64, usize, f64)> {
-        let x = state4(x, "x")?;
+        let x = crate::state(x, "x")?;
         let dt = finite(dt, "dt")?;
         if dt <= 0.0 {
             return Err(value_error(format!("dt must be > 0, got {dt}")));
@@ -296,14 +276,14 @@ impl StateFeedback {
     fn voltage(&self, theta_ref: f64, x: &Bound<'_, PyAny>) -> PyResult<f64> {
         Ok(self
             .inner
-            .voltage(finite(theta_ref, "theta_ref")?, &state4(x, "x")?))
+            .voltage(finite(theta_ref, "theta_ref")?, &crate::state(x, "x")?))
     }
 
     /// The voltage before saturation.
     fn raw(&self, theta_ref: f64, x: &Bound<'_, PyAny>) -> PyResult<f64> {
         Ok(self
             .inner
-            .raw(finite(theta_ref, "theta_ref")?, &state4(x, "x")?))
+            .raw(finite(theta_ref, "theta_ref")?, &crate::state(x, "x")?))
     }
 
     /// The gain row K.
@@ -379,19 +359,19 @@ impl SwingUp {
 
     /// Decides the mode from the state the controller sees: 0 swing-up, 1 balance.
     fn update_mode(&mut self, x: &Bound<'_, PyAny>) -> PyResult<u8> {
-        Ok(self.inner.update_mode(&state4(x, "x")?) as u8)
+        Ok(self.inner.update_mode(&crate::state(x, "x")?) as u8)
     }
 
     /// The voltage of the current mode: the energy law, or `v_balance` saturated.
     fn output(&self, x: &Bound<'_, PyAny>, v_balance: f64) -> PyResult<f64> {
         Ok(self
             .inner
-            .output(&state4(x, "x")?, finite(v_balance, "v_balance")?))
+            .output(&crate::state(x, "x")?, finite(v_balance, "v_balance")?))
     }
 
     /// Pendulum energy in the pivot frame (Eq. 39), J.
     fn energy(&self, x: &Bound<'_, PyAny>) -> PyResult<f64> {
-        Ok(self.inner.energy(&state4(x, "x")?))
+        Ok(self.inner.energy(&crate::state(x, "x")?))
     }
 
     fn reset(&mut self) {
@@ -483,7 +463,7 @@ impl EstimatorBlock {
     }
 
     fn update(&mut self, y: &Bound<'_, PyAny>, dt: f64) -> PyResult<()> {
-        let y = pair(y, "y")?;
+        let y = crate::fixed::<2>(y, "y")?;
         let dt = finite(dt, "dt")?;
         if dt <= 0.0 {
             return Err(value_error(format!("dt must be > 0, got {dt}")));
@@ -574,7 +554,7 @@ macro_rules! estimator_class {
             #[pyo3(signature = (x0 = None))]
             fn reset(&mut self, x0: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
                 let x0 = match x0 {
-                    Some(x) => state4(x, "x0")?,
+                    Some(x) => crate::state(x, "x0")?,
                     None => self.0.config.x0,
                 };
                 self.0.inner.reset(x0);

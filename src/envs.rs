@@ -5,10 +5,9 @@
 //! step allocates nothing here either.
 
 use crate::config::{config_error, schema_list, to_dict, update};
-use crate::{pendulum, value_error};
+use crate::{integer, pendulum, real_array, value_error, MAX_THREADS};
 use numpy::{
-    PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyReadwriteArrayDyn,
-    PyUntypedArrayMethods,
+    PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadwriteArrayDyn, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
@@ -37,25 +36,6 @@ fn read_config(task: &str, config: Option<&Bound<'_, PyAny>>) -> PyResult<EnvCon
         update(&mut cfg, c)?;
     }
     Ok(cfg)
-}
-
-/// A float64 array (C-contiguous; converted if it is not) with the argument named in errors.
-fn floats<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyArrayDyn<'py, f64>> {
-    if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
-        if a.is_c_contiguous() {
-            return Ok(a.readonly());
-        }
-    }
-    let py = obj.py();
-    let kw = PyDict::new(py);
-    kw.set_item("dtype", "float64")?;
-    py.import("numpy")?
-        .getattr("ascontiguousarray")?
-        .call((obj,), Some(&kw))
-        .map_err(|e| value_error(format!("{name} must be an array of numbers: {e}")))?
-        .cast_into::<PyArrayDyn<f64>>()
-        .map(|a| a.readonly())
-        .map_err(|_| value_error(format!("{name} must be an array of numbers")))
 }
 
 /// An output array: exactly this dtype, C-contiguous, `len` elements in the given shape.
@@ -111,25 +91,16 @@ impl VecEnv {
         task: &str,
         config: Option<&Bound<'_, PyAny>>,
         params: &Bound<'_, PyAny>,
-        num_envs: i64,
+        num_envs: &Bound<'_, PyAny>,
         per_env: bool,
-        threads: Option<i64>,
+        threads: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let cfg = read_config(task, config)?;
         let model = pendulum(params)?;
-        if !(1..=1 << 24).contains(&num_envs) {
-            return Err(value_error(format!(
-                "num_envs must be in 1..=16777216, got {num_envs}"
-            )));
-        }
+        let num_envs = integer(num_envs, "num_envs", 1, 1 << 24)?;
         let threads = match threads {
-            None => None,
-            Some(t) if (1..=1024).contains(&t) => Some(t as usize),
-            Some(t) => {
-                return Err(value_error(format!(
-                    "threads must be None or in 1..=1024, got {t}"
-                )))
-            }
+            Some(t) if !t.is_none() => Some(integer(t, "threads", 1, MAX_THREADS)? as usize),
+            _ => None,
         };
         let n = num_envs as usize;
         let inner = py
@@ -204,7 +175,7 @@ impl VecEnv {
     /// each validated (every derived constant is recomputed by `Pendulum::new`).
     fn set_pending(&mut self, indices: Vec<i64>, rows: &Bound<'_, PyAny>) -> PyResult<()> {
         let idx = self.indices(&indices, "indices")?;
-        let a = floats(rows, "rows")?;
+        let a = real_array(rows, "rows")?;
         if a.shape() != [idx.len(), NUM_PARAMS] {
             return Err(value_error(format!(
                 "rows must have shape ({}, {NUM_PARAMS}), got {:?}",
@@ -212,7 +183,7 @@ impl VecEnv {
                 a.shape()
             )));
         }
-        let v = a.as_slice().map_err(|e| value_error(e.to_string()))?;
+        let v = a.as_slice();
         let models = v
             .chunks_exact(NUM_PARAMS)
             .zip(&idx)
@@ -257,18 +228,14 @@ impl VecEnv {
         };
         let s = match states {
             Some(s) => {
-                let a = floats(s, "states")?;
+                let a = real_array(s, "states")?;
                 if a.shape() != [n, 4] {
                     return Err(value_error(format!(
                         "states must have shape ({n}, 4), got {:?}",
                         a.shape()
                     )));
                 }
-                Some(
-                    a.as_slice()
-                        .map_err(|e| value_error(e.to_string()))?
-                        .to_vec(),
-                )
+                Some(a.as_slice().to_vec())
             }
             None => None,
         };
@@ -315,12 +282,11 @@ impl VecEnv {
                 }
             }
             _ => {
-                let a = floats(actions, "actions")?;
-                if !shape_ok(a.shape()) {
-                    return Err(bad_shape(a.shape()));
+                let a = real_array(actions, "actions")?;
+                if !shape_ok(&a.shape()) {
+                    return Err(bad_shape(&a.shape()));
                 }
-                self.actions
-                    .copy_from_slice(a.as_slice().map_err(|e| value_error(e.to_string()))?);
+                self.actions.copy_from_slice(a.as_slice());
             }
         }
         let mut o = out_array::<f32>(obs, "obs", &[n, od], "float32")?;

@@ -84,6 +84,9 @@ fn numpy_kind(obj: &Bound<'_, PyAny>) -> Option<u8> {
 
 const REAL_KINDS: &[u8] = b"fiu";
 
+/// Most threads a call may ask for (more is a typo, not a machine).
+pub(crate) const MAX_THREADS: i64 = 1024;
+
 /// A real number: an int or float (not a bool), or a numpy real scalar or 0-d array. Strings,
 /// bytes, bools and complex numbers are refused, not coerced: a ValueError naming `name`.
 pub(crate) fn real(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
@@ -310,8 +313,23 @@ fn finite(values: &[f64], name: &str) -> PyResult<()> {
     }
 }
 
-/// A finite vector of exactly N numbers.
+/// A finite vector of exactly N numbers. A tuple of N Python floats (what the blocks' hot
+/// path passes) is read directly, skipping the general conversion; anything else goes
+/// through `floats`, with the same checks.
 pub(crate) fn fixed<const N: usize>(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; N]> {
+    if let Ok(t) = obj.cast::<PyTuple>() {
+        if t.len() == N {
+            let mut arr = [0.0; N];
+            if arr
+                .iter_mut()
+                .zip(t.iter())
+                .all(|(a, item)| item.cast::<PyFloat>().map(|f| *a = f.value()).is_ok())
+            {
+                finite(&arr, name)?;
+                return Ok(arr);
+            }
+        }
+    }
     let v = floats(obj, name)?;
     let arr: [f64; N] = v
         .as_slice()

@@ -5,6 +5,7 @@
 //! columnar: one list per metric, the metric names flattened (`waypoints[0].overshoot`).
 
 use crate::config::{config_error, from_dict};
+use crate::MAX_THREADS;
 use crate::{pendulum, value_error};
 use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -130,9 +131,6 @@ fn columns<'py>(py: Python<'py>, summaries: &[Summary]) -> PyResult<Bound<'py, P
     PyTuple::new(py, [cols.into_any(), kinds.into_any()])
 }
 
-/// Most threads a sweep call may ask for (more is a typo, not a machine).
-const MAX_THREADS: usize = 1024;
-
 /// A rayon pool of `threads` threads (None: rayon's global pool, all cores), built once per
 /// thread count and kept: a sweep calls the core once per chunk, and building a pool costs
 /// a few hundred microseconds.
@@ -142,7 +140,7 @@ fn pool(threads: usize) -> PyResult<Option<Arc<rayon::ThreadPool>>> {
     if threads == 0 {
         return Ok(None);
     }
-    if threads > MAX_THREADS {
+    if threads > MAX_THREADS as usize {
         return Err(value_error(format!(
             "threads must be at most {MAX_THREADS} (0 = all cores), got {threads}"
         )));

@@ -229,3 +229,14 @@ def test_the_sensor_noise_is_gaussian_with_its_standard_deviation():
             assert abs(np.sum(np.abs(z) > c) - expected) < 5 * math.sqrt(expected), (k, c)
     # The two channels are independent of each other.
     assert abs(np.corrcoef(y[:, 0], y[:, 1])[0, 1]) < 5 / math.sqrt(len(y))
+
+
+def test_a_tuple_state_gets_the_same_checks_as_a_list():
+    """The tuple fast path of the blocks' hot calls checks what the general path checks."""
+    s = blocks.Sensor()
+    for bad, match in [((1e7, 0.0, 0.0, 0.0), "valid state range"), ((True, 0.0, 0.0, 0.0), "bool"),
+                       ((math.nan, 0.0, 0.0, 0.0), "not finite"), ((0.0, 0.0, 0.0), "4 entries")]:
+        for x in (bad, list(bad)):
+            with pytest.raises(ValueError, match=match):
+                s.measure(x)
+    assert s.measure((0.1, 0.2, 0.0, 0.0)) == s.measure([0.1, 0.2, 0, 0]) == (0.1, 0.2)

@@ -407,3 +407,18 @@ def test_bench_rows_have_the_bench_layout():
     names = [r["name"] for r in out["ratios"]]
     assert "vector env vs SyncVectorEnv of the single env" in names
     assert all(r["ratio"] is not None and r["ratio"] > 0 for r in out["ratios"])
+
+
+def test_the_native_vector_checks_types_not_coerces_them():
+    for n, kw, match in [(True, {}, "num_envs must be an integer"), (2.0, {}, "num_envs must be an integer"),
+                         (4, {"threads": True}, "threads must be an integer"), (4, {"threads": 0}, "threads must be in")]:
+        with pytest.raises(ValueError, match=match):
+            rotpen._core.VecEnv("swing_up", None, Params(), n, **kw)
+    v = rotpen._core.VecEnv("swing_up", None, Params(), 2)
+    obs = np.zeros((2, 6), np.float32)
+    for states, match in [(np.full((2, 4), "0.1"), "real numbers"), (np.zeros((2, 4), complex), "real numbers"),
+                          ([[0, 3e6, 0, 0], [0, 0, 0, 0]], "valid range")]:
+        with pytest.raises(ValueError, match=match):
+            v.reset(obs, states=states)
+    with pytest.raises(ValueError, match="real numbers"):
+        v.set_pending([0], np.full((1, 16), "1"))
