@@ -411,7 +411,8 @@ def test_bench_rows_have_the_bench_layout():
 
 def test_the_native_vector_checks_types_not_coerces_them():
     for n, kw, match in [(True, {}, "num_envs must be an integer"), (2.0, {}, "num_envs must be an integer"),
-                         (4, {"threads": True}, "threads must be an integer"), (4, {"threads": 0}, "threads must be in")]:
+                         (4, {"threads": True}, "threads must be an integer"),
+                         (4, {"threads": 0}, "threads must be in")]:
         with pytest.raises(ValueError, match=match):
             rotpen._core.VecEnv("swing_up", None, Params(), n, **kw)
     v = rotpen._core.VecEnv("swing_up", None, Params(), 2)
