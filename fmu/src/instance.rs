@@ -171,12 +171,14 @@ impl Instance {
                 out.len()
             ));
         }
-        let rows = vrs
-            .iter()
-            .map(|&vr| self.row(vr, ty))
-            .collect::<Result<Vec<_>, _>>()?;
+        // Every reference is checked before the outputs are brought up to date; the row of a
+        // checked reference is its index, so the read needs no list of rows (no allocation).
+        for &vr in vrs {
+            self.row(vr, ty)?;
+        }
         self.update()?;
-        for (o, i) in out.iter_mut().zip(rows) {
+        for (o, &vr) in out.iter_mut().zip(vrs) {
+            let i = vr as usize;
             *o = if i == 0 { self.time } else { self.vals.var[i] };
         }
         Ok(())
@@ -241,31 +243,14 @@ impl Instance {
         if running && tunable {
             // Rebuild the cache with the new parameters; keep the old one if they are rejected.
             let mut v = self.vals.clone();
-            self.write(&mut v, ty, vrs, values)?;
+            write(&mut v, vrs, values);
             self.model = Some((self.spec.def.create)(&v)?);
             self.vals = v;
         } else {
-            let mut v = std::mem::take(&mut self.vals);
-            let written = self.write(&mut v, ty, vrs, values);
-            self.vals = v;
-            written?;
+            write(&mut self.vals, vrs, values);
         }
         self.params_dirty |= params && !running;
         self.eval_dirty = true;
-        Ok(())
-    }
-
-    /// Writes checked values (`set` checked them) into `v`.
-    fn write(
-        &self,
-        v: &mut Values,
-        ty: VarType,
-        vrs: &[u32],
-        values: &[f64],
-    ) -> Result<(), String> {
-        for (&vr, &x) in vrs.iter().zip(values) {
-            v.var[self.row(vr, ty)?] = x;
-        }
         Ok(())
     }
 
@@ -647,6 +632,13 @@ impl<'a> Reader<'a> {
 
     fn f64(&mut self) -> Result<f64, String> {
         Ok(f64::from_bits(self.u64()?))
+    }
+}
+
+/// Writes values `set` has checked (so each reference is a row of the unit) into `v`.
+fn write(v: &mut Values, vrs: &[u32], values: &[f64]) {
+    for (&vr, &x) in vrs.iter().zip(values) {
+        v.var[vr as usize] = x;
     }
 }
 

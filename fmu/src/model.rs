@@ -237,7 +237,7 @@ impl Var {
 
 /// All values of one instance: `var[vr]` for every table row (time included, at 0) and the
 /// unit's hidden `internal` slots. Integers and Booleans are stored as f64.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Values {
     pub var: Vec<f64>,
     pub internal: Vec<f64>,
