@@ -17,10 +17,12 @@ def sized(make: Callable[[int], Callable[[], Any]], seconds: float, start: int,
     fn = make(size)
     fn()  # warm-up (JIT, caches)
     while True:
+        if size >= cap:
+            return size, fn  # nothing to scale: no sizing call (a capped call can be long)
         t0 = time.perf_counter()
         fn()
         el = time.perf_counter() - t0
-        if el >= seconds / 20 or size >= cap:
+        if el >= seconds / 20:
             return size, fn
         size = min(cap, max(size * 2, int(size * (seconds / 10) / max(el, 1e-6))))
         fn = make(size)
