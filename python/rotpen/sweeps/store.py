@@ -35,9 +35,10 @@ def pandas():
     return pd
 
 
-def _canonical(v: Any) -> str | None:
-    """A value as text that survives a CSV or Parquet round trip; None for a missing one."""
-    if v is None or v is getattr(pandas(), "NA", None):
+def _canonical(v: Any, na: Any = None) -> str | None:
+    """A value as text that survives a CSV or Parquet round trip; None for a missing one
+    (None, NaN, or `na`, pandas' NA)."""
+    if v is None or v is na:
         return None
     if isinstance(v, (bool, np.bool_)):
         return "T" if v else "F"
@@ -50,11 +51,12 @@ def _canonical(v: Any) -> str | None:
 def digests(df) -> list[str]:
     """One digest per row over its present (column, value) pairs."""
     cols = [c for c in df.columns if c != DIGEST]
+    na = getattr(pandas(), "NA", None)
     out = []
     for row in df[cols].itertuples(index=False, name=None):
         h = hashlib.blake2b(digest_size=12)
         for c, v in zip(cols, row):
-            t = _canonical(v)
+            t = _canonical(v, na)
             if t is not None:
                 h.update(f"{c}={t}\x1f".encode())
         out.append(h.hexdigest())
@@ -283,7 +285,13 @@ class Store:
         """Gathers every row into OUT (atomically) and returns them (without digests)."""
         df = concat(self.frames, self.kinds)
         if len(df):
-            df[DIGEST] = digests(df.drop(columns=[DIGEST], errors="ignore"))
+            # Every row came with its digest (taken in `add`, or checked when resumed from a
+            # file); a row's digest skips its missing values, so the columns other chunks
+            # brought in leave it as it was.
+            df[DIGEST] = df[DIGEST].astype(object) if DIGEST in df else None
+            missing = df[DIGEST].isna().to_numpy()
+            if missing.any():
+                df.loc[missing, DIGEST] = digests(df.loc[missing].drop(columns=[DIGEST]))
             self._write(df, self.out)
             self._write_meta(self.spec, _sha256(self.out), len(df))
         shutil.rmtree(self.parts, ignore_errors=True)
