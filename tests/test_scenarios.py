@@ -238,3 +238,19 @@ def test_metrics_of_a_record_are_the_runs(name):
 
     run = rotpen.run(name)
     assert metrics.compute(run) == run.metrics
+
+
+def test_plant_saturation_clamps_the_input_the_plant_gets_and_the_record_shows():
+    sc = scenario.load("tracking")
+    sc.update(duration=1.0, pulses=[{"start": 0.2, "duration": 0.05, "amplitude": 40.0}])
+    sc["plant"]["saturate"] = True
+    run = rotpen.run(sc)
+    u = run["u"]
+    v_max = rotpen.Params().V_max
+    assert np.max(np.abs(u)) == v_max and np.sum(np.abs(u) == v_max) >= 40
+    # The plant moved with exactly the recorded (clamped) voltages.
+    p = rotpen.Plant(rotpen.Params(), x0=[run["theta"][0], run["alpha"][0], 0, 0], substeps=sc["plant"]["substeps"])
+    x = p.run(u[:-1], sc["dt"])
+    np.testing.assert_array_equal(x[:, 1], run["alpha"][1:])
+    sc["plant"]["saturate"] = False
+    assert np.max(np.abs(rotpen.run(sc)["u"])) > 30

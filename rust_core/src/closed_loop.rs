@@ -13,7 +13,8 @@
 //!    from the arm angle of that moment in the arm's current turn (`reference.reset_near`);
 //! 5. `r = reference.step(seen, dt)` once it runs (else the seen arm angle);
 //! 6. `v = controller.voltage(r, seen)`; with a swing-up `u = swing_up.output(seen, v)`;
-//!    then the input pulses are added;
+//!    then the input pulses are added, and with `plant.saturate` the sum is clamped to the
+//!    plant's V_max (`Plant::applied`);
 //! 7. row k is recorded; the plant advances x_k -> x_{k+1} with u held;
 //!    `estimator.set_input(u)`.
 
@@ -398,7 +399,10 @@ impl<X: External> ClosedLoop<X> {
             None
         };
         Ok(Self {
-            plant: Plant::new(model, c.plant.x0, c.plant.substeps),
+            plant: Plant {
+                saturate: c.plant.saturate,
+                ..Plant::new(model, c.plant.x0, c.plant.substeps)
+            },
             sensor: Sensor::new(c.sensor.clone()).map_err(|e| e.within("sensor"))?,
             estimator,
             controller,
@@ -669,10 +673,7 @@ impl<X: External> ClosedLoop<X> {
             };
         }
         u += self.pulse_input(t);
-        if self.config.plant.saturate {
-            let v = self.plant.model.params().V_max;
-            u = u.clamp(-v, v);
-        }
+        u = self.plant.applied(u); // the input as the motor takes it (and the record shows)
         let xh = x_hat.unwrap_or(State::repeat(f64::NAN));
         let row = [
             t,

@@ -64,6 +64,17 @@ pub fn check_step(model: &Pendulum, dt: f64, substeps: u32) -> Result<(), StepEr
     }
 }
 
+/// The input `u` as `model`'s motor sees it: clamped to [-V_max, V_max] when `saturate`.
+#[inline]
+pub fn applied(model: &Pendulum, u: f64, saturate: bool) -> f64 {
+    if saturate {
+        let v = model.params().V_max;
+        u.clamp(-v, v)
+    } else {
+        u
+    }
+}
+
 /// One checked step of `model` from `x` with `u` held for `dt` (as given: no saturation):
 /// what [`Plant::step`] does, for a caller that keeps the state itself (the plant FMU keeps
 /// it among its variables) and need not build a `Plant` for every step.
@@ -124,12 +135,7 @@ impl Plant {
     /// The input as the motor sees it (clamped when `saturate`).
     #[inline]
     pub fn applied(&self, u: f64) -> f64 {
-        if self.saturate {
-            let v = self.model.params().V_max;
-            u.clamp(-v, v)
-        } else {
-            u
-        }
+        applied(&self.model, u, self.saturate)
     }
 
     /// Advances one control step; on error nothing changes.

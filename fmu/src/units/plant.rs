@@ -15,7 +15,7 @@ use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
 use rotpen_core::blocks::{Sensor, SensorConfig};
 use rotpen_core::closed_loop::PlantConfig;
-use rotpen_core::plant::step_from;
+use rotpen_core::plant::{applied, step_from};
 use rotpen_core::rng::Rng;
 use rotpen_core::{Pendulum, State, StepError as CoreStepError};
 use std::sync::OnceLock;
@@ -158,12 +158,7 @@ fn state(v: &Values) -> State {
 
 impl PlantModel {
     fn input(&self, v: &Values) -> f64 {
-        let u = v.real(layout().v_m);
-        if self.plant.saturate {
-            u.clamp(-self.v_max, self.v_max)
-        } else {
-            u
-        }
+        applied(&self.pendulum, v.real(layout().v_m), self.plant.saturate)
     }
 
     fn noisy(&self) -> bool {
