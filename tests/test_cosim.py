@@ -195,3 +195,19 @@ def test_closed_loop_unit_steps_whole_periods(fmus):
     with pytest.raises(Exception, match="status"):
         simulate_fmu(str(fmus / "fmi3" / "RotpenClosedLoop.fmu"), stop_time=0.01, output_interval=0.0015,
                      start_values=sv)
+
+
+def test_every_voltage_limit_of_a_diagram_is_the_loops():
+    """The state-feedback and swing-up units saturate where the loop does: controller.v_max,
+    else the plant's V_max (not the design parameters' V_max)."""
+    for name in cosim.SYSTEMS:
+        sc = scenario.load(name)
+        plant, _ = scenario.models(sc)
+        want = scenario.balance_law(sc, plant)["v_max"]
+        assert want == rotpen.run({**sc, "duration": 0.01}).gains["v_max"]
+        for c in cosim.system(name).components:
+            if c.unit in ("RotpenStateFeedback", "RotpenSwingUp"):
+                assert (c.parameters["v_max.given"], c.parameters["v_max"]) == (True, want), (name, c.name)
+    sc = scenario.load("swing-up")
+    sc["design_params"] = {"preset": "paper", "V_max": 5.0}
+    assert scenario.balance_law(sc, scenario.models(sc)[0])["v_max"] == 6.0

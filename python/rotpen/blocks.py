@@ -30,7 +30,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from ._core import (
     Ekf,
@@ -90,11 +89,8 @@ def from_scenario(scenario: str | Path | dict, params: Params | None = None,
 
     sc = _scenario.load(scenario)
     plant_params, design = _scenario.models(sc, params, design_params)
-    ctl = sc["controller"]
-    law: dict[str, Any] = {k: v for k, v in ctl.items() if k not in ("enabled", "feedback")}
-    if law["v_max"] is None:
-        law["v_max"] = plant_params.V_max  # the motor's limit
-    feedback = StateFeedback(design, law) if ctl["enabled"] else None
+    law = _scenario.balance_law(sc, plant_params)
+    feedback = StateFeedback(design, law) if sc["controller"]["enabled"] else None
     est = sc["estimator"]
     estimator = ESTIMATORS[est["kind"]](design, est) if est["kind"] != "none" else None
     swing_up = None

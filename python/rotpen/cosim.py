@@ -99,7 +99,6 @@ def system(name: str, duration: float | None = None) -> System:
     gets its block's configuration from the scenario, so it designs the same gains."""
     sc = _scenario.load(name)
     params, design = _scenario.models(sc)
-    gains = _core.design_gains(params, loop_part(sc), design)
     if sc["pulses"]:
         raise ValueError(f"{name}: input pulses are not part of the wired diagrams")
     if not sc["controller"]["enabled"]:
@@ -112,7 +111,7 @@ def system(name: str, duration: float | None = None) -> System:
 
     plant = {**pvals, **_flat("plant", sc["plant"]), **_flat("sensor", sc["sensor"], "sensor.")}
     reference: dict[str, Any] = {**_flat("reference", sc["reference"]), "theta_ref_0": 0.0, "start_at_arm": swing}
-    law = {k: v for k, v in sc["controller"].items() if k not in ("enabled", "feedback")}
+    law = _scenario.balance_law(sc, params)  # the limit the loop uses, not the design's V_max
     comps = [Component("plant", "RotpenPlant", plant), Component("reference", "RotpenReference", reference),
              Component("feedback", "RotpenStateFeedback", {**_flat("controller", law), **dvals})]
     conns: list[tuple[str, str, str, str]] = []
@@ -134,7 +133,7 @@ def system(name: str, duration: float | None = None) -> System:
     if swing:
         sw = {k: v for k, v in sc["swing_up"].items() if k != "enabled"}
         if sw["v_max"] is None:
-            sw["v_max"] = gains["v_max"]  # the loop's: the balance controller's limit
+            sw["v_max"] = law["v_max"]  # the loop's: the balance controller's limit
         comps.append(Component("swing_up", "RotpenSwingUp", {**_flat("swing_up", sw), **dvals}))
         conns += [("feedback", "V", "swing_up", "V_balance"), ("swing_up", "mode", "reference", "enable")]
         voltage = ("swing_up", "V")

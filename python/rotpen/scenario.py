@@ -188,6 +188,16 @@ def models(sc: dict, params: Params | None = None, design_params: Params | None 
     return plant, plant
 
 
+def balance_law(sc: dict, plant: Params) -> dict[str, Any]:
+    """The state-feedback law of a complete scenario with its voltage limit resolved as the
+    loop resolves it: `controller.v_max`, else the plant's motor limit V_max (the swing-up's
+    own default limit is the same)."""
+    law = {k: v for k, v in sc["controller"].items() if k not in ("enabled", "feedback")}
+    if law["v_max"] is None:
+        law["v_max"] = plant.V_max
+    return law
+
+
 def _lti_controller(sys_: Any, dt: float) -> Callable[[float, tuple, tuple], float]:
     """A python-control LTI system fed e = r - x (alpha error wrapped, as the state feedback
     does), discretized at the control period if continuous, as controller(t, x, r)."""
