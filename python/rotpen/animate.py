@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from .params import Params
+from .record import write_atomic
 
 #: Elevation and azimuth of the three-quarter view, degrees.
 ELEVATION, AZIMUTH = 22.0, -58.0
@@ -286,11 +287,9 @@ def write_gif(frames: list[np.ndarray], path: Path, fps: float) -> Path:
     sample = np.concatenate(frames[:: max(1, len(frames) // 12)], axis=0)
     palette = Image.fromarray(sample).quantize(colors=48, method=Image.Quantize.MEDIANCUT)
     images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
-    tmp = path.with_name(f".{path.name}.tmp")
-    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps),
-                   loop=0, optimize=False, disposal=1)
-    os.replace(tmp, path)
-    return path
+    return write_atomic(path, lambda f: images[0].save(f, format="GIF", save_all=True, append_images=images[1:],
+                                                        duration=round(1000 / fps), loop=0, optimize=False,
+                                                        disposal=1), mode="wb")
 
 
 def write_mp4(frames: list[np.ndarray], path: Path, fps: float) -> Path:
