@@ -4,6 +4,7 @@
 //! of dicts (Python reads every default and unit from it). No field is named here: the core's
 //! `config!` declarations are the only list.
 
+use crate::type_name;
 use nalgebra::Complex;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -61,13 +62,6 @@ pub(crate) fn update<T: Config>(cfg: &mut T, obj: &Bound<'_, PyAny>) -> PyResult
     config::validate(cfg).map_err(config_error)
 }
 
-fn type_name(v: &Bound<'_, PyAny>) -> String {
-    v.get_type()
-        .name()
-        .map(|n| n.to_string())
-        .unwrap_or_else(|_| "?".into())
-}
-
 struct Level<'py> {
     dict: Bound<'py, PyDict>,
     seen: Vec<String>,
@@ -96,41 +90,15 @@ fn dtype_kind(v: &Bound<'_, PyAny>) -> Option<String> {
         .ok()
 }
 
-/// A Python bool (or numpy bool): refused where a number is expected.
+/// A Python bool (or numpy bool): what a flag takes.
 fn is_boolean(v: &Bound<'_, PyAny>) -> bool {
     v.is_instance_of::<PyBool>() || dtype_kind(v).as_deref() == Some("b")
 }
 
-/// A real number: int, float or a numpy real scalar; never a bool, a string, a complex or a
-/// sequence (types are checked, not coerced).
+/// A real number, as the binding reads one everywhere (`crate::real`): never a bool, a
+/// string, a complex or a sequence (types are checked, not coerced).
 fn number(v: &Bound<'_, PyAny>) -> Result<f64, String> {
-    let what = if is_boolean(v) {
-        "a boolean"
-    } else if v.is_instance_of::<PyString>() || v.is_instance_of::<pyo3::types::PyBytes>() {
-        "a string"
-    } else if v.is_instance_of::<PyComplex>() || dtype_kind(v).as_deref() == Some("c") {
-        "a complex number"
-    } else if v.hasattr("__len__").unwrap_or(false) {
-        "a sequence"
-    } else if v.hasattr("__float__").unwrap_or(false) || v.hasattr("__index__").unwrap_or(false) {
-        return v.extract::<f64>().map_err(|e| e.to_string());
-    } else {
-        "not a number"
-    };
-    Err(format!("must be a real number, got {what} ({})", short(v)))
-}
-
-/// A value's repr, cut short for messages.
-fn short(v: &Bound<'_, PyAny>) -> String {
-    let s = v
-        .repr()
-        .map(|r| r.to_string())
-        .unwrap_or_else(|_| "?".into());
-    if s.chars().count() > 60 {
-        format!("{}...", s.chars().take(57).collect::<String>())
-    } else {
-        s
-    }
+    crate::real_reason(v)
 }
 
 fn sequence<'py>(v: &Bound<'py, PyAny>) -> Result<Vec<Bound<'py, PyAny>>, String> {

@@ -66,7 +66,7 @@ pub(crate) unsafe fn empty_array<'py>(
     }
 }
 
-fn type_name(obj: &Bound<'_, PyAny>) -> String {
+pub(crate) fn type_name(obj: &Bound<'_, PyAny>) -> String {
     obj.get_type()
         .name()
         .map_or_else(|_| "?".to_string(), |n| n.to_string())
@@ -90,41 +90,42 @@ pub(crate) const MAX_THREADS: i64 = 1024;
 /// A real number: an int or float (not a bool), or a numpy real scalar or 0-d array. Strings,
 /// bytes, bools and complex numbers are refused, not coerced: a ValueError naming `name`.
 pub(crate) fn real(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    real_reason(obj).map_err(|reason| value_error(format!("{name} {reason}")))
+}
+
+/// [`real`] with the reason of a refusal ("must be a real number, got ...") as the error, for
+/// callers that name the value themselves (a configuration field).
+pub(crate) fn real_reason(obj: &Bound<'_, PyAny>) -> Result<f64, String> {
     if let Ok(f) = obj.cast::<PyFloat>() {
         return Ok(f.value());
     }
     if obj.is_instance_of::<PyBool>() {
-        return Err(value_error(format!(
-            "{name} must be a real number, got a bool ({obj})"
-        )));
+        return Err(format!("must be a real number, got a bool ({obj})"));
     }
     if obj.is_instance_of::<PyInt>() {
         return obj
             .extract::<f64>()
-            .map_err(|_| value_error(format!("{name} = {obj} is out of the range of a float")));
+            .map_err(|_| format!("= {obj} is out of the range of a float"));
     }
     match numpy_kind(obj) {
         Some(k) if REAL_KINDS.contains(&k) => {
             if let Ok(a) = obj.cast::<PyUntypedArray>() {
                 if a.ndim() != 0 {
-                    return Err(value_error(format!(
-                        "{name} must be a real number, got an array of shape {:?}",
+                    return Err(format!(
+                        "must be a real number, got an array of shape {:?}",
                         a.shape()
-                    )));
+                    ));
                 }
             }
             obj.extract::<f64>()
-                .map_err(|e| value_error(format!("{name} must be a real number: {e}")))
+                .map_err(|e| format!("must be a real number: {e}"))
         }
-        Some(k) => Err(value_error(format!(
-            "{name} must be a real number, got a numpy value of kind '{}' ({})",
+        Some(k) => Err(format!(
+            "must be a real number, got a numpy value of kind '{}' ({})",
             k as char,
             type_name(obj)
-        ))),
-        None => Err(value_error(format!(
-            "{name} must be a real number, got {}",
-            type_name(obj)
-        ))),
+        )),
+        None => Err(format!("must be a real number, got {}", type_name(obj))),
     }
 }
 

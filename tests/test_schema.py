@@ -77,6 +77,8 @@ def test_the_core_design_defaults_are_the_papers():
         ({"sensor": "noisy"}, "sensor"),
         ({"params": {"m_p": "0.2"}}, "params"),
         ({"name": 3}, "name"),
+        ({"dt": 1e-3 + 0j}, "dt"),
+        ({"dt": np.array([1e-3])}, "dt"),
     ],
 )
 def test_types_are_checked_not_coerced(bad, field):
@@ -143,3 +145,18 @@ def test_defaults_loaded_twice_are_equal_and_not_shared():
     a["controller"]["overshoot"] = 0.1
     assert scenario.load("tracking")["controller"]["overshoot"] == 0.05
     assert copy.deepcopy(scenario.DEFAULTS) == scenario.DEFAULTS
+
+
+def test_a_configuration_reads_numbers_as_every_other_argument_does():
+    """The same rule as Plant.step's dt: numpy real scalars and 0-d arrays are numbers,
+    a Fraction or a string is not."""
+    import fractions
+
+    for ok in (np.float32(0.002), np.array(0.002), np.int64(1)):
+        assert _core.loop_config({"duration": ok})["duration"] == float(ok)
+        rotpen.Plant(rotpen.Params()).step(0.0, ok * 1e-3)
+    for bad in (fractions.Fraction(1, 500), "0.002", True):
+        with pytest.raises(ValueError, match="must be a real number"):
+            _core.loop_config({"dt": bad})
+        with pytest.raises(ValueError, match="must be a real number"):
+            rotpen.Plant(rotpen.Params()).step(0.0, bad)
