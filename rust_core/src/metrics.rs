@@ -158,6 +158,50 @@ impl Summary {
     }
 }
 
+/// When a signal settled for good: the time after its last excursion out of its band.
+#[derive(Debug, Clone, Copy)]
+struct Settle {
+    any_out: bool,
+    last_out: bool,
+    t_after: f64,
+}
+
+impl Default for Settle {
+    fn default() -> Self {
+        Self {
+            any_out: false,
+            last_out: false,
+            t_after: f64::NAN,
+        }
+    }
+}
+
+impl Settle {
+    /// One sample at `t`: inside the band or not (NaN counts as outside).
+    #[inline]
+    fn push(&mut self, inside: bool, t: f64) {
+        if !inside {
+            self.any_out = true;
+            self.last_out = true;
+        } else if self.last_out {
+            self.last_out = false;
+            self.t_after = t;
+        }
+    }
+
+    /// `start` if it never left the band, the time after its last excursion if it ended
+    /// inside, None if it ended outside.
+    fn settled_at(&self, start: f64) -> Option<f64> {
+        if !self.any_out {
+            Some(start)
+        } else if self.last_out {
+            None
+        } else {
+            Some(self.t_after)
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 struct WaypointAcc {
     k0: Option<usize>,
@@ -165,9 +209,7 @@ struct WaypointAcc {
     step: f64,
     sign: f64,
     max_signed_err: f64,
-    any_outside: bool,
-    last_was_outside: bool,
-    t_after_outside: f64,
+    settle: Settle,
 }
 
 impl Default for WaypointAcc {
@@ -178,9 +220,7 @@ impl Default for WaypointAcc {
             step: 0.0,
             sign: 0.0,
             max_signed_err: f64::NEG_INFINITY,
-            any_outside: false,
-            last_was_outside: false,
-            t_after_outside: f64::NAN,
+            settle: Settle::default(),
         }
     }
 }
@@ -220,9 +260,7 @@ pub struct Summarizer {
     prev_target: f64,
     err_sq: [f64; 4],
     err_n: usize,
-    conv_any_above: bool,
-    conv_last_above: bool,
-    conv_t_after: f64,
+    converged: Settle,
     last_state: [f64; 4],
 }
 
@@ -258,7 +296,6 @@ impl Summarizer {
             upright: true,
             acc,
             prev_target: f64::NAN,
-            conv_t_after: f64::NAN,
             last_state: [f64::NAN; 4],
             ..Self::default()
         };
@@ -317,13 +354,7 @@ impl Summarizer {
                 self.err_n += 1;
             }
             let angle_err = max_nan(e[0].abs(), e[1].abs());
-            if !(angle_err < CONVERGED_TOL) {
-                self.conv_any_above = true;
-                self.conv_last_above = true;
-            } else if self.conv_last_above {
-                self.conv_last_above = false;
-                self.conv_t_after = t;
-            }
+            self.converged.push(angle_err < CONVERGED_TOL, t);
         }
         self.last_state = [
             row[col::X],
@@ -365,13 +396,7 @@ impl Summarizer {
         let w = &mut self.acc[i];
         let err = theta - target;
         w.max_signed_err = max_nan(w.max_signed_err, w.sign * err);
-        if !(err.abs() <= SETTLING_BAND * w.step.abs()) {
-            w.any_outside = true;
-            w.last_was_outside = true;
-        } else if w.last_was_outside {
-            w.last_was_outside = false;
-            w.t_after_outside = t;
-        }
+        w.settle.push(err.abs() <= SETTLING_BAND * w.step.abs(), t);
     }
 
     /// The summary of the rows pushed so far, with the run's own report.
@@ -410,13 +435,7 @@ impl Summarizer {
                     (e / n).sqrt()
                 }
             }));
-            s.estimator_converged_at = if !self.conv_any_above {
-                Some(0.0)
-            } else if self.conv_last_above {
-                None
-            } else {
-                Some(self.conv_t_after)
-            };
+            s.estimator_converged_at = self.converged.settled_at(0.0);
         }
         s.requirements = Requirements {
             alpha_below_15deg: s.max_abs_alpha_deg.map(|a| a < MAX_ALPHA_DEG),
@@ -469,13 +488,7 @@ impl Summarizer {
                     } else {
                         0.0
                     });
-                    ws.settling_time = if !w.any_outside {
-                        Some(0.0)
-                    } else if w.last_was_outside {
-                        None
-                    } else {
-                        Some(w.t_after_outside - w.t0)
-                    };
+                    ws.settling_time = w.settle.settled_at(w.t0).map(|t| t - w.t0);
                 }
                 ws
             })
