@@ -24,7 +24,7 @@ use crate::blocks::{
     EstimatorError, Mode, ReferenceConfig, ReferenceGenerator, Sensor, SensorConfig, StateFeedback,
     SwingUp, SwingUpConfig,
 };
-use crate::config::{validate, ConfigError};
+use crate::config::{control_steps, validate, ConfigError};
 use crate::model::{Pendulum, State};
 use crate::plant::Plant;
 use crate::rng::Rng;
@@ -90,27 +90,7 @@ pub const MAX_STEPS: usize = 100_000_000;
 pub const MAX_WORK: f64 = 2e9;
 
 fn check_loop(c: &LoopConfig) -> Result<(), ConfigError> {
-    let steps = (c.duration / c.dt).round();
-    if steps < 1.0 {
-        return Err(ConfigError::new(
-            "duration",
-            format!(
-                "must be at least one control period dt = {}, got {}",
-                c.dt, c.duration
-            ),
-        ));
-    }
-    if steps > MAX_STEPS as f64 {
-        return Err(ConfigError::new(
-            "duration",
-            format!(
-                "duration / dt = {steps:e} ticks exceeds the cap of {MAX_STEPS} ticks per run \
-                 ({:.0} s at dt = {})",
-                MAX_STEPS as f64 * c.dt,
-                c.dt
-            ),
-        ));
-    }
+    let steps = control_steps(c.duration, c.dt, MAX_STEPS as f64, "ticks per run")?;
     let est_sub = match c.estimator.kind {
         EstimatorKind::Nonlinear | EstimatorKind::Ekf => f64::from(c.estimator.substeps),
         _ => 0.0,

@@ -433,6 +433,28 @@ impl Path {
     }
 }
 
+/// round(duration / dt), the control periods of a run or an episode, checked to be at least
+/// one and at most `max` (`what` names them in the message, e.g. "ticks per run").
+pub fn control_steps(duration: f64, dt: f64, max: f64, what: &str) -> Result<f64, ConfigError> {
+    let steps = (duration / dt).round();
+    if steps < 1.0 {
+        return Err(ConfigError::new(
+            "duration",
+            format!("must be at least one control period dt = {dt}, got {duration}"),
+        ));
+    }
+    if steps > max {
+        return Err(ConfigError::new(
+            "duration",
+            format!(
+                "duration / dt = {steps:e} exceeds the cap of {max} {what} ({:.0} s at dt = {dt})",
+                max * dt
+            ),
+        ));
+    }
+    Ok(steps)
+}
+
 /// Checks every field and every cross-field rule; the first failure, named by its path.
 pub fn validate<T: Config>(config: &T) -> Result<(), ConfigError> {
     let mut v = Validator {

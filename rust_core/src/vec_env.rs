@@ -37,7 +37,7 @@
 
 use crate::batch::{sin_cos_slice, BatchError, BatchPlant, Kernel};
 use crate::blocks::{Sensor, SensorConfig};
-use crate::config::{validate, ConfigError};
+use crate::config::{control_steps, validate, ConfigError};
 use crate::model::{out_of_range, wrap_angle, Pendulum, State, ANGLE_MAX, RATE_MAX};
 use crate::plant::check_step;
 use crate::rng::Rng;
@@ -85,26 +85,7 @@ crate::config! {
 }
 
 fn check_env(c: &EnvConfig) -> Result<(), ConfigError> {
-    let steps = (c.duration / c.dt).round();
-    if steps < 1.0 {
-        return Err(ConfigError::new(
-            "duration",
-            format!(
-                "must be at least one control period dt = {}, got {}",
-                c.dt, c.duration
-            ),
-        ));
-    }
-    if steps > f64::from(u32::MAX) {
-        return Err(ConfigError::new(
-            "duration",
-            format!(
-                "duration / dt = {steps:e} steps exceeds {} per episode",
-                u32::MAX
-            ),
-        ));
-    }
-    Ok(())
+    control_steps(c.duration, c.dt, f64::from(u32::MAX), "steps per episode").map(|_| ())
 }
 
 crate::config! {
