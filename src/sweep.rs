@@ -10,11 +10,10 @@ use crate::{pendulum, value_error};
 use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyString, PyTuple};
-use rayon::prelude::*;
 use rotpen_core::closed_loop::LoopConfig;
 use rotpen_core::config::{set_path, validate};
-use rotpen_core::metrics::{Node, Summarizer, Summary};
-use rotpen_core::sweep::{run_case, Case};
+use rotpen_core::metrics::{Node, Summary};
+use rotpen_core::sweep::{run_each, Case};
 use rotpen_core::{Params, Pendulum, NUM_PARAMS};
 use std::sync::{Arc, Mutex, OnceLock};
 
@@ -273,14 +272,7 @@ fn run_sweep<'py>(
     let pool = pool(threads)?;
     let summaries: Vec<Summary> = py.detach(|| {
         in_pool(&pool, || {
-            (0..n)
-                .into_par_iter()
-                .with_max_len(1)
-                .map_init(Summarizer::default, |s, i| {
-                    let case = build_case(&base, prow, drows, &ov, i);
-                    run_case(&case, s)
-                })
-                .collect()
+            run_each(n, |i| build_case(&base, prow, drows, &ov, i))
         })
     });
     columns(py, &summaries)
@@ -359,15 +351,8 @@ fn run_cases<'py>(
         .map(|item| case_of(&item?))
         .collect::<PyResult<_>>()?;
     let pool = pool(threads)?;
-    let summaries: Vec<Summary> = py.detach(|| {
-        in_pool(&pool, || {
-            cases
-                .par_iter()
-                .with_max_len(1)
-                .map_init(Summarizer::default, |s, case| run_case(case, s))
-                .collect()
-        })
-    });
+    let summaries: Vec<Summary> =
+        py.detach(|| in_pool(&pool, || run_each(cases.len(), |i| &cases[i])));
     columns(py, &summaries)
 }
 

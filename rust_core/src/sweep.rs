@@ -7,6 +7,7 @@ use crate::closed_loop::{ClosedLoop, LoopConfig, LoopResult};
 use crate::metrics::{Basis, Summarizer, Summary};
 use crate::model::Pendulum;
 use rayon::prelude::*;
+use std::borrow::Borrow;
 
 /// One case: (plant, design model, loop configuration), or why it cannot run.
 pub type Case = Result<(Pendulum, Pendulum, LoopConfig), String>;
@@ -27,16 +28,21 @@ pub fn run_case(case: &Case, summarizer: &mut Summarizer) -> Summary {
     summarizer.finish(&out)
 }
 
+/// Runs cases 0..n in parallel on the current rayon pool (one case per task, one summarizer
+/// per thread) and returns their summaries in order; `case(i)` builds or lends case i.
+/// Identical for any thread count.
+pub fn run_each<C: Borrow<Case>>(n: usize, case: impl Fn(usize) -> C + Sync) -> Vec<Summary> {
+    (0..n)
+        .into_par_iter()
+        .with_max_len(1)
+        .map_init(Summarizer::default, |s, i| run_case(case(i).borrow(), s))
+        .collect()
+}
+
 /// Runs every case in parallel (`threads` rayon threads; 0 = rayon's default, all cores) and
 /// returns their summaries in order. Identical for any thread count.
 pub fn run_cases(cases: &[Case], threads: usize) -> Result<Vec<Summary>, String> {
-    let work = || {
-        cases
-            .par_iter()
-            .with_max_len(1)
-            .map_init(Summarizer::default, |s, case| run_case(case, s))
-            .collect()
-    };
+    let work = || run_each(cases.len(), |i| &cases[i]);
     if threads == 0 {
         Ok(work())
     } else {
