@@ -19,7 +19,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -32,7 +31,7 @@ import numpy as np
 
 from . import _core
 from .params import Params
-from .timing import Spec, measure, measure_group, table
+from .timing import Spec, machine, measure, measure_group, ratio_row, table
 
 DT = 1e-3
 BATCH_N = 4096
@@ -441,7 +440,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
             res.update(r["results"])
             ratios += r["ratios"]
             notes.update(r["notes"])
-    out: dict[str, Any] = {"results": res, "notes": notes, "ratios": ratios, "machine": _machine()}
+    out: dict[str, Any] = {"results": res, "notes": notes, "ratios": ratios, "machine": machine()}
     if memory:
         out["memory"] = _memory_probe(log)
     return out
@@ -624,14 +623,8 @@ def _ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
 
     rows = []
 
-    def add(name, num, den, target, kind=">="):
-        a, b = rate(num), rate(den)
-        if a is None or b is None:
-            rows.append({"name": name, "num": num, "den": den, "ratio": None, "target": target, "met": None})
-            return
-        r = a / b
-        rows.append({"name": name, "num": num, "den": den, "ratio": r, "target": target,
-                     "met": r >= target})
+    def add(name, num, den, target):
+        rows.append(ratio_row(res, name, num, den, target))
 
     add("Rust plant step vs numba scalar RK4", "rust_plant_run", "numba_rk4_scalar", 1.0)
     add("Plant.step loop vs Rust-internal step (>= 1/2.5)", "plant_step_python_loop", "rust_plant_run", 0.4)
@@ -691,15 +684,6 @@ def _ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         rows.append({"name": "Rust plant step (ns/step, target ~100)", "ratio": ns, "target": 100.0,
                      "met": ns <= 100.0})
     return rows
-
-
-def _machine() -> dict[str, Any]:
-    try:
-        load = os.getloadavg()
-    except OSError:  # pragma: no cover
-        load = None
-    return {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count(),
-            "loadavg_at_end": load, "numpy": np.__version__}
 
 
 _MEMORY_CODE = r"""

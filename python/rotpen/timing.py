@@ -4,9 +4,14 @@ alternation and each keeping its best call, and the cores they kept busy (cpu/wa
 
 from __future__ import annotations
 
+import os
+import platform
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
+
+import numpy as np
 
 
 def sized(make: Callable[[int], Callable[[], Any]], seconds: float, start: int,
@@ -62,6 +67,25 @@ def measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int]
             start: int = 1, cap: int = 1 << 40) -> dict[str, Any]:
     """One contender alone (see `measure_group`)."""
     return measure_group({"x": (make, work, start, cap)}, seconds)["x"]
+
+
+def ratio_row(res: dict[str, dict[str, Any]], name: str, num: str, den: str, target: float) -> dict[str, Any]:
+    """A target row: the rate of contender `num` over that of `den`, met when >= target
+    (ratio and met are None when either was not measured)."""
+    if num in res and den in res:
+        r = res[num]["rate"] / res[den]["rate"]
+        return {"name": name, "num": num, "den": den, "ratio": r, "target": target, "met": r >= target}
+    return {"name": name, "num": num, "den": den, "ratio": None, "target": target, "met": None}
+
+
+def machine() -> dict[str, Any]:
+    """What the rates were measured on, and how loaded it was at the end."""
+    try:
+        load = os.getloadavg()
+    except OSError:  # pragma: no cover
+        load = None
+    return {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count(),
+            "loadavg_at_end": load, "numpy": np.__version__}
 
 
 def table(out: dict[str, Any]) -> str:

@@ -25,7 +25,7 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-from ..timing import measure, table
+from ..timing import machine, measure, ratio_row, table
 from . import register
 
 VECTOR_N = 4096
@@ -131,11 +131,7 @@ def ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
 
     def add(name: str, num: str, den: str, target: float) -> None:
-        if num in res and den in res:
-            r = res[num]["rate"] / res[den]["rate"]
-            rows.append({"name": name, "num": num, "den": den, "ratio": r, "target": target, "met": r >= target})
-        else:
-            rows.append({"name": name, "num": num, "den": den, "ratio": None, "target": target, "met": None})
+        rows.append(ratio_row(res, name, num, den, target))
 
     noisy = f"{vec}_noisy"
     if noisy in res:
@@ -158,13 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-async", action="store_true", help="skip the AsyncVectorEnv contenders")
     args = ap.parse_args(argv)
     out = run(args.seconds, log=lambda s: print(s, file=sys.stderr, flush=True), asynchronous=not args.no_async)
-    out["machine"] = {"cpus": None, "loadavg_at_end": None}
-    try:
-        import os
-
-        out["machine"] = {"cpus": os.cpu_count(), "loadavg_at_end": os.getloadavg()}
-    except OSError:  # pragma: no cover
-        pass
+    out["machine"] = machine()
     print(table(out))
     return 0
 
