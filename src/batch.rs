@@ -1,5 +1,5 @@
 //! `BatchPlant`: N pendulums (own parameters, state and input each) stepped together by the
-//! SIMD + thread kernel of `rotpen_core::batch`. Arrays cross without copies when they are
+//! SIMD + thread kernel of `rotpen_core::plant::batch`. Arrays cross without copies when they are
 //! C-contiguous float64 already; the GIL is released while the kernel runs (when the call is
 //! long enough for that to pay).
 
@@ -10,7 +10,7 @@ use crate::{
 use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyList, PyString, PyTuple};
-use rotpen_core::batch::{BatchError, BatchPlant as CoreBatch, Kernel};
+use rotpen_core::plant::batch::{BatchError, BatchPlant as CoreBatch, Kernel};
 use rotpen_core::{Params, Pendulum, NUM_PARAMS};
 
 /// Pendulum-substeps below which a call keeps the GIL: releasing and taking it back costs

@@ -3,7 +3,7 @@
 //! resets, and exposes its evolving state (`state`, a tuple of floats) for checkpoints and
 //! pickling. On the hot path they take and return plain floats and small tuples.
 //!
-//! The tick order of `rotpen_core::closed_loop` (which a loop composed from these blocks
+//! The tick order of `rotpen_core::sim::closed_loop` (which a loop composed from these blocks
 //! reproduces bit for bit): y = sensor.measure(x); estimator.update(y, dt); x_hat =
 //! estimator.estimate; seen = ...; swing_up.update_mode(seen); r = reference.step(seen, dt);
 //! v = feedback.voltage(r, seen); u = swing_up.output(seen, v) (+ pulses); plant.step(u, dt);
@@ -14,14 +14,14 @@ use crate::{pendulum, value_error};
 use numpy::PyArray2;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
-use rotpen_core::blocks::estimator::EstimatorKind;
-use rotpen_core::blocks::{
+use rotpen_core::config::Config;
+use rotpen_core::control::estimator::EstimatorKind;
+use rotpen_core::control::{
     Estimator, EstimatorConfig, EstimatorError, Mode, ReferenceConfig, ReferenceGenerator,
     Sensor as CoreSensor, SensorConfig, StateFeedback as CoreFeedback, StateFeedbackConfig,
     SwingUp as CoreSwingUp, SwingUpConfig,
 };
-use rotpen_core::config::Config;
-use rotpen_core::model::{out_of_range, ANGLE_MAX};
+use rotpen_core::plant::model::{out_of_range, ANGLE_MAX};
 use rotpen_core::rng::Rng;
 use rotpen_core::{Pendulum, State};
 
@@ -504,7 +504,7 @@ impl EstimatorBlock {
         }
         let dt = period(dt, "dt")?;
         if let Some(substeps) = self.rk4_substeps() {
-            rotpen_core::plant::check_step(&self.model, dt, substeps)
+            rotpen_core::plant::scalar::check_step(&self.model, dt, substeps)
                 .map_err(|e| value_error(format!("dt, substeps: {e}")))?;
         }
         // A refused update changes nothing: the block is restored from this copy.
@@ -736,7 +736,7 @@ fn matrix<'py>(
 /// Voltage pulses added to the plant input (the loop's `pulses`): a test input.
 #[pyclass(module = "rotpen._core")]
 pub struct Pulses {
-    pulses: Vec<rotpen_core::closed_loop::Pulse>,
+    pulses: Vec<rotpen_core::sim::closed_loop::Pulse>,
 }
 
 #[pymethods]
@@ -752,7 +752,7 @@ impl Pulses {
 
     /// The volts the pulses add at the tick at time t of a loop with control period dt.
     fn voltage(&self, t: &Bound<'_, PyAny>, dt: &Bound<'_, PyAny>) -> PyResult<f64> {
-        Ok(rotpen_core::closed_loop::pulse_voltage(
+        Ok(rotpen_core::sim::closed_loop::pulse_voltage(
             &self.pulses,
             number(t, "t")?,
             period(dt, "dt")?,

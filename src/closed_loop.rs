@@ -8,14 +8,14 @@ use nalgebra::{Complex, SMatrix};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
-use rotpen_core::blocks::{
+use rotpen_core::control::place::place;
+use rotpen_core::control::{
     EstimatorConfig, ReferenceConfig, SensorConfig, StateFeedbackConfig, SwingUpConfig,
 };
-use rotpen_core::closed_loop::{
+use rotpen_core::sim::closed_loop::{
     External, LoopConfig, LoopResult, PlantConfig, Replaced, COLUMNS, NCOL,
 };
-use rotpen_core::metrics::{summarize_rows, Basis, Node, Summarizer};
-use rotpen_core::place::place;
+use rotpen_core::sim::metrics::{summarize_rows, Basis, Node, Summarizer};
 use rotpen_core::{ClosedLoop, Mat4, Pendulum, State};
 
 /// A metrics tree as nested dicts and lists of plain Python values (None where missing).
@@ -77,7 +77,7 @@ fn state_of(v: &Bound<'_, PyAny>, what: &str) -> PyResult<(State, bool)> {
             )))
         }
     };
-    if let Some(i) = rotpen_core::model::out_of_range(&xs) {
+    if let Some(i) = rotpen_core::plant::model::out_of_range(&xs) {
         return Err(crate::state_range_error(what, i, xs[i]));
     }
     Ok((x, angles_only))
@@ -248,7 +248,7 @@ fn loop_info<X: External>(
     };
     info.set_item("controller_poles", poles)?;
     let l = match cl.estimator() {
-        Some(rotpen_core::blocks::Estimator::Linear(o)) => Some(gain_list(py, &o.l)?),
+        Some(rotpen_core::control::Estimator::Linear(o)) => Some(gain_list(py, &o.l)?),
         _ => None,
     };
     info.set_item("L", l)?;
@@ -523,7 +523,7 @@ fn place_poles<'py>(
 }
 
 fn check_placed(closed: &Mat4, poles: &[Complex<f64>; 4]) -> PyResult<()> {
-    rotpen_core::design::check_achieved("place", closed, poles)
+    rotpen_core::control::design::check_achieved("place", closed, poles)
         .map_err(|e| value_error(e.to_string()))
 }
 
@@ -588,7 +588,7 @@ fn poles_from_specs(
     let e: [Complex<f64>; 2] = e
         .try_into()
         .map_err(|_| value_error("extra must have 2 entries (4 poles in all)"))?;
-    rotpen_core::design::poles_from_specs(overshoot, settling_time, e, zeta_step)
+    rotpen_core::control::design::poles_from_specs(overshoot, settling_time, e, zeta_step)
         .map(|p| p.to_vec())
         .map_err(|e| value_error(e.0))
 }
@@ -603,7 +603,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(place_poles, m)?)?;
     m.add_function(wrap_pyfunction!(poles_from_specs, m)?)?;
     m.add("LOOP_COLUMNS", PyList::new(m.py(), COLUMNS)?)?;
-    m.add("METRICS", rotpen_core::metrics::METRICS.to_vec())?;
+    m.add("METRICS", rotpen_core::sim::metrics::METRICS.to_vec())?;
     m.add(
         "ConfigError",
         m.py().get_type::<crate::config::ConfigError>(),

@@ -1,4 +1,4 @@
-//! `VecEnv`: the reinforcement-learning environments of `rotpen_core::vec_env` (N pendulums
+//! `VecEnv`: the reinforcement-learning environments of `rotpen_core::rl::vec_env` (N pendulums
 //! with rewards, terminations, sensors and autoresets in one call). The Python package
 //! `rotpen.envs` wraps it as gymnasium environments; this layer converts and checks arguments
 //! and releases the GIL while the envs step. Output arrays are passed in by the caller, so a
@@ -11,7 +11,7 @@ use numpy::{
 };
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
-use rotpen_core::vec_env::{EnvConfig, EnvError, StepOut, VecEnv as CoreVecEnv};
+use rotpen_core::rl::vec_env::{EnvConfig, EnvError, StepOut, VecEnv as CoreVecEnv};
 use rotpen_core::{Params, Pendulum, NUM_PARAMS};
 
 fn env_error(e: EnvError) -> PyErr {
@@ -62,7 +62,7 @@ fn out_array<'py, T: numpy::Element>(
 
 /// N rotary-pendulum environments stepped together in Rust: the state, rewards, termination,
 /// sensor noise and autoresets of all of them in one call with the GIL released. See
-/// `rotpen_core::vec_env` for the step's formulas; `rotpen.envs` is the gymnasium API.
+/// `rotpen_core::rl::vec_env` for the step's formulas; `rotpen.envs` is the gymnasium API.
 #[pyclass(module = "rotpen._core", name = "VecEnv")]
 pub struct VecEnv {
     inner: CoreVecEnv,

@@ -1,12 +1,12 @@
 //! System identification's native parts: df/dp, dk/dp and a simulation with forward
-//! sensitivities (`rotpen_core::sensitivity`), converted and checked here, run without the GIL.
+//! sensitivities (`rotpen_core::plant::sensitivity`), converted and checked here, run without the GIL.
 
 use crate::{finite_real, fixed, floats, pendulum, state, try_zeros, value_error};
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyList, PyString, PyTuple};
-use rotpen_core::model::MODEL_CONSTANT_NAMES;
-use rotpen_core::sensitivity::{self, Directions, SensitivityError, NUM_CONSTANTS};
+use rotpen_core::plant::model::MODEL_CONSTANT_NAMES;
+use rotpen_core::plant::sensitivity::{self, Directions, SensitivityError, NUM_CONSTANTS};
 use rotpen_core::{Params, NUM_PARAMS};
 
 fn matrix<'py, const R: usize, const C: usize>(

@@ -14,7 +14,9 @@ use pyo3::prelude::*;
 use pyo3::types::{
     PyBool, PyByteArray, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple,
 };
-use rotpen_core::model::{out_of_range, ModelConstants, ANGLE_MAX, MODEL_CONSTANT_NAMES, RATE_MAX};
+use rotpen_core::plant::model::{
+    out_of_range, ModelConstants, ANGLE_MAX, MODEL_CONSTANT_NAMES, RATE_MAX,
+};
 use rotpen_core::{Params, Pendulum, State, NUM_PARAMS, PARAM_TABLE};
 
 fn value_error(msg: impl Into<String>) -> PyErr {
@@ -507,7 +509,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     identify::register(m)?;
     m.add("STATE_NAMES", rotpen_core::STATE_NAMES.to_vec())?;
     // The cap on a run's ticks, for the Python runners that allocate their own records.
-    m.add("MAX_STEPS", rotpen_core::closed_loop::MAX_STEPS)?;
+    m.add("MAX_STEPS", rotpen_core::sim::closed_loop::MAX_STEPS)?;
     // The one version (Cargo.toml's [workspace.package]): `rotpen.__version__` is this.
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

@@ -7,8 +7,8 @@ use crate::{
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyTuple};
-use rotpen_core::integrate::{dopri5, Dopri5Options};
-use rotpen_core::plant::check_step;
+use rotpen_core::plant::integrate::{dopri5, Dopri5Options};
+use rotpen_core::plant::scalar::check_step;
 use rotpen_core::{Plant as CorePlant, State, StepError};
 
 /// Most RK4 substeps per step a `Plant` or `BatchPlant` takes (a typo cannot make a call
@@ -256,7 +256,7 @@ impl Plant {
             ))
         })?;
         let x = [a, b, c, d];
-        if let Some(i) = rotpen_core::model::out_of_range(&x) {
+        if let Some(i) = rotpen_core::plant::model::out_of_range(&x) {
             return Err(crate::state_range_error("state", i, x[i]));
         }
         if !(t >= 0.0 && t.is_finite()) {

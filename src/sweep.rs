@@ -10,10 +10,10 @@ use crate::{pendulum, value_error};
 use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyString, PyTuple};
-use rotpen_core::closed_loop::LoopConfig;
 use rotpen_core::config::{set_path, validate};
-use rotpen_core::metrics::{Node, Summary};
-use rotpen_core::sweep::{run_each, Case};
+use rotpen_core::sim::closed_loop::LoopConfig;
+use rotpen_core::sim::metrics::{Node, Summary};
+use rotpen_core::sim::sweep::{run_each, Case};
 use rotpen_core::{Params, Pendulum, NUM_PARAMS};
 use std::sync::{Arc, Mutex, OnceLock};
 

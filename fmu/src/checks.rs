@@ -3,7 +3,7 @@
 //! flags). Each error names the slot group and why its value cannot be one the unit stored.
 //! The layouts are those of the rotpen_core blocks' `save`/`to_slots`.
 
-use rotpen_core::blocks::{Estimator, ReferenceGenerator};
+use rotpen_core::control::{Estimator, ReferenceGenerator};
 use rotpen_core::rng::Rng;
 
 pub fn finite(what: &str, s: &[f64]) -> Result<(), String> {
@@ -99,11 +99,11 @@ pub fn reference(what: &str, s: &[f64], n_waypoints: usize) -> Result<(), String
     flag(&format!("{what}[3] (finished)"), s[3])
 }
 
-/// `ClosedLoop::save_state` (the slots named in `rotpen_core::closed_loop::slot`): plant state
+/// `ClosedLoop::save_state` (the slots named in `rotpen_core::sim::closed_loop::slot`): plant state
 /// and time, sensor generator, estimator, reference, swing-up mode, tick count, whether the
 /// reference runs, estimator warnings.
 pub fn closed_loop(s: &[f64], n_waypoints: usize) -> Result<(), String> {
-    use rotpen_core::closed_loop::slot;
+    use rotpen_core::sim::closed_loop::slot;
     if s.len() != slot::COUNT {
         return Err(format!(
             "loop state: {} slots, expected {}",

@@ -1,30 +1,30 @@
 //! rotpen core: the rotary (Furuta) pendulum of "Control methods for Inverted Rotary
 //! Pendulum" as a nonlinear plant, its Jacobians, integrators, pole placement and the
 //! control blocks of the paper's diagrams. Pure Rust: no Python, no FFI.
+//!
+//! - [`config`]: the one schema of every configuration (fields, defaults, checks);
+//! - [`plant`]: parameters, model, integrators, one plant and a batch of plants;
+//! - [`control`]: the blocks (sensor, estimators, feedback, reference, swing-up) and the
+//!   gain design;
+//! - [`sim`]: the closed loop, its metrics and sweeps;
+//! - [`rl`]: the vector environments;
+//! - [`linalg`], [`rng`]: small numerical helpers.
 
 // `!(x > 0.0)` is how validation rejects NaN along with the out-of-range values.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 #[macro_use]
 pub mod config;
-pub mod batch;
-pub mod blocks;
-pub mod closed_loop;
-pub mod design;
-pub mod integrate;
+pub mod control;
 pub mod linalg;
-pub mod metrics;
-pub mod model;
-pub mod params;
-pub mod place;
 pub mod plant;
+pub mod rl;
 pub mod rng;
-pub mod sensitivity;
-pub mod sweep;
-pub mod vec_env;
+pub mod sim;
 
-pub use closed_loop::{ClosedLoop, LoopConfig, LoopResult};
 pub use config::{Config, ConfigError};
-pub use model::{wrap_angle, Mat4, Pendulum, State, STATE_NAMES};
-pub use params::{Constraint, ParamError, ParamInfo, Params, NUM_PARAMS, PARAM_TABLE};
-pub use plant::{Plant, StepError};
+pub use plant::{
+    wrap_angle, Constraint, Mat4, ParamError, ParamInfo, Params, Pendulum, Plant, State, StepError,
+    NUM_PARAMS, PARAM_TABLE, STATE_NAMES,
+};
+pub use sim::{ClosedLoop, LoopConfig, LoopResult};

@@ -13,7 +13,7 @@
 use super::common::{self, Block, Table};
 use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
-use rotpen_core::closed_loop::{col, LoopConfig, Snapshot, COLUMN_INFO, NCOL};
+use rotpen_core::sim::closed_loop::{col, LoopConfig, Snapshot, COLUMN_INFO, NCOL};
 use rotpen_core::ClosedLoop;
 use std::sync::{Mutex, OnceLock};
 
@@ -88,7 +88,7 @@ fn layout() -> &'static Layout {
 
 // Internal slots: the loop's state, then the record row at the current time.
 const LOOP: usize = 0;
-const ROW: usize = rotpen_core::closed_loop::slot::COUNT;
+const ROW: usize = rotpen_core::sim::closed_loop::slot::COUNT;
 
 pub static DEF: UnitDef = UnitDef {
     name: "RotpenClosedLoop",

@@ -1,6 +1,6 @@
 //! `RotpenObserver`: the state estimator from the measured angles and the motor voltage — the
 //! paper's linear observer (Eq. 34), its nonlinear observer with the gain re-placed every step
-//! (Eq. 45), or an EKF (`kind`), all the `rotpen_core::blocks::estimator` code, configured by
+//! (Eq. 45), or an EKF (`kind`), all the `rotpen_core::control::estimator` code, configured by
 //! the core's `EstimatorConfig` rows (the linear observer's L given, or placed at the poles on
 //! the physical parameters below, exactly as a scenario does).
 //!
@@ -13,7 +13,7 @@
 use super::common::{self, Block, Table};
 use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
-use rotpen_core::blocks::{Estimator, EstimatorConfig, EstimatorError, EstimatorKind};
+use rotpen_core::control::{Estimator, EstimatorConfig, EstimatorError, EstimatorKind};
 use std::sync::{Mutex, OnceLock};
 
 struct Layout {

@@ -1,6 +1,6 @@
 //! `RotpenPlant`: the nonlinear rotary pendulum, input V_m, the measured angles (the core's
 //! sensor: quantization, seeded Gaussian noise) and the full state as outputs. Co-Simulation
-//! steps with `rotpen_core::plant::step_from`, the step of `Plant::step` (RK4, `substeps` per
+//! steps with `rotpen_core::plant::scalar::step_from`, the step of `Plant::step` (RK4, `substeps` per
 //! communication step, input held), exactly like `rotpen.Plant`; Model Exchange exposes the
 //! four states and their derivatives.
 //!
@@ -13,10 +13,10 @@
 use super::common::{self, Block, Table};
 use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
-use rotpen_core::blocks::{Sensor, SensorConfig};
-use rotpen_core::closed_loop::PlantConfig;
-use rotpen_core::plant::{applied, step_from};
+use rotpen_core::control::{Sensor, SensorConfig};
+use rotpen_core::plant::scalar::{applied, step_from};
 use rotpen_core::rng::Rng;
+use rotpen_core::sim::closed_loop::PlantConfig;
 use rotpen_core::{Pendulum, State, StepError as CoreStepError};
 use std::sync::OnceLock;
 

@@ -1,4 +1,4 @@
-//! `RotpenReference`: the waypoint reference generator (`rotpen_core::blocks::ReferenceGenerator`)
+//! `RotpenReference`: the waypoint reference generator (`rotpen_core::control::ReferenceGenerator`)
 //! with the hold rule and the a / (s + a) filter; its parameters are the core's
 //! `ReferenceConfig` rows. Direct feedthrough: its outputs at t_k are the committed generator's
 //! output (or, before it runs, the seen arm angle); `do_step` then applies the hold rule to the
@@ -12,7 +12,7 @@
 use super::common::{self, state, Block, Table};
 use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
-use rotpen_core::blocks::{ReferenceConfig, ReferenceGenerator};
+use rotpen_core::control::{ReferenceConfig, ReferenceGenerator};
 use std::sync::OnceLock;
 
 struct Layout {

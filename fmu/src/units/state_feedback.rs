@@ -1,12 +1,12 @@
 //! `RotpenStateFeedback`: V = sat_{v_max}(K (r - x)) with r = [theta_ref, 0, 0, 0] and the
-//! alpha error wrapped (`rotpen_core::blocks::StateFeedback`). Its parameters are the core's
+//! alpha error wrapped (`rotpen_core::control::StateFeedback`). Its parameters are the core's
 //! `StateFeedbackConfig` rows: K given (`K.given`), or placed at the poles (given, or from the
 //! overshoot and settling specs) on the upright linearization of the physical parameters
 //! below, exactly as a scenario does. Stateless, direct feedthrough.
 
 use super::common::{self, state, Block, Table};
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
-use rotpen_core::blocks::{StateFeedback, StateFeedbackConfig};
+use rotpen_core::control::{StateFeedback, StateFeedbackConfig};
 use std::sync::OnceLock;
 
 struct Layout {

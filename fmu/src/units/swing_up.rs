@@ -1,5 +1,5 @@
 //! `RotpenSwingUp`: the energy swing-up law and the switch to the balance voltage
-//! (`rotpen_core::blocks::SwingUp`: energy gate, arm-speed gate, hysteresis); its parameters are
+//! (`rotpen_core::control::SwingUp`: energy gate, arm-speed gate, hysteresis); its parameters are
 //! the core's `SwingUpConfig` rows and the physical parameters. Direct feedthrough: at t_k the
 //! mode is decided from the committed mode and the state seen, and V is the energy law or the
 //! balance voltage; `do_step` commits the mode. With `v_max.given` false the limit is the
@@ -8,7 +8,7 @@
 use super::common::{self, state, Block, Table};
 use crate::checks;
 use crate::model::{Model, StepError, UnitDef, Values, Var, DEFAULT_EXPERIMENT};
-use rotpen_core::blocks::{Mode, SwingUp, SwingUpConfig};
+use rotpen_core::control::{Mode, SwingUp, SwingUpConfig};
 use std::sync::OnceLock;
 
 struct Layout {

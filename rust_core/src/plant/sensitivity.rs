@@ -4,12 +4,12 @@
 //! parameters, integrated alongside it (the exact derivative of the discrete RK4 map, built
 //! from df/dx of [`Pendulum::jacobians`] and df/dp at every stage).
 
-use crate::model::{out_of_range, ModelConstants, Pendulum, State};
-use crate::params::{Params, NUM_PARAMS};
+use crate::plant::model::{out_of_range, ModelConstants, Pendulum, State};
+use crate::plant::params::{Params, NUM_PARAMS};
 use nalgebra::{Matrix2, SMatrix, Vector2};
 use std::fmt;
 
-/// Number of model constants ([`crate::model::MODEL_CONSTANT_NAMES`]).
+/// Number of model constants ([`crate::plant::model::MODEL_CONSTANT_NAMES`]).
 pub const NUM_CONSTANTS: usize = 8;
 /// d k / d p: each model constant's derivative by each table parameter.
 pub type ConstantsJacobian = SMatrix<f64, NUM_CONSTANTS, NUM_PARAMS>;
@@ -155,7 +155,7 @@ impl std::error::Error for SensitivityError {}
 pub enum Directions<'a> {
     /// Table parameters, by index.
     Params(&'a [usize]),
-    /// Model constants, by index in [`crate::model::MODEL_CONSTANT_NAMES`].
+    /// Model constants, by index in [`crate::plant::model::MODEL_CONSTANT_NAMES`].
     Constants(&'a [usize]),
 }
 
@@ -346,7 +346,7 @@ pub fn simulate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::params::PARAM_TABLE;
+    use crate::plant::params::PARAM_TABLE;
     use crate::rng::Rng;
 
     fn perturbed(seed: &mut Rng) -> Params {
@@ -487,7 +487,7 @@ mod tests {
         .unwrap();
         let mut x = State::new(0.0, 3.0, 0.0, 0.0);
         for i in 1..50 {
-            x = crate::integrate::rk4(|y| m.derivatives(y, 1.0), &x, 0.002, 2);
+            x = crate::plant::integrate::rk4(|y| m.derivatives(y, 1.0), &x, 0.002, 2);
             for r in 0..4 {
                 assert!((st[i * 4 + r] - x[r]).abs() <= 1e-12 * (1.0 + x[r].abs()));
             }

@@ -2,8 +2,8 @@
 //! given or placed on the design model from the time-domain specs (Sec. V-A).
 
 use crate::config::{validate, ConfigError};
-use crate::design;
-use crate::model::{wrap_angle, Pendulum, State};
+use crate::control::design;
+use crate::plant::model::{wrap_angle, Pendulum, State};
 use nalgebra::Complex;
 
 fn check_specs(c: &StateFeedbackConfig) -> Result<(), ConfigError> {

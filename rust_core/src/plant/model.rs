@@ -4,7 +4,7 @@
 //! The paper's printing errors are corrected here (see `docs/paper-notes.md`):
 //! C(1,2) carries alpha_dot, and the potential is (1/2) m_p g L_p cos(alpha).
 
-use crate::params::{ParamError, Params};
+use crate::plant::params::{ParamError, Params};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -46,7 +46,7 @@ pub fn out_of_range(x: &[f64]) -> Option<usize> {
 const RK4_STABILITY: f64 = 2.8;
 
 /// Arithmetic the model is written over: `f64` for one pendulum, SIMD lanes for a batch
-/// (`crate::batch::Lane`). Both run the same functions below, so the same bits per lane.
+/// (`crate::plant::batch::Lane`). Both run the same functions below, so the same bits per lane.
 pub trait Real:
     Copy
     + Add<Output = Self>
@@ -314,7 +314,7 @@ fn axpy<T: Real>(x: &[T; 4], k: &[T; 4], h: T) -> [T; 4] {
 }
 
 /// `substeps` classical RK4 steps of the plant with u held, the same operations as
-/// [`crate::integrate::rk4`] on [`Pendulum::derivatives`] except where the stage sin/cos
+/// [`crate::plant::integrate::rk4`] on [`Pendulum::derivatives`] except where the stage sin/cos
 /// come from (`trig`, see [`StageTrig`]): the first stage's from `trig.sin_cos`, the others
 /// shifted from it. That takes three of the four sin/cos calls off the serial chain of stages.
 #[inline(always)]
@@ -667,9 +667,9 @@ mod tests {
 
     #[test]
     fn rk4_with_shifted_stages_is_within_a_few_ulp_of_libm_at_every_stage() {
-        // The all-libm step (crate::integrate::rk4 on derivatives) was the plant's step before
+        // The all-libm step (crate::plant::integrate::rk4 on derivatives) was the plant's step before
         // the stages were shifted: the new one differs from it by rounding only.
-        use crate::integrate::rk4 as rk4_libm;
+        use crate::plant::integrate::rk4 as rk4_libm;
         let mut seed = Rng::new(23);
         let ms: Vec<Pendulum> = (0..8)
             .map(|i| {

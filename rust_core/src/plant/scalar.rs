@@ -1,7 +1,7 @@
 //! A stateful plant: the model, its state and time, stepped at a control period with the
 //! input held over each step (zero-order hold), integrated by RK4 substeps.
 
-use crate::model::{out_of_range, Pendulum, State, ANGLE_MAX, RATE_MAX};
+use crate::plant::model::{out_of_range, Pendulum, State, ANGLE_MAX, RATE_MAX};
 use std::fmt;
 
 /// Why a step was refused; the plant state is unchanged when this is returned.

@@ -1,9 +1,11 @@
-//! The blocks of the paper's Simulink diagrams (Fig. 7, 11, 14, 17), each a small
-//! discrete-time unit stepped at the control period, shared unchanged by the closed loop,
-//! the Python API and the FMUs.
+//! The control side: the blocks of the paper's Simulink diagrams (Fig. 7, 11, 14, 17), each a
+//! small discrete-time unit stepped at the control period and shared unchanged by the closed
+//! loop, the Python API and the FMUs, and the gain design they are built on (pole placement).
 
+pub mod design;
 pub mod estimator;
 pub mod feedback;
+pub mod place;
 pub mod reference;
 pub mod sensor;
 pub mod swing_up;

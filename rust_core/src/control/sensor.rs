@@ -2,7 +2,7 @@
 //! white Gaussian noise. Its only evolving state is the noise generator.
 
 use crate::config::{validate, ConfigError};
-use crate::model::State;
+use crate::plant::model::State;
 use crate::rng::Rng;
 
 crate::config! {

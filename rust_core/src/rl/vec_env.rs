@@ -40,12 +40,12 @@
 //! then scores and observes it while its state is in cache. Nothing is allocated in `step`
 //! by this module.
 
-use crate::batch::{sin_cos_slice, BatchError, BatchPlant, Kernel};
-use crate::blocks::{Sensor, SensorConfig};
 use crate::config::{validate, ConfigError};
-use crate::model::{out_of_range, wrap_angle, Pendulum, State, ANGLE_MAX, RATE_MAX};
-use crate::params::{Params, NUM_PARAMS};
-use crate::plant::check_step;
+use crate::control::{Sensor, SensorConfig};
+use crate::plant::batch::{sin_cos_slice, BatchError, BatchPlant, Kernel};
+use crate::plant::model::{out_of_range, wrap_angle, Pendulum, State, ANGLE_MAX, RATE_MAX};
+use crate::plant::params::{Params, NUM_PARAMS};
+use crate::plant::scalar::check_step;
 use crate::rng::Rng;
 use rayon::prelude::*;
 use std::f64::consts::PI;
@@ -154,9 +154,9 @@ crate::config! {
         /// When an env whose episode ended is reset.
         autoreset: Autoreset = Autoreset::NextStep => "", Any;
         /// Caught when |α| (wrapped) first falls below this (the paper's hand-over angle).
-        catch_angle: f64 = crate::blocks::swing_up::SwingUpConfig::default().catch_angle => "rad", Range(1e-9, PI);
+        catch_angle: f64 = crate::control::swing_up::SwingUpConfig::default().catch_angle => "rad", Range(1e-9, PI);
         /// Lost when |α| (wrapped) exceeds this after the catch (the paper's criterion).
-        lost_angle: f64 = crate::metrics::LOST_ANGLE_DEG.to_radians() => "rad", Range(1e-9, PI);
+        lost_angle: f64 = crate::sim::metrics::LOST_ANGLE_DEG.to_radians() => "rad", Range(1e-9, PI);
         /// A success is held at least this long after the catch (and to the episode's end).
         hold_time: f64 = 1.0 => "s", NonNegative;
     }
@@ -1313,7 +1313,9 @@ impl VecEnv {
 /// An env model must take the config's RK4 substep (else every step of it would fail).
 fn check_model(cfg: &EnvConfig, env: usize, model: &Pendulum) -> Result<(), EnvError> {
     check_step(model, cfg.dt, cfg.substeps).map_err(|e| match e {
-        crate::plant::StepError::TooLong { h, h_max } => EnvError::TooLong { env, h, h_max },
+        crate::plant::scalar::StepError::TooLong { h, h_max } => {
+            EnvError::TooLong { env, h, h_max }
+        }
         e => EnvError::Config(ConfigError::new("dt", e.to_string())),
     })
 }
@@ -1492,7 +1494,7 @@ mod tests {
 
     #[test]
     fn sin_cos_slice_is_the_kernels_sin_cos() {
-        use crate::batch::{sin_cos_lanes, TRIG_ABS_BOUND, TRIG_REL_BOUND};
+        use crate::plant::batch::{sin_cos_lanes, TRIG_ABS_BOUND, TRIG_REL_BOUND};
         let mut rng = Rng::new(3);
         for n in [0, 1, 3, 7, 8, 9, 31, 257] {
             let x: Vec<f64> = (0..n).map(|_| 40.0 * rng.uniform() - 20.0).collect();

@@ -18,15 +18,15 @@
 //! 7. row k is recorded; the plant advances x_k -> x_{k+1} with u held;
 //!    `estimator.set_input(u)`.
 
-use crate::blocks::estimator::{Estimator, EstimatorConfig, EstimatorKind};
-use crate::blocks::feedback::StateFeedbackConfig;
-use crate::blocks::{
+use crate::config::{control_steps, validate, ConfigError};
+use crate::control::estimator::{Estimator, EstimatorConfig, EstimatorKind};
+use crate::control::feedback::StateFeedbackConfig;
+use crate::control::{
     EstimatorError, Mode, ReferenceConfig, ReferenceGenerator, Sensor, SensorConfig, StateFeedback,
     SwingUp, SwingUpConfig,
 };
-use crate::config::{control_steps, validate, ConfigError};
-use crate::model::{Pendulum, State};
-use crate::plant::Plant;
+use crate::plant::model::{Pendulum, State};
+use crate::plant::scalar::Plant;
 use crate::rng::Rng;
 
 crate::choice! {
@@ -80,7 +80,7 @@ crate::config! {
         /// Length: the pulse covers [start, start + duration).
         duration: f64 = 0.0 => "s", NonNegative;
         /// Volts added to u.
-        amplitude: f64 = 0.0 => "V", Range(-crate::params::V_MAX_LIMIT, crate::params::V_MAX_LIMIT);
+        amplitude: f64 = 0.0 => "V", Range(-crate::plant::params::V_MAX_LIMIT, crate::plant::params::V_MAX_LIMIT);
     }
 }
 
@@ -596,7 +596,7 @@ impl<X: External> ClosedLoop<X> {
             }
         }
         let seen = match self.config.controller.feedback {
-            crate::closed_loop::Feedback::TrueState => x,
+            crate::sim::closed_loop::Feedback::TrueState => x,
             Feedback::Measured => State::new(y[0], y[1], x[2], x[3]),
             Feedback::Estimate => x_hat.unwrap_or(x),
         };

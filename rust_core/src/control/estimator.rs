@@ -10,12 +10,12 @@
 //! `set_input(u_k)`. The first `update` only records y_0 (the EKF also corrects with it).
 
 use crate::config::{validate, ConfigError};
-use crate::design::paper_observer_poles;
-use crate::integrate::{rk4, rk4_tv};
-use crate::model::{output_matrix, Mat4, Pendulum, State};
+use crate::control::design::paper_observer_poles;
 #[cfg(test)]
-use crate::place::place_observer;
-use crate::place::{place_observer_with, PlaceError, Placement};
+use crate::control::place::place_observer;
+use crate::control::place::{place_observer_with, PlaceError, Placement};
+use crate::plant::integrate::{rk4, rk4_tv};
+use crate::plant::model::{output_matrix, Mat4, Pendulum, State};
 use nalgebra::{Complex, Matrix2, SMatrix, Vector2};
 use std::fmt;
 
@@ -68,7 +68,7 @@ impl EstimatorConfig {
     pub fn linear_gain(&self, design: &Pendulum) -> Result<Mat42, ConfigError> {
         match self.L {
             Some(l) => Ok(Mat42::from_fn(|r, c| l[r][c])),
-            None => crate::design::observer_gain(design, &self.poles, self.placement)
+            None => crate::control::design::observer_gain(design, &self.poles, self.placement)
                 .map_err(|e| ConfigError::new("poles", e.0)),
         }
     }
@@ -502,7 +502,7 @@ impl Estimator {
     /// slot as [`Estimator::save`] writes them; `load` trusts its input).
     pub fn check_saved(&self, s: &[f64; Self::SLOTS]) -> Result<(), String> {
         use crate::config::show;
-        use crate::model::{out_of_range, ANGLE_MAX, STATE_NAMES};
+        use crate::plant::model::{out_of_range, ANGLE_MAX, STATE_NAMES};
         if let Some(i) = out_of_range(&s[..4]) {
             return Err(format!(
                 "[{i}] (the estimate's {}) = {} is outside the model's valid state range",
@@ -631,7 +631,7 @@ impl Estimator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plant::Plant;
+    use crate::plant::scalar::Plant;
 
     fn poles() -> [Complex<f64>; 4] {
         [-4.0, -4.5, -5.0, -5.5].map(|p| Complex::new(p, 0.0))
@@ -762,7 +762,7 @@ mod tests {
     fn the_per_step_gain_places_the_poles_at_every_step() {
         // Along a falling pendulum (alpha through every angle), both methods: the achieved
         // eigenvalues of A(x_hat) - L C stay within 1e-8 of the requested poles.
-        use crate::design::{eigenvalues, pole_error};
+        use crate::control::design::{eigenvalues, pole_error};
         let m = Pendulum::paper();
         let requested = [
             Complex::new(-4.0, 1.0),

@@ -3,25 +3,25 @@
 //! threads across cores.
 //!
 //! The dynamics are exactly those of the scalar plant: the same generic
-//! [`crate::model::rk4`] over [`ModelConstants::derivatives_sc`], evaluated on lanes instead
+//! [`crate::plant::model::rk4`] over [`ModelConstants::derivatives_sc`], evaluated on lanes instead
 //! of `f64` (the same sequence of IEEE operations, no FMA contraction), with integer
 //! substeps and a zero-order-held input as [`crate::Plant::step`]. The only difference is
 //! where each substep's first sin/cos comes from (and that of a later stage whose angle is
 //! more than [`SHIFT_MAX`] from it): the fast kernels use [`sin_cos_lanes`] below (error
 //! bound documented and tested there); `exact` batches call `f64::sin_cos` per lane and are
 //! bit-identical to N single plants. The other stages' sin/cos are shifted from the first by
-//! [`crate::model::sin_cos_shifted`] in every kernel, as in the scalar plant.
+//! [`crate::plant::model::sin_cos_shifted`] in every kernel, as in the scalar plant.
 //!
 //! Layout: the state is stored as numpy would (`n x 4`, row-major), so it crosses into
 //! Python without reshuffling; the kernel transposes each pack of `W` pendulums into lanes,
 //! keeps them in registers over all steps of a run, and writes back. The model constants are
 //! stored structure-of-arrays (8 values per pendulum), padded to whole packs.
 
-use crate::model::{
+use crate::plant::model::{
     out_of_range, rk4, ModelConstants, Pendulum, Real, StageTrig, StepSizes, ANGLE_MAX, RATE_MAX,
     SHIFT_MAX, STATE_BOUNDS,
 };
-use crate::plant::{check_dt, StepError};
+use crate::plant::scalar::{check_dt, StepError};
 use std::fmt;
 use std::ops::{Add, Div, Mul, Neg, Sub};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -308,7 +308,7 @@ macro_rules! lane_trig {
                 // The lane image of `model::Libm::shifted`: the series in every lane, the full
                 // sin/cos only in the lanes (if any) whose shift is too large.
                 let d = a - alpha;
-                let (ss, cs) = crate::model::sin_cos_shifted(s, c, d);
+                let (ss, cs) = crate::plant::model::sin_cos_shifted(s, c, d);
                 let far = d.out_of_range(SHIFT_MAX);
                 if far == 0 {
                     (ss, cs)
@@ -326,7 +326,7 @@ lane_trig!(ExactTrig, sin_cos_libm);
 /// sin and cos of every value of `x` into `sin` and `cos` (the shortest length of the three)
 /// by [`sin_cos_lanes`] on AVX2 lanes where the CPU has them, else on portable ones: the same
 /// bits on every lane type.
-/// For callers outside the kernel (the environments' observations, `crate::vec_env`).
+/// For callers outside the kernel (the environments' observations, `crate::rl::vec_env`).
 pub fn sin_cos_slice(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
@@ -1450,7 +1450,7 @@ impl BatchPlant {
     }
 
     /// Replaces pendulum `i`'s model (its constants, by the same expressions as `new`), e.g.
-    /// new parameters at an episode reset (`crate::vec_env`). The batch must hold one model
+    /// new parameters at an episode reset (`crate::rl::vec_env`). The batch must hold one model
     /// per pendulum, or be a single pendulum; the other pendulums are untouched.
     pub fn set_model(&mut self, i: usize, model: &Pendulum) -> Result<(), BatchError> {
         if i >= self.n || (self.shared && self.n != 1) {

@@ -3,9 +3,9 @@
 //! stream through [`ClosedLoop::run_with`] (nothing is recorded), so a case of a sweep and the
 //! single run of the same scenario give the same numbers, bit for bit.
 
-use crate::closed_loop::{ClosedLoop, LoopConfig, LoopResult};
-use crate::metrics::{Basis, Summarizer, Summary};
-use crate::model::Pendulum;
+use crate::plant::model::Pendulum;
+use crate::sim::closed_loop::{ClosedLoop, LoopConfig, LoopResult};
+use crate::sim::metrics::{Basis, Summarizer, Summary};
 use rayon::prelude::*;
 use std::borrow::Borrow;
 
@@ -57,10 +57,10 @@ pub fn run_cases(cases: &[Case], threads: usize) -> Result<Vec<Summary>, String>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::blocks::estimator::EstimatorKind;
-    use crate::closed_loop::Feedback;
-    use crate::metrics::summarize_rows;
-    use crate::params::Params;
+    use crate::control::estimator::EstimatorKind;
+    use crate::plant::params::Params;
+    use crate::sim::closed_loop::Feedback;
+    use crate::sim::metrics::summarize_rows;
     use crate::State;
     use std::f64::consts::PI;
 

@@ -18,7 +18,7 @@
 //!   and the two laws do not chatter at the boundary.
 
 use crate::config::{validate, ConfigError};
-use crate::model::{wrap_angle, Pendulum, State};
+use crate::plant::model::{wrap_angle, Pendulum, State};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -204,7 +204,7 @@ impl SwingUp {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plant::Plant;
+    use crate::plant::scalar::Plant;
 
     #[test]
     fn corrected_sign_pumps_energy_in_and_papers_sign_drains_it() {

@@ -7,8 +7,8 @@
 //! judged against the target the loop actually tracked (`waypoint_theta`, which after a
 //! swing-up includes the whole turns the reference was moved by).
 
-use crate::closed_loop::{col, LoopConfig, LoopResult, NCOL};
-use crate::model::wrap_angle;
+use crate::plant::model::wrap_angle;
+use crate::sim::closed_loop::{col, LoopConfig, LoopResult, NCOL};
 
 /// The paper's requirements: |alpha| < 15 deg, |V| < 6 V, 5 % overshoot, 2 s settling.
 pub const MAX_ALPHA_DEG: f64 = 15.0;
@@ -282,7 +282,7 @@ impl Summarizer {
             wps.extend(config.reference.waypoints.iter().map(|w| w.to_degrees()));
             acc.resize(wps.len(), WaypointAcc::default());
         }
-        let estimator = config.estimator.kind != crate::blocks::estimator::EstimatorKind::None;
+        let estimator = config.estimator.kind != crate::control::estimator::EstimatorKind::None;
         *self = Self {
             swing: config.swing_up.enabled && controller,
             controller,
@@ -533,7 +533,7 @@ pub enum Node {
 }
 
 fn state_map(x: Option<&[f64; 4]>) -> Node {
-    let names = crate::model::STATE_NAMES;
+    let names = crate::plant::model::STATE_NAMES;
     Node::Map(
         names
             .iter()
@@ -628,8 +628,8 @@ impl Summary {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::closed_loop::{ClosedLoop, LoopConfig};
-    use crate::model::{Pendulum, State};
+    use crate::plant::model::{Pendulum, State};
+    use crate::sim::closed_loop::{ClosedLoop, LoopConfig};
     use std::f64::consts::PI;
 
     fn swing(seconds: f64) -> LoopConfig {

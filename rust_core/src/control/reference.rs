@@ -2,7 +2,7 @@
 //! model, with theta_ref smoothed by the first-order filter a / (s + a).
 
 use crate::config::{validate, ConfigError};
-use crate::model::{wrap_angle, State};
+use crate::plant::model::{wrap_angle, State};
 
 crate::config! {
     /// The reference generator: arm-angle waypoints advanced by the hold rule of the authors'
@@ -10,7 +10,7 @@ crate::config! {
     pub struct ReferenceConfig {
         /// Arm-angle waypoints, visited in order (the paper: 30, -60, 45, -30 deg).
         waypoints: Vec<f64> = [30.0, -60.0, 45.0, -30.0].map(f64::to_radians).to_vec()
-            => "rad", Range(-crate::model::ANGLE_MAX, crate::model::ANGLE_MAX), len 1..=8;
+            => "rad", Range(-crate::plant::model::ANGLE_MAX, crate::plant::model::ANGLE_MAX), len 1..=8;
         /// Arrived: |theta - waypoint| below this.
         position_tol: f64 = 3f64.to_radians() => "rad", Positive;
         /// ... and |alpha| below this.
@@ -106,7 +106,7 @@ impl ReferenceGenerator {
     /// by field, as [`ReferenceGenerator::save`] writes them; `load` trusts its input).
     pub fn check_saved(&self, s: &[f64; Self::SLOTS]) -> Result<(), String> {
         use crate::config::show;
-        use crate::model::ANGLE_MAX;
+        use crate::plant::model::ANGLE_MAX;
         let last = self.config.waypoints.len() - 1;
         let [index, held, filtered, finished, offset] = *s;
         if !(index >= 0.0 && index <= last as f64 && index.fract() == 0.0) {

@@ -226,7 +226,7 @@ impl Params {
     }
 
     /// Checks every value against its table range; the error names the first bad field.
-    /// (The constants derived from them are checked by [`crate::model::ModelConstants::new`].)
+    /// (The constants derived from them are checked by [`crate::plant::model::ModelConstants::new`].)
     pub fn validate(&self) -> Result<(), ParamError> {
         for (info, value) in PARAM_TABLE.iter().zip(self.to_array()) {
             let reason = if !value.is_finite() {

@@ -32,7 +32,7 @@ pub enum Check {
     /// lo <= x <= hi.
     Range(f64, f64),
     /// A state [theta, alpha, theta_dot, alpha_dot] within the model's valid range
-    /// ([`crate::model::STATE_BOUNDS`]: |angles| <= ANGLE_MAX, |rates| <= RATE_MAX), element
+    /// ([`crate::plant::model::STATE_BOUNDS`]: |angles| <= ANGLE_MAX, |rates| <= RATE_MAX), element
     /// by element: what the plant and every block accept.
     State,
 }
@@ -69,7 +69,7 @@ impl Check {
     pub fn violation_at(self, i: usize, x: f64) -> Option<String> {
         match self {
             Check::State => {
-                let bound = crate::model::STATE_BOUNDS[i % 4];
+                let bound = crate::plant::model::STATE_BOUNDS[i % 4];
                 let what = if i % 4 < 2 { "an angle" } else { "a rate" };
                 if !x.is_finite() {
                     Some(format!("must be finite, got {x}"))
@@ -100,7 +100,7 @@ impl Check {
     /// exclusive bounds (FMI min/max): `> 0` starts at the smallest positive normal number.
     pub fn inclusive_bounds(self) -> (Option<f64>, Option<f64>) {
         match self {
-            Check::Positive => (Some(crate::params::smallest_above(0.0)), None),
+            Check::Positive => (Some(crate::plant::params::smallest_above(0.0)), None),
             c => c.bounds(),
         }
     }
@@ -114,8 +114,8 @@ impl Check {
             Check::Range(lo, hi) => format!("in [{lo}, {hi}]"),
             Check::State => format!(
                 "angles within +-{:e} rad, rates within +-{:e} rad/s",
-                crate::model::ANGLE_MAX,
-                crate::model::RATE_MAX
+                crate::plant::model::ANGLE_MAX,
+                crate::plant::model::RATE_MAX
             ),
         }
     }
@@ -272,7 +272,7 @@ impl<const R: usize, const C: usize> Field for [[f64; C]; R] {
     }
 }
 
-impl Field for crate::model::State {
+impl Field for crate::plant::model::State {
     fn accept<V: Visitor>(&mut self, v: &mut V, m: &Meta) {
         v.reals(m, self.as_mut_slice(), Shape::State)
     }
@@ -1065,7 +1065,10 @@ impl Visitor for Flattener {
         for (i, xi) in x.iter().enumerate() {
             let (suffix, unit) = match shape {
                 Shape::Vector => (format!("[{}]", i + 1), m.unit_of(i)),
-                Shape::State => (format!(".{}", crate::model::STATE_NAMES[i]), m.unit_of(i)),
+                Shape::State => (
+                    format!(".{}", crate::plant::model::STATE_NAMES[i]),
+                    m.unit_of(i),
+                ),
                 Shape::Matrix(_, c) => (format!("[{},{}]", i / c + 1, i % c + 1), m.unit_of(i / c)),
             };
             self.row(self.name(m, &suffix), Scalar::Real, *xi, m, unit, m.doc());

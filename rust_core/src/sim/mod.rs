@@ -1,0 +1,8 @@
+//! The closed-loop simulation: the paper's diagrams stepped in Rust, the one score of a run,
+//! and the sweeps of many cases.
+
+pub mod closed_loop;
+pub mod metrics;
+pub mod sweep;
+
+pub use closed_loop::{ClosedLoop, LoopConfig, LoopResult};
