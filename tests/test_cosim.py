@@ -22,13 +22,6 @@ CASES = [("observer", "3", 4.0), ("swing-up", "2", 4.0), ("swing-up-nl-observer"
 TOL = 1e-6
 
 
-@pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus")
-    rotpen.fmu.build(out, quiet=True)
-    return out
-
-
 def reference(name: str, seconds: float) -> dict[str, np.ndarray]:
     sc = scenario.load(name)
     sc["duration"] = seconds
@@ -57,8 +50,8 @@ def deviation(ref: dict, sig: dict, m: dict[str, str]) -> dict[str, float]:
 
 
 @pytest.mark.parametrize(("name", "version", "seconds"), CASES)
-def test_wired_units_reproduce_the_closed_loop(fmus, name, version, seconds, tmp_path):
-    ssp = cosim.write_ssp(name, fmus / f"fmi{version}", tmp_path / f"{name}.ssp")
+def test_wired_units_reproduce_the_closed_loop(fmu_dir, name, version, seconds, tmp_path):
+    ssp = cosim.write_ssp(name, fmu_dir / f"fmi{version}", tmp_path / f"{name}.ssp")
     sig = cosim.run(ssp, stop_time=seconds)
     # The end point t = seconds is included: it is the row a run one tick longer records there.
     ref = reference(name, seconds + scenario.load(name)["dt"])
@@ -104,8 +97,8 @@ def test_the_step_is_read_from_the_osp_annotation_alone(tmp_path):
     assert cosim.read_ssd(tmp_path / "osp.ssd").step == 1e-3
 
 
-def test_masters_are_checked_and_offered_on_the_command_line(fmus, tmp_path):
-    ssp = cosim.write_ssp("swing-up", fmus / "fmi2", tmp_path / "s.ssp")
+def test_masters_are_checked_and_offered_on_the_command_line(fmu_dir, tmp_path):
+    ssp = cosim.write_ssp("swing-up", fmu_dir / "fmi2", tmp_path / "s.ssp")
     with pytest.raises(ValueError, match="master"):
         cosim.run(ssp, stop_time=0.01, master="jacobi")
     r = subprocess.run([sys.executable, "-m", "rotpen", "cosim", str(ssp), "--stop", "0.3", "--master", "parallel"],
@@ -136,8 +129,8 @@ def test_diagrams_wire_as_the_paper():
     assert obs.parameters["kind"] == 2 and obs.parameters["x0.theta"] == 0.5  # 2: nonlinear
 
 
-def test_bare_ssd_and_cli(fmus, tmp_path):
-    ssp = cosim.write_ssp("observer", fmus / "fmi3", tmp_path / "observer.ssp")
+def test_bare_ssd_and_cli(fmu_dir, tmp_path):
+    ssp = cosim.write_ssp("observer", fmu_dir / "fmi3", tmp_path / "observer.ssp")
     with zipfile.ZipFile(ssp) as zf:
         zf.extractall(tmp_path / "x")
     sig = cosim.run(tmp_path / "x" / "SystemStructure.ssd", stop_time=0.2)
@@ -151,13 +144,13 @@ def test_bare_ssd_and_cli(fmus, tmp_path):
     assert float(lines[-1].split(",")[0]) == 0.05  # --stop 0.05 ends at 0.05, not 0.049
 
 
-def test_algebraic_loops_are_reported(fmus, tmp_path):
+def test_algebraic_loops_are_reported(fmu_dir, tmp_path):
     sysd = cosim.system("swing-up")
     sysd.connections.append(("swing_up", "V", "feedback", "theta_ref"))
     sysd.connections.remove(("reference", "theta_ref", "feedback", "theta_ref"))
     (tmp_path / "resources").mkdir()
     for c in sysd.components:
-        shutil.copy(fmus / "fmi3" / f"{c.unit}.fmu", tmp_path / "resources")
+        shutil.copy(fmu_dir / "fmi3" / f"{c.unit}.fmu", tmp_path / "resources")
     (tmp_path / "loop.ssd").write_text(cosim.ssd_xml(sysd))
     with pytest.raises(ValueError, match="algebraic loop"):
         cosim.run(tmp_path / "loop.ssd", stop_time=0.01)
@@ -173,12 +166,12 @@ def _closed_loop_start(name: str) -> tuple[dict, dict]:
 @pytest.mark.parametrize(("name", "version", "seconds"),
                          [("swing-up-nl-observer", "3", 6.0), ("observer", "2", 3.0), ("swing-up-nudge", "3", 4.0),
                           ("linear-vs-nonlinear", "2", 3.0)])
-def test_closed_loop_unit_reproduces_rotpen_run(fmus, name, version, seconds):
+def test_closed_loop_unit_reproduces_rotpen_run(fmu_dir, name, version, seconds):
     from fmpy import simulate_fmu
 
     sc, sv = _closed_loop_start(name)
     dt = sv["dt"]
-    res = simulate_fmu(str(fmus / f"fmi{version}" / "RotpenClosedLoop.fmu"), stop_time=seconds - dt, step_size=dt,
+    res = simulate_fmu(str(fmu_dir / f"fmi{version}" / "RotpenClosedLoop.fmu"), stop_time=seconds - dt, step_size=dt,
                        output_interval=dt, start_values=sv, output=list(scenario.COLUMNS[1:]) + ["finished"])
     ref = reference(name, seconds)
     assert len(res) == len(ref["t"])
@@ -187,17 +180,17 @@ def test_closed_loop_unit_reproduces_rotpen_run(fmus, name, version, seconds):
     assert max(dev.values()) <= TOL, dev
 
 
-def test_closed_loop_unit_steps_whole_periods(fmus):
+def test_closed_loop_unit_steps_whole_periods(fmu_dir):
     from fmpy import simulate_fmu
 
     _, sv = _closed_loop_start("swing-up")
-    coarse = simulate_fmu(str(fmus / "fmi3" / "RotpenClosedLoop.fmu"), stop_time=0.5, step_size=0.01,
+    coarse = simulate_fmu(str(fmu_dir / "fmi3" / "RotpenClosedLoop.fmu"), stop_time=0.5, step_size=0.01,
                           output_interval=0.01, start_values=sv, output=["alpha"])
-    fine = simulate_fmu(str(fmus / "fmi3" / "RotpenClosedLoop.fmu"), stop_time=0.5, step_size=0.001,
+    fine = simulate_fmu(str(fmu_dir / "fmi3" / "RotpenClosedLoop.fmu"), stop_time=0.5, step_size=0.001,
                         output_interval=0.001, start_values=sv, output=["alpha"])
     np.testing.assert_array_equal(coarse["alpha"], fine["alpha"][::10])
     with pytest.raises(Exception, match="status"):
-        simulate_fmu(str(fmus / "fmi3" / "RotpenClosedLoop.fmu"), stop_time=0.01, output_interval=0.0015,
+        simulate_fmu(str(fmu_dir / "fmi3" / "RotpenClosedLoop.fmu"), stop_time=0.01, output_interval=0.0015,
                      start_values=sv)
 
 

@@ -39,8 +39,8 @@ def test_reference_ppo_solves_the_swing_up():
     from pathlib import Path
 
     pytest.importorskip("stable_baselines3")
-    path = Path(__file__).parents[1] / "examples" / "rl" / "ppo_swing_up.py"
-    spec = importlib.util.spec_from_file_location("ppo_swing_up", path)
+    path = Path(__file__).parents[1] / "examples" / "rl" / "sb3_train.py"
+    spec = importlib.util.spec_from_file_location("sb3_train", path)
     example = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(example)
     model, history = example.train(steps=3_000_000, seed=0, envs=32, eval_every=500_000, log=print)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import rotpen
 import rotpen.fmu
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
@@ -23,17 +23,6 @@ STATE = ["state.theta", "state.alpha", "state.theta_dot", "state.alpha_dot"]
 X0 = [0.1, 0.3, 0.0, -0.2]
 
 pytestmark = pytest.mark.skipif(shutil.which("cargo") is None, reason="building FMUs needs cargo")
-
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return rotpen.fmu.build(tmp_path_factory.mktemp("fmus"), quiet=True)
-
-
-@pytest.fixture(scope="session")
-def unzipped(fmus, tmp_path_factory):
-    base = tmp_path_factory.mktemp("unzipped")
-    return {key: extract(str(path), str(base / f"{key[0]}_{key[1]}")) for key, path in fmus.items()}
 
 
 def plant_fmu(fmus, version):

@@ -991,14 +991,12 @@ pytestmark = pytest.mark.skipif(shutil.which("cargo") is None, reason="building 
 
 
 @pytest.fixture(scope="session")
-def target(tmp_path_factory):
+def target(fmus, tmp_path_factory):
     import zipfile
 
-    import rotpen.fmu
     from fmpy import read_model_description
 
     out = tmp_path_factory.mktemp("fmus_misuse")
-    fmus = rotpen.fmu.build(out, quiet=True)
     md = read_model_description(str(fmus[("RotpenPlant", "2")]))
     # The library exactly as shipped inside the FMU.
     with zipfile.ZipFile(fmus[("RotpenPlant", "2")]) as zf:

@@ -11,8 +11,7 @@ import shutil
 
 import numpy as np
 import pytest
-import rotpen.fmu
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model, FMU2Slave
 from fmpy.fmi3 import FMU3Slave
@@ -22,17 +21,6 @@ pytestmark = pytest.mark.skipif(shutil.which("cargo") is None, reason="building 
 
 VERSIONS = ["2", "3"]
 REAL = ("Real", "Float64")
-
-
-@pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    return rotpen.fmu.build(tmp_path_factory.mktemp("fmus_structure"), quiet=True)
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmus, tmp_path_factory):
-    base = tmp_path_factory.mktemp("unzipped_structure")
-    return {key: extract(str(path), unzipdir=str(base / f"{key[0]}{key[1]}")) for key, path in fmus.items()}
 
 
 class Slave:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rotpen.fmu
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
@@ -35,17 +35,6 @@ CASES = {
                          "plant.x0.alpha": 0.05},
 }
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    return rotpen.fmu.build(tmp_path_factory.mktemp("fmus"), quiet=True)
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmus, tmp_path_factory):
-    base = tmp_path_factory.mktemp("unzipped")
-    return {key: extract(str(path), unzipdir=str(base / f"{key[0]}{key[1]}")) for key, path in fmus.items()}
 
 
 class Inst:

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rotpen.fmu
 from importers import available
 from rotpen import cosim, scenario
 
@@ -39,11 +38,9 @@ TOL = 1e-9
 
 
 @pytest.fixture(scope="module")
-def out(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus_parallel")
-    rotpen.fmu.build(out, quiet=True)
-    cosim.write_ssps(out)
-    return out
+def out(fmu_dir):
+    cosim.write_ssps(fmu_dir)
+    return fmu_dir
 
 
 @pytest.fixture(scope="module")

@@ -94,12 +94,10 @@ def tmpdir_empty(tmp_path, monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
+def fmus(fmu_dir):
     if shutil.which("cargo") is None:
         pytest.skip("building FMUs needs cargo")
-    out = tmp_path_factory.mktemp("fmus_untrusted")
-    rotpen.fmu.build(out, quiet=True)
-    return out
+    return fmu_dir
 
 
 def real_entries(fmus: Path, version: str = "3") -> dict[str, bytes]:
