@@ -52,10 +52,7 @@ pub(crate) fn update<T: Config>(cfg: &mut T, obj: &Bound<'_, PyAny>) -> PyResult
         path: Path::default(),
         error: None,
     };
-    cfg.visit(&mut r);
-    if r.error.is_none() {
-        r.close_level();
-    }
+    r.fields_of(cfg);
     if let Some(e) = r.error {
         return Err(config_error(e));
     }
@@ -270,6 +267,14 @@ impl<'py> Reader<'py> {
         }
     }
 
+    /// Reads `x`'s fields from the current level, then refuses the keys no field took.
+    fn fields_of<T: Config>(&mut self, x: &mut T) {
+        x.visit(self);
+        if self.error.is_none() {
+            self.close_level();
+        }
+    }
+
     fn with<T>(&mut self, m: &Meta, r: Result<T, String>, set: impl FnOnce(T)) {
         match r {
             Ok(x) => set(x),
@@ -450,12 +455,7 @@ impl<'py> Visitor for Reader<'py> {
             return;
         };
         self.levels.push(Level::new(d.clone()));
-        let pushed = self.path.push(m.name);
-        x.visit(self);
-        if self.error.is_none() {
-            self.close_level();
-        }
-        self.path.pop(pushed);
+        self.within(m.name, |r| r.fields_of(x));
         self.levels.pop();
     }
 
@@ -479,16 +479,15 @@ impl<'py> Visitor for Reader<'py> {
             };
             let mut t = T::default();
             self.levels.push(Level::item(d.clone()));
-            let pushed = self.path.push(&name);
-            t.visit(self);
-            if self.error.is_none() {
-                self.close_level();
-            }
-            self.path.pop(pushed);
+            self.within(&name, |r| r.fields_of(&mut t));
             self.levels.pop();
             out.push(t);
         }
         *x = out;
+    }
+
+    fn path(&mut self) -> Option<&mut Path> {
+        Some(&mut self.path)
     }
 }
 

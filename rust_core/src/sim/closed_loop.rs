@@ -18,7 +18,7 @@
 //! 7. row k is recorded; the plant advances x_k -> x_{k+1} with u held;
 //!    `estimator.set_input(u)`.
 
-use crate::config::{control_steps, validate, ConfigError};
+use crate::config::{validate, ConfigError};
 use crate::control::estimator::{Estimator, EstimatorConfig, EstimatorKind};
 use crate::control::feedback::StateFeedbackConfig;
 use crate::control::{
@@ -88,6 +88,28 @@ crate::config! {
 pub const MAX_STEPS: usize = 100_000_000;
 /// Most RK4 substeps (plant and estimator together) a run may take (about a minute or two).
 pub const MAX_WORK: f64 = 2e9;
+
+/// round(duration / dt), the control periods of a run or an episode, checked to be at least
+/// one and at most `max` (`what` names them in the message, e.g. "ticks per run").
+pub fn control_steps(duration: f64, dt: f64, max: f64, what: &str) -> Result<f64, ConfigError> {
+    let steps = (duration / dt).round();
+    if steps < 1.0 {
+        return Err(ConfigError::new(
+            "duration",
+            format!("must be at least one control period dt = {dt}, got {duration}"),
+        ));
+    }
+    if steps > max {
+        return Err(ConfigError::new(
+            "duration",
+            format!(
+                "duration / dt = {steps:e} exceeds the cap of {max} {what} ({:.0} s at dt = {dt})",
+                max * dt
+            ),
+        ));
+    }
+    Ok(steps)
+}
 
 fn check_loop(c: &LoopConfig) -> Result<(), ConfigError> {
     let steps = control_steps(c.duration, c.dt, MAX_STEPS as f64, "ticks per run")?;
