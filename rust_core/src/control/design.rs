@@ -7,7 +7,8 @@
 //! same model give the same K and L everywhere. python-control's `place` is the independent
 //! check (tests compare the two).
 
-use crate::control::place::{place, place_observer_with, Placement};
+use crate::control::place::place;
+use crate::control::structural::{place_observer_with, Placement};
 use crate::plant::model::{output_matrix, Mat4, Pendulum, State};
 use nalgebra::{Complex, SMatrix};
 use std::fmt;

@@ -13,7 +13,8 @@ use crate::config::{validate, ConfigError};
 use crate::control::design::paper_observer_poles;
 #[cfg(test)]
 use crate::control::place::place_observer;
-use crate::control::place::{place_observer_with, PlaceError, Placement};
+use crate::control::place::PlaceError;
+use crate::control::structural::{place_observer_with, Placement};
 use crate::plant::integrate::{rk4, rk4_tv};
 use crate::plant::model::{output_matrix, Mat4, Pendulum, State};
 use nalgebra::{Complex, Matrix2, SMatrix, Vector2};

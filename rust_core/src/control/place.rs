@@ -9,8 +9,8 @@
 //! every step of a nonlinear observer, so it must not allocate. nalgebra's
 //! decompositions cannot be used because their bounds (`DimMin`, `DimSub`,
 //! ...) cannot be stated for arbitrary const generics on stable Rust, so the
-//! few kernels needed (Householder QR, Gauss–Jordan, Gaussian elimination)
-//! are written out below on column arrays.
+//! few kernels needed (Householder QR, Gaussian elimination) are written out
+//! on column arrays in [`crate::linalg`].
 //!
 //! Complex eigenvectors are stored as two real columns `[Re x, Im x]`: this
 //! is the complex algorithm with each conjugate pair `(x, x̄)` kept exactly
@@ -18,12 +18,13 @@
 // Numerical kernels read clearest with explicit indices over several arrays.
 #![allow(clippy::needless_range_loop)]
 
+use crate::linalg::{
+    complement, cond1, dot, frob, invert, nrm2, pivoted_qr, solve_rows, PivotedQr,
+};
 use nalgebra::{Complex, SMatrix};
-use std::ops::{Add, AddAssign, Mul, Sub, SubAssign};
 
 type C64 = Complex<f64>;
 const ZERO: C64 = C64::new(0.0, 0.0);
-const ONE: C64 = C64::new(1.0, 0.0);
 
 /// Relative tolerance for pairing a pole with its conjugate and for treating
 /// a tiny imaginary part as zero (poles are usually computed, not typed).
@@ -74,7 +75,8 @@ pub enum PlaceError {
     /// A gain exists in principle, but the eigenvector matrix is too close
     /// to singular for the result to be trustworthy.
     IllConditioned,
-    /// [`Placement::Structural`] needs A = [[0, I], [A21, A22]] and C = [I 0] exactly.
+    /// A closed form for second-order structure was asked for, but the pair lacks it:
+    /// A = [[0, I], [A21, A22]] and C = [I 0] exactly.
     NotStructured,
 }
 
@@ -141,7 +143,7 @@ pub fn place<const N: usize, const M: usize>(
 
     let a_cols: [[f64; N]; N] = std::array::from_fn(|c| std::array::from_fn(|r| a[(r, c)]));
     let b_cols: [[f64; N]; M] = std::array::from_fn(|c| std::array::from_fn(|r| b[(r, c)]));
-    let bqr = qr_b(&b_cols)?;
+    let bqr = pivoted_qr(&b_cols, B_RANK_TOL).ok_or(PlaceError::RankDeficientInput)?;
 
     let mut mult = [1usize; N];
     for j in 0..N {
@@ -264,114 +266,6 @@ pub fn place_observer<const N: usize, const P: usize>(
     place::<N, P>(&a.transpose(), &c.transpose(), poles).map(|k| k.transpose())
 }
 
-crate::choice! {
-    /// How an observer gain L is placed. A multi-output L is not unique: the two methods give
-    /// different, equally valid gains for the same poles.
-    pub enum Placement {
-        Structural = "structural": "the closed form for the pendulum's structure (A = [[0, I], [A21, A22]], C = [I 0]): theta takes the first pole and its partner, alpha the other two; exact, tens of flops",
-        Knv = "knv": "Kautsky-Nichols-Van Dooren: any observable (A, C), eigenvectors kept well conditioned"
-    }
-}
-
-/// Observer gain L (4 x 2) with eig(A - L C) = poles, by `method`.
-pub fn place_observer_with(
-    method: Placement,
-    a: &SMatrix<f64, 4, 4>,
-    c: &SMatrix<f64, 2, 4>,
-    poles: &[Complex<f64>; 4],
-) -> Result<SMatrix<f64, 4, 2>, PlaceError> {
-    match method {
-        Placement::Structural => place_observer_structural(a, c, poles),
-        Placement::Knv => place_observer(a, c, poles),
-    }
-}
-
-/// The exact closed-form observer gain for A = [[0, I], [A21, A22]] and C = [I 0] (2 x 2
-/// blocks: the first two rows of the pendulum's Jacobian are always [0 I], q' = q_dot, and
-/// the angles are what is measured).
-///
-/// With L = [L1; L2], L1 = A22 + D1 and L2 = A21 + A22 L1 + D2 (D1, D2 diagonal), the error
-/// e = [e1; e1' + L1 e1] obeys e1'' = -D1 e1' - D2 e1: two decoupled second-order channels,
-/// theta's and alpha's, with characteristic polynomials s^2 + d1_i s + d2_i. A channel with
-/// poles p, q takes d1 = -(p + q), d2 = p q (for a complex pair a +- bj: d1 = -2a,
-/// d2 = a^2 + b^2); poles -4, -4.5 give d1 = 8.5, d2 = 18.
-///
-/// Which poles go to which channel: theta takes the first requested pole and its partner,
-/// its conjugate if it is complex, else the next *real* pole in the request; alpha takes the
-/// other two. So a complex pair always stays in one channel, and real poles may be reordered
-/// to let it: [-4, -1+2j, -1-2j, -5] places -4, -5 on theta and -1 +- 2j on alpha.
-///
-/// Two equal poles in one channel make its error dynamics a Jordan block: the placement is
-/// still exact (the characteristic polynomial is), but such eigenvalues are only
-/// sqrt(eps)-sensitive, as for any defective matrix.
-pub fn place_observer_structural(
-    a: &SMatrix<f64, 4, 4>,
-    c: &SMatrix<f64, 2, 4>,
-    poles: &[Complex<f64>; 4],
-) -> Result<SMatrix<f64, 4, 2>, PlaceError> {
-    if a.iter().chain(c.iter()).any(|v| !v.is_finite())
-        || poles
-            .iter()
-            .any(|p| !(p.re.is_finite() && p.im.is_finite()))
-    {
-        return Err(PlaceError::NonFinite);
-    }
-    let structured = (0..2).all(|i| {
-        (0..4).all(|j| {
-            let one = if j == i + 2 { 1.0 } else { 0.0 };
-            let eye = if j == i { 1.0 } else { 0.0 };
-            a[(i, j)] == one && c[(i, j)] == eye
-        })
-    });
-    if !structured {
-        return Err(PlaceError::NotStructured);
-    }
-    let [(d1t, d2t), (d1a, d2a)] = channel_coefficients(poles)?;
-    let a21 = a.fixed_view::<2, 2>(2, 0);
-    let a22 = a.fixed_view::<2, 2>(2, 2);
-    let mut l1 = a22.clone_owned();
-    l1[(0, 0)] += d1t;
-    l1[(1, 1)] += d1a;
-    let mut l2 = a21 + a22 * l1;
-    l2[(0, 0)] += d2t;
-    l2[(1, 1)] += d2a;
-    let mut l = SMatrix::<f64, 4, 2>::zeros();
-    l.fixed_view_mut::<2, 2>(0, 0).copy_from(&l1);
-    l.fixed_view_mut::<2, 2>(2, 0).copy_from(&l2);
-    Ok(l)
-}
-
-/// (d1, d2) of the theta and alpha channels (see [`place_observer_structural`]).
-fn channel_coefficients(poles: &[C64; 4]) -> Result<[(f64, f64); 2], PlaceError> {
-    let is_real = |p: C64| p.im.abs() <= CONJ_TOL * p.re.abs();
-    let conj_of =
-        |p: C64, q: C64| maxabs(q - p.conj()) <= CONJ_TOL * maxabs(p).max(maxabs(q)) && !is_real(p);
-    let coeffs = |p: C64, q: C64| -> Result<(f64, f64), PlaceError> {
-        match (is_real(p), is_real(q)) {
-            (true, true) => Ok((-(p.re + q.re), p.re * q.re)),
-            (false, false) if conj_of(p, q) => {
-                // The pair's mean, so that a slightly inexact conjugate still gives a real gain.
-                let (re, im) = (0.5 * (p.re + q.re), 0.5 * (p.im - q.im));
-                Ok((-2.0 * re, re * re + im * im))
-            }
-            _ => Err(PlaceError::NotConjugateClosed),
-        }
-    };
-    let p0 = poles[0];
-    let partner = if is_real(p0) {
-        (1..4).find(|&k| is_real(poles[k]))
-    } else {
-        (1..4).find(|&k| conj_of(p0, poles[k]))
-    }
-    .ok_or(PlaceError::NotConjugateClosed)?;
-    let mut rest = (1..4).filter(|&k| k != partner).map(|k| poles[k]);
-    let (q0, q1) = match (rest.next(), rest.next()) {
-        (Some(x), Some(y)) => (x, y),
-        _ => return Err(PlaceError::NotConjugateClosed),
-    };
-    Ok([coeffs(p0, poles[partner])?, coeffs(q0, q1)?])
-}
-
 // ---------------------------------------------------------------------------
 // Pole bookkeeping
 
@@ -381,7 +275,7 @@ fn channel_coefficients(poles: &[C64; 4]) -> Result<[(f64, f64); 2], PlaceError>
 fn normalize_poles<const N: usize>(poles: &[C64; N]) -> Result<([C64; N], [Kind; N]), PlaceError> {
     // Max-norm comparisons: overflow-free and cheap; "relative" is the same
     // to within a factor √2.
-    let is_real = |p: C64| p.im.abs() <= CONJ_TOL * p.re.abs();
+    let is_real = is_real_pole;
     let mut used = [false; N];
     let mut lam = [ZERO; N];
     let mut kind = [Kind::Real; N];
@@ -406,7 +300,7 @@ fn normalize_poles<const N: usize>(poles: &[C64; N]) -> Result<([C64; N], [Kind;
                 continue;
             }
             let d = maxabs(q - target);
-            if d <= CONJ_TOL * maxabs(p).max(maxabs(q)) && best.is_none_or(|(_, bd)| d < bd) {
+            if is_conjugate(p, q) && best.is_none_or(|(_, bd)| d < bd) {
                 best = Some((k, d));
             }
         }
@@ -428,6 +322,16 @@ fn normalize_poles<const N: usize>(poles: &[C64; N]) -> Result<([C64; N], [Kind;
     Ok((lam, kind))
 }
 
+/// Whether a pole counts as real: its imaginary part negligible next to its real part.
+pub(crate) fn is_real_pole(p: C64) -> bool {
+    p.im.abs() <= CONJ_TOL * p.re.abs()
+}
+
+/// Whether q is p's conjugate, to within [`CONJ_TOL`] (max-norm, relative).
+pub(crate) fn is_conjugate(p: C64, q: C64) -> bool {
+    maxabs(q - p.conj()) <= CONJ_TOL * maxabs(p).max(maxabs(q))
+}
+
 fn same_pole(p: C64, q: C64) -> bool {
     maxabs(p - q) <= REPEAT_TOL * maxabs(p).max(maxabs(q))
 }
@@ -446,317 +350,6 @@ fn cabs(z: C64) -> f64 {
     } else {
         hi
     }
-}
-
-// ---------------------------------------------------------------------------
-// Small helpers
-
-/// The arithmetic shared by the real and the complex Householder QR.
-trait Scalar:
-    Copy
-    + PartialEq
-    + Add<Output = Self>
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + AddAssign
-    + SubAssign
-{
-    const ZERO: Self;
-    const ONE: Self;
-    fn conj(self) -> Self;
-    fn abs2(self) -> f64;
-    fn scale(self, s: f64) -> Self;
-}
-
-impl Scalar for f64 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    #[inline]
-    fn conj(self) -> Self {
-        self
-    }
-    #[inline]
-    fn abs2(self) -> f64 {
-        self * self
-    }
-    #[inline]
-    fn scale(self, s: f64) -> Self {
-        self * s
-    }
-}
-
-impl Scalar for C64 {
-    const ZERO: Self = ZERO;
-    const ONE: Self = ONE;
-    #[inline]
-    fn conj(self) -> Self {
-        Complex::conj(&self)
-    }
-    #[inline]
-    fn abs2(self) -> f64 {
-        self.norm_sqr()
-    }
-    #[inline]
-    fn scale(self, s: f64) -> Self {
-        self * s
-    }
-}
-
-fn dot<const N: usize>(u: &[f64; N], v: &[f64; N]) -> f64 {
-    u.iter().zip(v).map(|(a, b)| a * b).sum()
-}
-
-fn nrm2<const N: usize>(v: &[f64; N]) -> f64 {
-    dot(v, v).sqrt()
-}
-
-fn frob<const N: usize, const K: usize>(m: &[[f64; N]; K]) -> f64 {
-    m.iter().flatten().map(|v| v * v).sum::<f64>().sqrt()
-}
-
-// ---------------------------------------------------------------------------
-// Factorizations
-
-/// `B P = Q [R; 0]` with column pivoting, so that rank is detected reliably.
-struct BQr<const N: usize, const M: usize> {
-    /// Full orthogonal Q, column-major: `q[..M]` = U0, `q[M..]` = U1.
-    q: [[f64; N]; N],
-    /// Upper-triangular R, column-major (`r[col][row]`).
-    r: [[f64; M]; M],
-    /// Column k of B P is column `perm[k]` of B.
-    perm: [usize; M],
-}
-
-fn qr_b<const N: usize, const M: usize>(b: &[[f64; N]; M]) -> Result<BQr<N, M>, PlaceError> {
-    let mut w = *b;
-    let mut perm: [usize; M] = std::array::from_fn(|i| i);
-    let mut vs = [[0.0; N]; M];
-    let mut taus = [0.0; M];
-    let mut r00 = 0.0;
-    for k in 0..M.min(N) {
-        let mut best = k;
-        let mut best_n = -1.0;
-        for c in k..M {
-            let n: f64 = w[c][k..].iter().map(|v| v * v).sum();
-            if n > best_n {
-                best_n = n;
-                best = c;
-            }
-        }
-        w.swap(k, best);
-        perm.swap(k, best);
-        let nrm = best_n.max(0.0).sqrt();
-        if k == 0 {
-            r00 = nrm;
-        }
-        if !(nrm > B_RANK_TOL * r00 && nrm > 0.0) {
-            return Err(PlaceError::RankDeficientInput);
-        }
-        let x0 = w[k][k];
-        let alpha = if x0 >= 0.0 { -nrm } else { nrm };
-        let mut v = [0.0; N];
-        v[k..].copy_from_slice(&w[k][k..]);
-        v[k] -= alpha;
-        let tau = 1.0 / (nrm * (nrm + x0.abs()));
-        for c in k + 1..M {
-            let g = tau * dot(&v, &w[c]);
-            for i in k..N {
-                w[c][i] -= g * v[i];
-            }
-        }
-        w[k][k] = alpha;
-        for e in w[k][k + 1..].iter_mut() {
-            *e = 0.0;
-        }
-        vs[k] = v;
-        taus[k] = tau;
-    }
-    let mut r = [[0.0; M]; M];
-    for c in 0..M {
-        for i in 0..=c {
-            r[c][i] = w[c][i];
-        }
-    }
-    let mut q = [[0.0; N]; N];
-    for (c, col) in q.iter_mut().enumerate() {
-        col[c] = 1.0;
-        for h in (0..M).rev() {
-            let g = taus[h] * dot(&vs[h], col);
-            for i in 0..N {
-                col[i] -= g * vs[h][i];
-            }
-        }
-    }
-    Ok(BQr { q, r, perm })
-}
-
-/// Orthonormal basis of the orthogonal complement of the span of the first
-/// `N - K` columns of `w` (destroyed): the trailing K columns of Q from a
-/// Householder QR. This needs only N x N buffers, whereas a null-space
-/// routine would need width N - M, which is not a stable const expression.
-/// Column pivoting makes the pivots reveal rank; a pivot `<= tol` (the span
-/// is smaller than `N - K`, i.e. the PBH test fails) gives `None`.
-fn complement<T: Scalar, const N: usize, const K: usize>(
-    w: &mut [[T; N]; N],
-    tol: f64,
-) -> Option<[[T; N]; K]> {
-    let k = N.checked_sub(K)?;
-    let mut vs = [[T::ZERO; N]; N];
-    let mut taus = [0.0; N];
-    for s in 0..k {
-        let mut best = s;
-        let mut best_n = -1.0;
-        for c in s..k {
-            let n: f64 = w[c][s..].iter().map(|z| z.abs2()).sum();
-            if n > best_n {
-                best_n = n;
-                best = c;
-            }
-        }
-        w.swap(s, best);
-        let nrm = best_n.max(0.0).sqrt();
-        if !(nrm > tol && nrm > 0.0) {
-            return None;
-        }
-        let x0 = w[s][s];
-        let a0 = x0.abs2().sqrt();
-        let phase = if a0 > 0.0 { x0.scale(1.0 / a0) } else { T::ONE };
-        let mut v = [T::ZERO; N];
-        v[s..].copy_from_slice(&w[s][s..]);
-        v[s] += phase.scale(nrm);
-        let tau = 1.0 / (nrm * (nrm + a0));
-        for c in s + 1..k {
-            let mut g = T::ZERO;
-            for i in s..N {
-                g += v[i].conj() * w[c][i];
-            }
-            let g = g.scale(tau);
-            for i in s..N {
-                w[c][i] -= v[i] * g;
-            }
-        }
-        vs[s] = v;
-        taus[s] = tau;
-    }
-    let mut out = [[T::ZERO; N]; K];
-    for (t, col) in out.iter_mut().enumerate() {
-        col[k + t] = T::ONE;
-        for h in (0..k).rev() {
-            let mut g = T::ZERO;
-            for i in h..N {
-                g += vs[h][i].conj() * col[i];
-            }
-            let g = g.scale(taus[h]);
-            for i in h..N {
-                col[i] -= vs[h][i] * g;
-            }
-        }
-    }
-    Some(out)
-}
-
-/// Inverse by Gauss–Jordan with partial pivoting. Input column-major, output
-/// row-major (rows of X^{-1} are what the KNV update reads).
-fn invert<const N: usize>(x: &[[f64; N]; N]) -> Option<[[f64; N]; N]> {
-    let mut m = [[0.0; N]; N];
-    let mut inv = [[0.0; N]; N];
-    for r in 0..N {
-        for c in 0..N {
-            m[r][c] = x[c][r];
-        }
-        inv[r][r] = 1.0;
-    }
-    for k in 0..N {
-        let mut p = k;
-        for r in k + 1..N {
-            if m[r][k].abs() > m[p][k].abs() {
-                p = r;
-            }
-        }
-        let piv = m[p][k];
-        if !(piv != 0.0 && piv.is_finite()) {
-            return None;
-        }
-        m.swap(k, p);
-        inv.swap(k, p);
-        let pinv = 1.0 / piv;
-        for c in 0..N {
-            m[k][c] *= pinv;
-            inv[k][c] *= pinv;
-        }
-        let (mk, ik) = (m[k], inv[k]);
-        for r in 0..N {
-            let f = m[r][k];
-            if r == k || f == 0.0 {
-                continue;
-            }
-            for c in 0..N {
-                m[r][c] -= f * mk[c];
-                inv[r][c] -= f * ik[c];
-            }
-        }
-    }
-    Some(inv)
-}
-
-/// Solves `m z = rhs` (both row-major) by Gaussian elimination with partial
-/// pivoting, which is backward stable, unlike multiplying by an inverse.
-fn solve_rows<const N: usize, const K: usize>(
-    mut m: [[f64; N]; N],
-    mut rhs: [[f64; K]; N],
-) -> Option<[[f64; K]; N]> {
-    for k in 0..N {
-        let mut p = k;
-        for r in k + 1..N {
-            if m[r][k].abs() > m[p][k].abs() {
-                p = r;
-            }
-        }
-        let piv = m[p][k];
-        if !(piv != 0.0 && piv.is_finite()) {
-            return None;
-        }
-        m.swap(k, p);
-        rhs.swap(k, p);
-        let (mk, rk) = (m[k], rhs[k]);
-        for r in k + 1..N {
-            let f = m[r][k] / piv;
-            if f == 0.0 {
-                continue;
-            }
-            for c in k..N {
-                m[r][c] -= f * mk[c];
-            }
-            for c in 0..K {
-                rhs[r][c] -= f * rk[c];
-            }
-        }
-    }
-    for k in (0..N).rev() {
-        let mut row = rhs[k];
-        for t in k + 1..N {
-            let f = m[k][t];
-            for c in 0..K {
-                row[c] -= f * rhs[t][c];
-            }
-        }
-        let d = m[k][k];
-        rhs[k] = row.map(|z| z / d);
-    }
-    Some(rhs)
-}
-
-/// 1-norm condition number from X (column-major) and X^{-1} (row-major).
-fn cond1<const N: usize>(x: &[[f64; N]; N], xinv_rows: &[[f64; N]; N]) -> f64 {
-    let nx = x
-        .iter()
-        .map(|col| col.iter().map(|v| v.abs()).sum::<f64>())
-        .fold(0.0, f64::max);
-    let mut ni = 0.0f64;
-    for c in 0..N {
-        ni = ni.max(xinv_rows.iter().map(|row| row[c].abs()).sum::<f64>());
-    }
-    nx * ni
 }
 
 // ---------------------------------------------------------------------------
@@ -1010,7 +603,7 @@ fn knv_sweep<const N: usize, const M: usize>(
 fn finish<const N: usize, const M: usize>(
     a: &[[f64; N]; N],
     b: &[[f64; N]; M],
-    bqr: &BQr<N, M>,
+    bqr: &PivotedQr<N, M>,
     atq: &[[f64; N]; N],
     x: &[[f64; N]; N],
     lam: &[C64; N],
@@ -1112,7 +705,7 @@ fn finish<const N: usize, const M: usize>(
 fn ackermann<const N: usize, const M: usize>(
     a: &[[f64; N]; N],
     b: &[[f64; N]; M],
-    bqr: &BQr<N, M>,
+    bqr: &PivotedQr<N, M>,
     lam: &[C64; N],
     kind: &[Kind; N],
 ) -> Result<SMatrix<f64, M, N>, PlaceError> {
@@ -1256,7 +849,7 @@ fn diagnose<const N: usize>(a: &[[f64; N]; N], q: &[[f64; N]; N], m: usize) -> P
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use nalgebra::DMatrix;
 
@@ -1264,7 +857,7 @@ mod tests {
         C64::new(re, im)
     }
 
-    fn pendulum() -> (SMatrix<f64, 4, 4>, SMatrix<f64, 4, 1>) {
+    pub(crate) fn pendulum() -> (SMatrix<f64, 4, 4>, SMatrix<f64, 4, 1>) {
         let a = SMatrix::<f64, 4, 4>::from_row_slice(&[
             0.0, 0.0, 1.0, 0.0, //
             0.0, 0.0, 0.0, 1.0, //
@@ -1276,15 +869,15 @@ mod tests {
     }
 
     /// The crate's seeded generator, with a range helper.
-    struct TestRng(crate::rng::Rng);
+    pub(crate) struct TestRng(crate::rng::Rng);
     impl TestRng {
-        fn new(seed: u64) -> Self {
+        pub(crate) fn new(seed: u64) -> Self {
             Self(crate::rng::Rng::new(seed))
         }
         fn next(&mut self) -> f64 {
             self.0.uniform()
         }
-        fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        pub(crate) fn range(&mut self, lo: f64, hi: f64) -> f64 {
             lo + (hi - lo) * self.next()
         }
     }
@@ -1345,7 +938,7 @@ mod tests {
 
     /// Max over requested poles of |achieved - requested| / |requested|,
     /// pairing each requested pole with the nearest unused eigenvalue.
-    fn eig_error(acl: &DMatrix<f64>, poles: &[C64]) -> f64 {
+    pub(crate) fn eig_error(acl: &DMatrix<f64>, poles: &[C64]) -> f64 {
         let eig = balance(acl.clone()).complex_eigenvalues();
         let mut used = vec![false; eig.len()];
         let mut worst = 0.0f64;
@@ -1367,7 +960,7 @@ mod tests {
         worst
     }
 
-    fn random_poles<const N: usize>(rng: &mut TestRng) -> [C64; N] {
+    pub(crate) fn random_poles<const N: usize>(rng: &mut TestRng) -> [C64; N] {
         let mut poles = [ZERO; N];
         let mut i = 0;
         while i < N {
@@ -1612,120 +1205,6 @@ mod tests {
             let err = eig_error(&DMatrix::from_iterator(4, 4, acl.iter().copied()), &poles);
             assert!(err < 1e-8, "trial {t}: {err:e}");
         }
-    }
-
-    fn structural_error(a: &SMatrix<f64, 4, 4>, poles: &[C64; 4]) -> f64 {
-        let cm = SMatrix::<f64, 2, 4>::from_row_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
-        let l = place_observer_with(Placement::Structural, a, &cm, poles).unwrap();
-        let acl = a - l * cm;
-        eig_error(&DMatrix::from_iterator(4, 4, acl.iter().copied()), poles)
-    }
-
-    #[test]
-    fn structural_observer_places_the_poles_at_random_jacobians() {
-        use crate::{Params, Pendulum, State};
-        let mut rng = TestRng::new(41);
-        let mut worst = 0.0f64;
-        for t in 0..2000 {
-            let base = if t % 2 == 0 {
-                Params::paper()
-            } else {
-                Params::table1()
-            };
-            let p = base
-                .with("m_p", base.m_p * rng.range(0.5, 2.0))
-                .and_then(|p| p.with("L_r", p.L_r * rng.range(0.5, 2.0)))
-                .and_then(|p| p.with("B_p", p.B_p * rng.range(0.0, 3.0)))
-                .unwrap();
-            let m = Pendulum::new(p).unwrap();
-            let x = State::new(
-                rng.range(-3.0, 3.0),
-                rng.range(-4.0, 4.0),
-                rng.range(-20.0, 20.0),
-                rng.range(-30.0, 30.0),
-            );
-            let (a, _) = m.jacobians(&x, rng.range(-6.0, 6.0));
-            // Distinct within each channel (a repeated pole in one channel is a Jordan block).
-            let poles = loop {
-                let p = random_poles::<4>(&mut rng);
-                let [(d1t, d2t), (d1a, d2a)] = channel_coefficients(&p).unwrap();
-                if d1t * d1t - 4.0 * d2t != 0.0 && d1a * d1a - 4.0 * d2a != 0.0 {
-                    break p;
-                }
-            };
-            let err = structural_error(&a, &poles);
-            assert!(err < 1e-8, "trial {t}: {err:e} for {poles:?}");
-            worst = worst.max(err);
-        }
-        eprintln!("worst structural placement error: {worst:e}");
-    }
-
-    #[test]
-    fn structural_channels_follow_the_request_order() {
-        let (a, _) = pendulum();
-        let cm = SMatrix::<f64, 2, 4>::from_row_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
-        // The paper's poles: theta -4, -4.5 (d1 = 8.5, d2 = 18), alpha -5, -5.5.
-        let poles = [c(-4.0, 0.0), c(-4.5, 0.0), c(-5.0, 0.0), c(-5.5, 0.0)];
-        assert_eq!(
-            channel_coefficients(&poles).unwrap(),
-            [(8.5, 18.0), (10.5, 27.5)]
-        );
-        let l = place_observer_structural(&a, &cm, &poles).unwrap();
-        assert_eq!(l[(0, 0)], a[(2, 2)] + 8.5);
-        assert_eq!(l[(0, 1)], a[(2, 3)]);
-        assert!(structural_error(&a, &poles) < 1e-12);
-        // Real poles move so that the pair stays in one channel: -4, -5 on theta.
-        let mixed = [c(-4.0, 0.0), c(-1.0, 2.0), c(-1.0, -2.0), c(-5.0, 0.0)];
-        assert_eq!(
-            channel_coefficients(&mixed).unwrap(),
-            [(9.0, 20.0), (2.0, 5.0)]
-        );
-        assert!(structural_error(&a, &mixed) < 1e-12);
-        let pair_first = [c(-2.0, -3.0), c(-6.0, 0.0), c(-2.0, 3.0), c(-7.0, 0.0)];
-        assert_eq!(
-            channel_coefficients(&pair_first).unwrap(),
-            [(4.0, 13.0), (13.0, 42.0)]
-        );
-        let two_pairs = [c(-1.0, 1.0), c(-3.0, 0.5), c(-1.0, -1.0), c(-3.0, -0.5)];
-        assert!(structural_error(&a, &two_pairs) < 1e-12);
-        // KNV places the same poles with a different gain.
-        let knv = place_observer_with(Placement::Knv, &a, &cm, &poles).unwrap();
-        assert!((knv - l).amax() > 1e-3);
-    }
-
-    #[test]
-    fn structural_refusals() {
-        let (a, _) = pendulum();
-        let cm = SMatrix::<f64, 2, 4>::from_row_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
-        let good = [c(-1.0, 0.0), c(-2.0, 0.0), c(-3.0, 0.0), c(-4.0, 0.0)];
-        let mut ab = a;
-        ab[(0, 2)] = 0.5;
-        assert_eq!(
-            place_observer_structural(&ab, &cm, &good),
-            Err(PlaceError::NotStructured)
-        );
-        let mut cb = cm;
-        cb[(1, 3)] = 1.0;
-        assert_eq!(
-            place_observer_structural(&a, &cb, &good),
-            Err(PlaceError::NotStructured)
-        );
-        let mut an = a;
-        an[(3, 1)] = f64::NAN;
-        assert_eq!(
-            place_observer_structural(&an, &cm, &good),
-            Err(PlaceError::NonFinite)
-        );
-        let lone = [c(-1.0, 1.0), c(-2.0, 0.0), c(-3.0, 0.0), c(-4.0, 0.0)];
-        assert_eq!(
-            place_observer_structural(&a, &cm, &lone),
-            Err(PlaceError::NotConjugateClosed)
-        );
-        let mismatched = [c(-1.0, 1.0), c(-1.0, -1.0), c(-3.0, 2.0), c(-3.0, -2.5)];
-        assert_eq!(
-            place_observer_structural(&a, &cm, &mismatched),
-            Err(PlaceError::NotConjugateClosed)
-        );
     }
 
     #[test]

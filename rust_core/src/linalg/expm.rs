@@ -1,4 +1,4 @@
-//! Small dense helpers on fixed-size matrices.
+//! The matrix exponential and the exact zero-order-hold discretization built on it.
 
 use nalgebra::SMatrix;
 
