@@ -11,7 +11,7 @@ use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyList, PyString, PyTuple};
 use rotpen_core::plant::batch::{BatchError, BatchPlant as CoreBatch, Kernel};
-use rotpen_core::{Params, Pendulum, NUM_PARAMS};
+use rotpen_core::{Pendulum, NUM_PARAMS};
 
 /// Pendulum-substeps below which a call keeps the GIL: releasing and taking it back costs
 /// more than the work.
@@ -58,23 +58,9 @@ fn batch_error(e: BatchError, n: usize, one_step: bool) -> PyErr {
     }
 }
 
-/// A copy of the caller's values, allocated fallibly.
-fn copy_of(v: &[f64], what: &str) -> PyResult<Vec<f64>> {
-    let mut out = Vec::new();
-    out.try_reserve_exact(v.len())
-        .map_err(|_| memory_error(what, v.len().saturating_mul(8)))?;
-    out.extend_from_slice(v);
-    Ok(out)
-}
-
 /// A validated model from one row of a (N, 16) parameter array.
 fn model_row(row: &[f64]) -> Result<Pendulum, String> {
-    let arr: [f64; NUM_PARAMS] = row
-        .try_into()
-        .map_err(|_| "params rows must have 16 values".to_string())?;
-    Params::from_array(&arr)
-        .and_then(Pendulum::new)
-        .map_err(|e| e.to_string())
+    Pendulum::from_values(row).map_err(|e| e.to_string())
 }
 
 /// The models: one `rotpen.Params` (or 16 numbers) for all, a sequence of N of them, or a
@@ -121,13 +107,7 @@ fn models<'py>(obj: &Bound<'py, PyAny>, n: usize) -> PyResult<Models<'py>> {
             seq.len()
         )));
     }
-    let mut list = Vec::new();
-    list.try_reserve_exact(n).map_err(|_| {
-        memory_error(
-            "the models",
-            n.saturating_mul(std::mem::size_of::<Pendulum>()),
-        )
-    })?;
+    let mut list = crate::try_with_capacity::<Pendulum>(n, "the models")?;
     for (i, p) in seq.iter().enumerate() {
         list.push(
             pendulum(p).map_err(|e| value_error(format!("params[{i}]: {}", e.value(obj.py()))))?,
@@ -251,8 +231,8 @@ impl BatchPlant {
         let n = x.shape()[0];
         let ms = models(params, n)?;
         // Two copies: the batch's state, and the initial state kept for reset().
-        let state = copy_of(x.as_slice(), "the batch state")?;
-        let x0v = copy_of(x.as_slice(), "the initial state")?;
+        let state = crate::try_copy(x.as_slice(), "the batch state")?;
+        let x0v = crate::try_copy(x.as_slice(), "the initial state")?;
         drop(x);
         let (one, list, rows) = match &ms {
             Models::One(m) => (Some(*m), None, None),

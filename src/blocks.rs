@@ -460,8 +460,6 @@ struct EstimatorBlock {
     model: Pendulum,
     config: EstimatorConfig,
     params: Py<PyAny>,
-    /// Updates at which the gain placement failed and the previous gain was kept.
-    place_failures: u64,
 }
 
 impl EstimatorBlock {
@@ -489,7 +487,6 @@ impl EstimatorBlock {
             model,
             config: cfg,
             params: params_obj(params),
-            place_failures: 0,
         })
     }
 
@@ -515,12 +512,12 @@ impl EstimatorBlock {
                 "update: {msg} (y = {y:?}, dt = {dt:?}); the estimator was left as it was"
             )))
         };
-        let placed = match self.inner.update(&y, dt) {
-            Ok(()) => true,
-            // The step ran with the previous gain, as in the loop: counted, not raised.
-            Err(EstimatorError::Place(_)) => false,
+        match self.inner.update(&y, dt) {
+            // The step ran with the previous gain, as in the loop: counted (by the core's
+            // estimator), not raised.
+            Ok(()) | Err(EstimatorError::Place(_)) => {}
             Err(e) => return refuse(&mut self.inner, e.to_string()),
-        };
+        }
         let x_hat = self.inner.estimate();
         if let Some(i) = out_of_range(x_hat.as_slice()) {
             let msg = format!(
@@ -528,9 +525,6 @@ impl EstimatorBlock {
                 x_hat[i]
             );
             return refuse(&mut self.inner, msg);
-        }
-        if !placed {
-            self.place_failures += 1;
         }
         Ok(())
     }
@@ -552,7 +546,7 @@ impl EstimatorBlock {
             to_dict(py, &self.config)?.into_any(),
         ];
         let mut st = self.inner.save().to_vec();
-        st.push(self.place_failures as f64);
+        st.push(self.inner.place_failures() as f64);
         reduce(slf, args, Some(st))
     }
 
@@ -578,10 +572,10 @@ impl EstimatorBlock {
                     "state[{n}] (the placement failures) must be a whole number >= 0, got {f}"
                 )))
             }
-            None => self.place_failures,
+            None => self.inner.place_failures(),
         };
         self.inner.load(&a);
-        self.place_failures = failures;
+        self.inner.set_place_failures(failures);
         Ok(())
     }
 }
@@ -632,14 +626,13 @@ macro_rules! estimator_class {
                     None => self.0.config.x0,
                 };
                 self.0.inner.reset(x0);
-                self.0.place_failures = 0;
                 Ok(())
             }
 
             /// Updates at which the gain placement failed and the previous gain was kept.
             #[getter]
             fn place_failures(&self) -> u64 {
-                self.0.place_failures
+                self.0.inner.place_failures()
             }
 
             #[getter]
@@ -652,7 +645,7 @@ macro_rules! estimator_class {
             #[getter]
             fn get_state(&self) -> Vec<f64> {
                 let mut s = self.0.inner.save().to_vec();
-                s.push(self.0.place_failures as f64);
+                s.push(self.0.inner.place_failures() as f64);
                 s
             }
 

@@ -13,9 +13,9 @@ use rotpen_core::control::{
     EstimatorConfig, ReferenceConfig, SensorConfig, StateFeedbackConfig, SwingUpConfig,
 };
 use rotpen_core::sim::closed_loop::{
-    External, LoopConfig, LoopResult, PlantConfig, Replaced, COLUMNS, NCOL,
+    ControllerConfig, External, LoopConfig, LoopResult, PlantConfig, Replaced, COLUMNS, NCOL,
 };
-use rotpen_core::sim::metrics::{summarize_rows, Basis, Node, Summarizer};
+use rotpen_core::sim::metrics::{summarize_record, summarize_rows, Basis, Node};
 use rotpen_core::{ClosedLoop, Mat4, Pendulum, State};
 
 /// A metrics tree as nested dicts and lists of plain Python values (None where missing).
@@ -381,42 +381,73 @@ fn summarize<'py>(
             )))
         }
     };
-    let a = rows.as_array();
-    let mut s = Summarizer::new(&cfg, basis);
-    let mut row = [0.0; NCOL];
-    for r in a.rows() {
-        for (o, v) in row.iter_mut().zip(r.iter()) {
-            *o = *v;
+    let steps = rows.shape()[0];
+    // Row-major as given (Python passes a C-contiguous array), else copied in row order.
+    let copied: Vec<f64>;
+    let flat = match rows.as_slice() {
+        Ok(s) => s,
+        Err(_) => {
+            copied = rows.as_array().iter().copied().collect();
+            &copied
         }
-        s.push(&row);
-    }
+    };
     let result = LoopResult {
         rows: Vec::new(),
-        steps: a.nrows(),
+        steps,
         error,
         estimator_warnings,
         reference_finished,
     };
-    node_to_py(py, &s.finish(&result).to_node())
+    node_to_py(py, &summarize_record(&cfg, basis, flat, &result).to_node())
+}
+
+/// Runs `$body` with `$T` the configuration type named `$name`: "loop" (a whole scenario), or
+/// one block's ("plant", "sensor", "controller", "estimator", "reference", "swing_up"); an
+/// unknown name is a ValueError listing the known ones. The one list of those names.
+macro_rules! by_config_name {
+    ($name:expr, $T:ident => $body:expr) => {
+        match $name {
+            "loop" => {
+                type $T = LoopConfig;
+                $body
+            }
+            "plant" => {
+                type $T = PlantConfig;
+                $body
+            }
+            "sensor" => {
+                type $T = SensorConfig;
+                $body
+            }
+            "controller" => {
+                type $T = StateFeedbackConfig;
+                $body
+            }
+            "estimator" => {
+                type $T = EstimatorConfig;
+                $body
+            }
+            "reference" => {
+                type $T = ReferenceConfig;
+                $body
+            }
+            "swing_up" => {
+                type $T = SwingUpConfig;
+                $body
+            }
+            n => Err(value_error(format!(
+                "no configuration {n:?}; known: loop, plant, sensor, controller, estimator, \
+                 reference, swing_up"
+            ))),
+        }
+    };
 }
 
 /// The schema of a configuration: "loop" (a whole scenario), or one block's ("plant",
 /// "sensor", "controller", "estimator", "reference", "swing_up").
 #[pyfunction]
 fn schema<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyList>> {
-    match name {
-        "loop" => schema_list::<LoopConfig>(py),
-        "plant" => schema_list::<PlantConfig>(py),
-        "sensor" => schema_list::<SensorConfig>(py),
-        "controller" => schema_list::<StateFeedbackConfig>(py),
-        "estimator" => schema_list::<EstimatorConfig>(py),
-        "reference" => schema_list::<ReferenceConfig>(py),
-        "swing_up" => schema_list::<SwingUpConfig>(py),
-        n => Err(value_error(format!(
-            "no configuration {n:?}; known: loop, plant, sensor, controller, estimator, \
-             reference, swing_up"
-        ))),
-    }
+    by_config_name!(name, T => schema_list::<T>(py))
 }
 
 /// The gains a loop configuration is built with on these models, without running it:
@@ -448,16 +479,8 @@ fn flat_config<'py>(
     prefix: &str,
 ) -> PyResult<Bound<'py, PyList>> {
     use rotpen_core::config::{flat_rows, FlatRow, Scalar};
-    let rows: Vec<FlatRow> = match name {
-        "loop" => flat_rows(&from_dict::<LoopConfig>(config)?, prefix),
-        "plant" => flat_rows(&from_dict::<PlantConfig>(config)?, prefix),
-        "sensor" => flat_rows(&from_dict::<SensorConfig>(config)?, prefix),
-        "controller" => flat_rows(&from_dict::<StateFeedbackConfig>(config)?, prefix),
-        "estimator" => flat_rows(&from_dict::<EstimatorConfig>(config)?, prefix),
-        "reference" => flat_rows(&from_dict::<ReferenceConfig>(config)?, prefix),
-        "swing_up" => flat_rows(&from_dict::<SwingUpConfig>(config)?, prefix),
-        n => return Err(value_error(format!("no configuration {n:?}"))),
-    };
+    let rows: Vec<FlatRow> =
+        by_config_name!(name, T => from_dict::<T>(config).map(|c| flat_rows(&c, prefix)))?;
     let out = PyList::empty(py);
     for r in rows {
         let (ty, v): (&str, Bound<'py, PyAny>) = match r.scalar {
@@ -473,6 +496,20 @@ fn flat_config<'py>(
         out.append((r.name, ty, v))?;
     }
     Ok(out)
+}
+
+/// The state-feedback law of a loop's `controller` table with its voltage limit resolved as the
+/// loop resolves it (`StateFeedbackConfig::resolved_v_max`): its own `v_max`, else the plant's
+/// motor limit `motor_v_max`.
+#[pyfunction]
+fn balance_law<'py>(
+    py: Python<'py>,
+    controller: &Bound<'py, PyAny>,
+    motor_v_max: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let mut law = from_dict::<ControllerConfig>(controller)?.law;
+    law.v_max = Some(law.resolved_v_max(motor_v_max));
+    to_dict(py, &law)
 }
 
 /// A (partial) loop configuration completed with the core's defaults and validated.
@@ -598,6 +635,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(summarize, m)?)?;
     m.add_function(wrap_pyfunction!(schema, m)?)?;
     m.add_function(wrap_pyfunction!(loop_config, m)?)?;
+    m.add_function(wrap_pyfunction!(balance_law, m)?)?;
     m.add_function(wrap_pyfunction!(design_gains, m)?)?;
     m.add_function(wrap_pyfunction!(flat_config, m)?)?;
     m.add_function(wrap_pyfunction!(place_poles, m)?)?;

@@ -12,7 +12,7 @@ use numpy::{
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use rotpen_core::rl::vec_env::{EnvConfig, EnvError, StepOut, VecEnv as CoreVecEnv};
-use rotpen_core::{Params, Pendulum, NUM_PARAMS};
+use rotpen_core::{Pendulum, NUM_PARAMS};
 
 fn env_error(e: EnvError) -> PyErr {
     match e {
@@ -188,10 +188,7 @@ impl VecEnv {
             .chunks_exact(NUM_PARAMS)
             .zip(&idx)
             .map(|(row, i)| {
-                let arr: [f64; NUM_PARAMS] = row.try_into().unwrap_or([f64::NAN; NUM_PARAMS]);
-                Params::from_array(&arr)
-                    .and_then(Pendulum::new)
-                    .map_err(|e| value_error(format!("rows (env {i}): {e}")))
+                Pendulum::from_values(row).map_err(|e| value_error(format!("rows (env {i}): {e}")))
             })
             .collect::<PyResult<Vec<_>>>()?;
         for (i, m) in idx.into_iter().zip(models) {

@@ -17,7 +17,7 @@ use pyo3::types::{
 use rotpen_core::plant::model::{
     out_of_range, ModelConstants, ANGLE_MAX, MODEL_CONSTANT_NAMES, RATE_MAX,
 };
-use rotpen_core::{Params, Pendulum, State, NUM_PARAMS, PARAM_TABLE};
+use rotpen_core::{Pendulum, State, NUM_PARAMS, PARAM_TABLE};
 
 fn value_error(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
@@ -27,12 +27,26 @@ pub(crate) fn memory_error(what: impl std::fmt::Display, bytes: usize) -> PyErr 
     PyMemoryError::new_err(format!("cannot allocate {bytes} bytes for {what}"))
 }
 
-/// A vector of `len` zeros, or a MemoryError naming `what` (never an abort).
-pub(crate) fn try_zeros(len: usize, what: &str) -> PyResult<Vec<f64>> {
+/// An empty vector with room for `len` items, or a MemoryError naming `what` (never an
+/// abort): every allocation sized by the caller's input goes through here.
+pub(crate) fn try_with_capacity<T>(len: usize, what: &str) -> PyResult<Vec<T>> {
     let mut v = Vec::new();
     v.try_reserve_exact(len)
-        .map_err(|_| memory_error(what, len.saturating_mul(8)))?;
+        .map_err(|_| memory_error(what, len.saturating_mul(std::mem::size_of::<T>())))?;
+    Ok(v)
+}
+
+/// A vector of `len` zeros, or a MemoryError naming `what`.
+pub(crate) fn try_zeros(len: usize, what: &str) -> PyResult<Vec<f64>> {
+    let mut v = try_with_capacity(len, what)?;
     v.resize(len, 0.0);
+    Ok(v)
+}
+
+/// A copy of `values`, or a MemoryError naming `what`.
+pub(crate) fn try_copy(values: &[f64], what: &str) -> PyResult<Vec<f64>> {
+    let mut v = try_with_capacity(values.len(), what)?;
+    v.extend_from_slice(values);
     Ok(v)
 }
 
@@ -258,9 +272,7 @@ pub(crate) fn real_array<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<R
                 || f.cast::<PyUntypedArray>().is_ok_and(|a| a.ndim() > 0)
         };
         if !first_nested {
-            let mut v = Vec::new();
-            v.try_reserve_exact(len)
-                .map_err(|_| memory_error(name, len.saturating_mul(8)))?;
+            let mut v = try_with_capacity(len, name)?;
             for i in 0..len {
                 v.push(real(&seq.get_item(i)?, &format!("{name}[{i}]"))?);
             }
@@ -295,14 +307,7 @@ pub(crate) fn floats(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
     }
     match a {
         RealArray::Owned(v, _) => Ok(v),
-        RealArray::Numpy(arr) => {
-            let s = arr.as_slice().unwrap_or(&[]);
-            let mut v = Vec::new();
-            v.try_reserve_exact(s.len())
-                .map_err(|_| memory_error(name, s.len().saturating_mul(8)))?;
-            v.extend_from_slice(s);
-            Ok(v)
-        }
+        RealArray::Numpy(arr) => try_copy(arr.as_slice().unwrap_or(&[]), name),
     }
 }
 
@@ -374,14 +379,13 @@ pub(crate) fn pendulum(obj: &Bound<'_, PyAny>) -> PyResult<Pendulum> {
         _ => obj.clone(),
     };
     let v = floats(&source, "params")?;
-    let arr: [f64; NUM_PARAMS] = v.as_slice().try_into().map_err(|_| {
-        value_error(format!(
+    if v.len() != NUM_PARAMS {
+        return Err(value_error(format!(
             "params must have {NUM_PARAMS} values in table order, got {}",
             v.len()
-        ))
-    })?;
-    let p = Params::from_array(&arr).map_err(|e| value_error(e.to_string()))?;
-    Pendulum::new(p).map_err(|e| value_error(e.to_string()))
+        )));
+    }
+    Pendulum::from_values(&v).map_err(|e| value_error(e.to_string()))
 }
 
 /// The parameter table: one dict per parameter, in the order `Params.values` uses, with its
@@ -510,6 +514,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("STATE_NAMES", rotpen_core::STATE_NAMES.to_vec())?;
     // The cap on a run's ticks, for the Python runners that allocate their own records.
     m.add("MAX_STEPS", rotpen_core::sim::closed_loop::MAX_STEPS)?;
+    // The cap on RK4 substeps per control step (plant, estimators, batches).
+    m.add("MAX_SUBSTEPS", rotpen_core::plant::MAX_SUBSTEPS)?;
     // The one version (Cargo.toml's [workspace.package]): `rotpen.__version__` is this.
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

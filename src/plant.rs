@@ -11,9 +11,8 @@ use rotpen_core::plant::integrate::{dopri5, Dopri5Options};
 use rotpen_core::plant::scalar::check_step;
 use rotpen_core::{Plant as CorePlant, State, StepError};
 
-/// Most RK4 substeps per step a `Plant` or `BatchPlant` takes (a typo cannot make a call
-/// run for hours).
-pub(crate) const MAX_SUBSTEPS: i64 = 10_000;
+/// Most RK4 substeps per step a `Plant` or `BatchPlant` takes: the core's.
+pub(crate) const MAX_SUBSTEPS: i64 = rotpen_core::plant::MAX_SUBSTEPS as i64;
 
 /// A refused step as a ValueError naming the argument (`at`: the step of a run).
 fn step_error(e: StepError, u: f64, dt: f64, at: Option<usize>) -> PyErr {

@@ -12,64 +12,16 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyString, PyTuple};
 use rotpen_core::config::{set_path, validate};
 use rotpen_core::sim::closed_loop::LoopConfig;
-use rotpen_core::sim::metrics::{Node, Summary};
+use rotpen_core::sim::metrics::{Leaf, Summary};
 use rotpen_core::sim::sweep::{run_each, Case};
-use rotpen_core::{Params, Pendulum, NUM_PARAMS};
+use rotpen_core::{Pendulum, NUM_PARAMS};
 use std::sync::{Arc, Mutex, OnceLock};
-
-/// A leaf of a flattened summary: its kind and value.
-enum Leaf {
-    Number(Option<f64>),
-    Flag(Option<bool>),
-    Text(Option<String>),
-}
-
-impl Leaf {
-    fn kind(&self) -> &'static str {
-        match self {
-            Leaf::Number(_) => "number",
-            Leaf::Flag(_) => "flag",
-            Leaf::Text(_) => "text",
-        }
-    }
-}
-
-fn flatten(prefix: &str, n: &Node, out: &mut Vec<(String, Leaf)>) {
-    match n {
-        Node::Number(x) => out.push((prefix.to_string(), Leaf::Number(*x))),
-        Node::Count(x) => out.push((prefix.to_string(), Leaf::Number(x.map(|x| x as f64)))),
-        Node::Flag(b) => out.push((prefix.to_string(), Leaf::Flag(*b))),
-        Node::Text(s) => out.push((prefix.to_string(), Leaf::Text(s.clone()))),
-        Node::List(items) => {
-            for (i, it) in items.iter().enumerate() {
-                flatten(&format!("{prefix}[{i}]"), it, out);
-            }
-        }
-        Node::Map(entries) => {
-            for (k, v) in entries {
-                let key = if prefix.is_empty() {
-                    k.to_string()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                flatten(&key, v, out);
-            }
-        }
-    }
-}
 
 /// Summaries as columns: ({name: values}, {name: "number" | "flag" | "text"}), numbers as a
 /// float64 array (NaN where missing), flags and texts as lists (None where missing), in the
 /// order names first appear. A column's kind does not depend on which cases it holds.
 fn columns<'py>(py: Python<'py>, summaries: &[Summary]) -> PyResult<Bound<'py, PyTuple>> {
-    let flat: Vec<Vec<(String, Leaf)>> = summaries
-        .iter()
-        .map(|s| {
-            let mut v = Vec::with_capacity(64);
-            flatten("", &s.to_node(), &mut v);
-            v
-        })
-        .collect();
+    let flat: Vec<Vec<(String, Leaf)>> = summaries.iter().map(|s| s.to_node().flatten()).collect();
     let mut order: Vec<(String, &'static str)> = Vec::new();
     let mut index = std::collections::HashMap::new();
     for row in &flat {
@@ -170,11 +122,7 @@ fn in_pool<T: Send>(pool: &Option<Arc<rayon::ThreadPool>>, f: impl FnOnce() -> T
 
 /// A model from one row of 16 parameters (the reason why not, as a case's `invalid`).
 fn model_of(row: &[f64], what: &str) -> Result<Pendulum, String> {
-    let arr: [f64; NUM_PARAMS] = row
-        .try_into()
-        .map_err(|_| format!("{what}: needs {NUM_PARAMS} values"))?;
-    Params::from_array(&arr)
-        .and_then(Pendulum::new)
+    Pendulum::from_values(row)
         .map_err(|e| format!("{what}.{}: {} (got {})", e.name, e.reason, e.value))
 }
 

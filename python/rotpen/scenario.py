@@ -221,13 +221,10 @@ def models(sc: dict, params: Params | None = None, design_params: Params | None 
 
 
 def balance_law(sc: dict, plant: Params) -> dict[str, Any]:
-    """The state-feedback law of a complete scenario with its voltage limit resolved as the
-    loop resolves it: `controller.v_max`, else the plant's motor limit V_max (the swing-up's
-    own default limit is the same)."""
-    law = {k: v for k, v in sc["controller"].items() if k not in ("enabled", "feedback")}
-    if law["v_max"] is None:
-        law["v_max"] = plant.V_max
-    return law
+    """The state-feedback law of a complete scenario with its voltage limit resolved by the
+    core's rule, the loop's: `controller.v_max`, else the plant's motor limit V_max (the
+    swing-up's own default limit is the same)."""
+    return _core.balance_law(sc["controller"], plant.V_max)
 
 
 def _lti_controller(sys_: Any, dt: float) -> Callable[[float, tuple, tuple], float]:

@@ -133,10 +133,7 @@ pub fn read<T: Config>(v: &Values, block: Block, prefix: &str, skip: &[&str]) ->
 
 /// The pendulum model from the `NUM_PARAMS` rows starting at `at`.
 pub fn pendulum(v: &Values, at: usize) -> Result<Pendulum, String> {
-    let mut p = [0.0; NUM_PARAMS];
-    p.copy_from_slice(&v.var[at..at + NUM_PARAMS]);
-    let params = Params::from_array(&p).map_err(|e| e.to_string())?;
-    Pendulum::new(params).map_err(|e| e.to_string())
+    Pendulum::from_values(&v.var[at..at + NUM_PARAMS]).map_err(|e| e.to_string())
 }
 
 pub fn state(v: &Values, at: usize) -> State {

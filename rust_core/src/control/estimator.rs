@@ -45,7 +45,7 @@ crate::config! {
         /// Initial estimate.
         x0: State = State::zeros() => "rad|rad|rad/s|rad/s", State;
         /// RK4 substeps per control step (nonlinear observer, EKF).
-        substeps: u32 = 1 => "", Range(1.0, 10000.0);
+        substeps: u32 = 1 => "", Range(1.0, crate::plant::MAX_SUBSTEPS as f64);
         /// EKF process noise spectral density on the state derivatives (diagonal).
         ekf_q: [f64; 4] = [1e-6, 1e-6, 1e-2, 1e-2] => "", NonNegative;
         /// EKF measurement noise variance on [theta, alpha] (diagonal).
@@ -593,6 +593,23 @@ impl Estimator {
                 o.held = held;
                 o.p = Mat4::from_fn(|r, c| s[8 + 4 * r + c]);
             }
+        }
+    }
+
+    /// Updates at which the gain placement failed and the previous gain was kept (only the
+    /// nonlinear observer places a gain as it runs; the others never fail to).
+    pub fn place_failures(&self) -> u64 {
+        match self {
+            Self::Nonlinear(o) => o.place_failures,
+            _ => 0,
+        }
+    }
+
+    /// Restores the count of [`Estimator::place_failures`] (a checkpoint's); a no-op for an
+    /// estimator that places no gain.
+    pub fn set_place_failures(&mut self, n: u64) {
+        if let Self::Nonlinear(o) = self {
+            o.place_failures = n;
         }
     }
 

@@ -42,6 +42,12 @@ crate::config! {
 }
 
 impl StateFeedbackConfig {
+    /// The saturation the law runs with: its own `v_max` if given, else the motor's limit
+    /// `motor_v_max` (the plant's V_max). The one place this rule is written.
+    pub fn resolved_v_max(&self, motor_v_max: f64) -> f64 {
+        self.v_max.unwrap_or(motor_v_max)
+    }
+
     /// The closed-loop poles: given, or from the specs.
     pub fn closed_loop_poles(&self) -> Result<[Complex<f64>; 4], ConfigError> {
         match self.poles {
@@ -82,7 +88,7 @@ impl StateFeedback {
                     .map_err(|e| ConfigError::new("poles", e.0))?
             }
         };
-        Self::from_gain(k, config.v_max.unwrap_or(motor_v_max))
+        Self::from_gain(k, config.resolved_v_max(motor_v_max))
     }
 
     /// A controller with this gain and saturation.

@@ -4,6 +4,10 @@
 use nalgebra::SVector;
 use std::fmt;
 
+/// Most RK4 substeps per control step any block takes (the plant, an estimator): a typo
+/// cannot make one step run for hours.
+pub const MAX_SUBSTEPS: u32 = 10_000;
+
 /// One classical RK4 step of x_dot = f(x).
 #[inline(always)]
 pub fn rk4_step<const N: usize, F>(f: F, x: &SVector<f64, N>, h: f64) -> SVector<f64, N>

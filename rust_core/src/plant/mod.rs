@@ -8,6 +8,7 @@ pub mod params;
 pub mod scalar;
 pub mod sensitivity;
 
+pub use integrate::MAX_SUBSTEPS;
 pub use model::{wrap_angle, Mat4, Pendulum, State, STATE_NAMES};
 pub use params::{Constraint, ParamError, ParamInfo, Params, NUM_PARAMS, PARAM_TABLE};
 pub use scalar::{Plant, StepError};

@@ -4,7 +4,7 @@
 //! The paper's printing errors are corrected here (see `docs/paper-notes.md`):
 //! C(1,2) carries alpha_dot, and the potential is (1/2) m_p g L_p cos(alpha).
 
-use crate::plant::params::{ParamError, Params};
+use crate::plant::params::{ParamError, Params, NUM_PARAMS};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -370,6 +370,20 @@ impl Pendulum {
             k,
             h_max: k.h_max(),
         })
+    }
+
+    /// The model of parameter values in table order (`PARAM_TABLE`), validated as by
+    /// [`Pendulum::new`]: what every boundary holding the numbers builds its model with.
+    pub fn from_values(values: &[f64]) -> Result<Self, ParamError> {
+        let arr: &[f64; NUM_PARAMS] = values.try_into().map_err(|_| ParamError {
+            name: "params".into(),
+            value: values.len() as f64,
+            reason: format!(
+                "needs {NUM_PARAMS} values in table order, got {}",
+                values.len()
+            ),
+        })?;
+        Params::from_array(arr).and_then(Self::new)
     }
 
     /// The paper's parameter set.

@@ -44,7 +44,7 @@ crate::config! {
         /// Initial state [theta, alpha, theta_dot, alpha_dot] (alpha = 0 upright, pi hanging).
         x0: State = State::zeros() => "rad|rad|rad/s|rad/s", State;
         /// RK4 substeps per control step.
-        substeps: u32 = 2 => "", Range(1.0, 10000.0);
+        substeps: u32 = 2 => "", Range(1.0, crate::plant::MAX_SUBSTEPS as f64);
         /// Clamp the input to the motor's limit V_max before it reaches the motor.
         saturate: bool = false => "", Any;
     }
@@ -378,7 +378,7 @@ impl<X: External> ClosedLoop<X> {
         let replaced = external.replaces();
         let c = &config;
         let law = &c.controller.law;
-        let v_max = law.v_max.unwrap_or(model.params().V_max);
+        let v_max = law.resolved_v_max(model.params().V_max);
         let controller = if c.controller.enabled && !replaced.controller {
             Some(
                 StateFeedback::new(&design, law, model.params().V_max)

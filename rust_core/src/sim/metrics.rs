@@ -510,8 +510,19 @@ impl Summarizer {
 
 /// The summary computed from a recorded run.
 pub fn summarize_rows(config: &LoopConfig, basis: Basis, result: &LoopResult) -> Summary {
+    summarize_record(config, basis, &result.rows, result)
+}
+
+/// The summary of record `rows` (row-major, NCOL values a row) of a run that ended as
+/// `result` says (its own rows unused): a run's, a co-simulation's, a composed loop's.
+pub fn summarize_record(
+    config: &LoopConfig,
+    basis: Basis,
+    rows: &[f64],
+    result: &LoopResult,
+) -> Summary {
     let mut s = Summarizer::new(config, basis);
-    for row in result.rows.chunks_exact(NCOL) {
+    for row in rows.chunks_exact(NCOL) {
         if let Ok(r) = row.try_into() {
             s.push(r);
         }
@@ -541,6 +552,58 @@ fn state_map(x: Option<&[f64; 4]>) -> Node {
             .map(|(i, n)| (*n, Node::Number(x.map(|x| x[i]))))
             .collect(),
     )
+}
+
+/// A leaf of a flattened summary: its kind and value (a count is a number).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Leaf {
+    Number(Option<f64>),
+    Flag(Option<bool>),
+    Text(Option<String>),
+}
+
+impl Leaf {
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Leaf::Number(_) => "number",
+            Leaf::Flag(_) => "flag",
+            Leaf::Text(_) => "text",
+        }
+    }
+}
+
+impl Node {
+    /// The leaves by flat name: map keys joined by '.', list items as `[i]`
+    /// (`waypoints[0].overshoot`: the columns of a sweep).
+    pub fn flatten(&self) -> Vec<(String, Leaf)> {
+        let mut out = Vec::with_capacity(64);
+        self.flatten_into("", &mut out);
+        out
+    }
+
+    fn flatten_into(&self, prefix: &str, out: &mut Vec<(String, Leaf)>) {
+        match self {
+            Node::Number(x) => out.push((prefix.to_string(), Leaf::Number(*x))),
+            Node::Count(x) => out.push((prefix.to_string(), Leaf::Number(x.map(|x| x as f64)))),
+            Node::Flag(b) => out.push((prefix.to_string(), Leaf::Flag(*b))),
+            Node::Text(s) => out.push((prefix.to_string(), Leaf::Text(s.clone()))),
+            Node::List(items) => {
+                for (i, it) in items.iter().enumerate() {
+                    it.flatten_into(&format!("{prefix}[{i}]"), out);
+                }
+            }
+            Node::Map(entries) => {
+                for (k, v) in entries {
+                    let key = if prefix.is_empty() {
+                        k.to_string()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    v.flatten_into(&key, out);
+                }
+            }
+        }
+    }
 }
 
 impl Summary {
