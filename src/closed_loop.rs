@@ -2,16 +2,18 @@
 //! any of its controller, estimator or plant replaced by Python objects; the core's metrics of
 //! a run or of any record with the loop's columns; the schema itself; pole placement.
 
-use crate::config::{config_error, from_dict, schema_list, to_dict};
+use crate::config::{config_error, from_dict, parse, schema_list, to_dict};
 use crate::{pendulum, value_error};
 use nalgebra::{Complex, SMatrix};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
+use rotpen_core::config::Valid;
 use rotpen_core::control::place::place;
 use rotpen_core::control::{
     EstimatorConfig, ReferenceConfig, SensorConfig, StateFeedbackConfig, SwingUpConfig,
 };
+use rotpen_core::sim::closed_loop::Native;
 use rotpen_core::sim::closed_loop::{
     ControllerConfig, External, LoopConfig, LoopResult, PlantConfig, Replaced, COLUMNS, NCOL,
 };
@@ -282,7 +284,10 @@ fn run_loop<'py>(
     Bound<'py, PyAny>,
 )> {
     let (model, design) = models(params, design_params)?;
-    let cfg: LoopConfig = from_dict(config)?;
+    let cfg: Valid<LoopConfig> = match config.cast::<ParsedLoop>() {
+        Ok(parsed) => parsed.get().0.clone(),
+        Err(_) => parse(config)?,
+    };
     let none_if = |o: Option<Bound<'py, PyAny>>| o.filter(|v| !v.is_none());
     let blocks = PyBlocks {
         py,
@@ -304,14 +309,15 @@ fn run_loop<'py>(
     }
     let replaced = blocks.replaces();
     let info = PyDict::new(py);
-    let (result, angles_only) = if replaced == Replaced::default() {
+    let dt = cfg.dt;
+    let (result, angles_only, config_used) = if replaced == Replaced::default() {
         // No Python objects inside: the loop runs without the GIL.
-        let mut cl = ClosedLoop::new(model, design, cfg.clone()).map_err(config_error)?;
+        let mut cl = ClosedLoop::from_valid(model, design, cfg, Native).map_err(config_error)?;
         loop_info(py, &cl, &info)?;
-        (py.detach(move || cl.run()), false)
+        let (result, config) = py.detach(move || (cl.run(), cl.config));
+        (result, false, config)
     } else {
-        let mut cl =
-            ClosedLoop::with_external(model, design, cfg.clone(), blocks).map_err(config_error)?;
+        let mut cl = ClosedLoop::from_valid(model, design, cfg, blocks).map_err(config_error)?;
         loop_info(py, &cl, &info)?;
         let result = cl.run();
         let blocks = cl.external_mut();
@@ -320,7 +326,7 @@ fn run_loop<'py>(
             // what the block returned already says so). A Ctrl-C lands in whichever Python code
             // runs at the time: it is the user's, not the block's.
             let tick = result.steps;
-            let t = tick as f64 * cfg.dt;
+            let t = tick as f64 * dt;
             if !blocks.refused && !err.is_instance_of::<pyo3::exceptions::PyKeyboardInterrupt>(py) {
                 let note =
                     format!("raised by a Python block of the loop at tick {tick} (t = {t} s)");
@@ -328,7 +334,8 @@ fn run_loop<'py>(
             }
             return Err(err);
         }
-        (result, blocks.angles_only)
+        let angles_only = blocks.angles_only;
+        (result, angles_only, cl.config)
     };
     if result.rows.is_empty() && result.error.is_some() {
         return Err(value_error(format!(
@@ -341,12 +348,11 @@ fn run_loop<'py>(
     } else {
         Basis::TrueState
     };
-    let summary = summarize_rows(&cfg, basis, &result);
+    let summary = summarize_rows(&config_used, basis, &result);
     info.set_item("steps", result.steps)?;
     info.set_item("error", result.error.clone())?;
     info.set_item("estimator_warnings", result.estimator_warnings)?;
     info.set_item("reference_finished", result.reference_finished)?;
-    info.set_item("config", to_dict(py, &cfg)?)?;
     let n = result.steps;
     let rows = PyArray1::from_vec(py, result.rows).reshape([n, NCOL])?;
     Ok((rows, info, node_to_py(py, &summary.to_node())?))
@@ -512,6 +518,26 @@ fn balance_law<'py>(
     to_dict(py, &law)
 }
 
+/// A loop configuration parsed and validated once (`parse_loop`): `run_loop` takes it as it
+/// is, where a dict would be read and checked again.
+#[pyclass(module = "rotpen._core", name = "LoopConfig", frozen)]
+struct ParsedLoop(Valid<LoopConfig>);
+
+#[pymethods]
+impl ParsedLoop {
+    /// The complete configuration as a dict (every field, the defaults filled in).
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        to_dict(py, &*self.0)
+    }
+}
+
+/// A (partial) loop configuration dict completed with the core's defaults, validated, as the
+/// typed value `run_loop` takes.
+#[pyfunction]
+fn parse_loop(config: &Bound<'_, PyAny>) -> PyResult<ParsedLoop> {
+    parse(config).map(ParsedLoop)
+}
+
 /// A (partial) loop configuration completed with the core's defaults and validated.
 #[pyfunction]
 fn loop_config<'py>(py: Python<'py>, config: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyDict>> {
@@ -636,6 +662,8 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(schema, m)?)?;
     m.add_function(wrap_pyfunction!(loop_config, m)?)?;
     m.add_function(wrap_pyfunction!(balance_law, m)?)?;
+    m.add_function(wrap_pyfunction!(parse_loop, m)?)?;
+    m.add_class::<ParsedLoop>()?;
     m.add_function(wrap_pyfunction!(design_gains, m)?)?;
     m.add_function(wrap_pyfunction!(flat_config, m)?)?;
     m.add_function(wrap_pyfunction!(place_poles, m)?)?;

@@ -10,8 +10,8 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyComplex, PyDict, PyList, PyString};
 use rotpen_core::config::{
-    self, Config, ConfigError as CoreConfigError, Entry, Field, Kind, Meta, Path, Shape, Value,
-    Visitor,
+    self, Config, ConfigError as CoreConfigError, Entry, Field, Kind, Meta, Path, Shape, Valid,
+    Value, Visitor,
 };
 
 pyo3::create_exception!(
@@ -32,15 +32,27 @@ pub(crate) fn config_error(e: CoreConfigError) -> PyErr {
     })
 }
 
-/// Reads a configuration of type `T` from a (possibly partial) dict.
-pub(crate) fn from_dict<T: Config>(obj: &Bound<'_, PyAny>) -> PyResult<T> {
+/// Reads a configuration of type `T` from a (possibly partial) dict and validates it: the
+/// typed value to pass on, parsed once.
+pub(crate) fn parse<T: Config>(obj: &Bound<'_, PyAny>) -> PyResult<Valid<T>> {
     let mut cfg = T::default();
-    update(&mut cfg, obj)?;
-    Ok(cfg)
+    read(&mut cfg, obj)?;
+    Valid::new(cfg).map_err(config_error)
+}
+
+/// Reads a configuration of type `T` from a (possibly partial) dict, validated.
+pub(crate) fn from_dict<T: Config>(obj: &Bound<'_, PyAny>) -> PyResult<T> {
+    parse(obj).map(Valid::into_inner)
 }
 
 /// Overwrites the fields of `cfg` that the dict gives, then validates the whole.
 pub(crate) fn update<T: Config>(cfg: &mut T, obj: &Bound<'_, PyAny>) -> PyResult<()> {
+    read(cfg, obj)?;
+    config::validate(cfg).map_err(config_error)
+}
+
+/// Overwrites the fields of `cfg` that the dict gives (types checked, unknown keys refused).
+fn read<T: Config>(cfg: &mut T, obj: &Bound<'_, PyAny>) -> PyResult<()> {
     let dict = obj.cast::<PyDict>().map_err(|_| {
         config_error(CoreConfigError::new(
             "",
@@ -53,10 +65,10 @@ pub(crate) fn update<T: Config>(cfg: &mut T, obj: &Bound<'_, PyAny>) -> PyResult
         error: None,
     };
     r.fields_of(cfg);
-    if let Some(e) = r.error {
-        return Err(config_error(e));
+    match r.error {
+        Some(e) => Err(config_error(e)),
+        None => Ok(()),
     }
-    config::validate(cfg).map_err(config_error)
 }
 
 struct Level<'py> {

@@ -25,7 +25,7 @@ import numpy as np
 
 from . import _core
 from .params import PARAM_NAMES, PRESET_NAMES, Params
-from .record import COLUMNS, SCENARIO_FIELDS, Run, loop_part
+from .record import COLUMNS, SCENARIO_FIELDS, Run, loop_part  # noqa: F401 (scenario.loop_part: its users)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -152,6 +152,12 @@ def _read(path: Path) -> dict:
 
 def load(scenario: str | Path | dict) -> dict:
     """A complete, checked scenario dict from a shipped name, a TOML path, or a (partial) dict."""
+    return _load(scenario)[0]
+
+
+def _load(scenario: str | Path | dict) -> tuple[dict, Any]:
+    """`load`'s scenario dict, and its loop configuration as the core parsed and checked it
+    (`_core.LoopConfig`: what `run` passes on, so the loop is read once)."""
     if isinstance(scenario, dict):
         data = copy.deepcopy(scenario)
     elif isinstance(scenario, (str, Path)) and str(scenario).strip():
@@ -182,9 +188,10 @@ def load(scenario: str | Path | dict) -> dict:
     params_of(sc["params"], "params")
     if sc["design_params"] is not None:
         params_of(sc["design_params"], "design_params")
-    # The core completes the loop with its defaults and checks every field.
-    sc.update(_core.loop_config(loop))
-    return sc
+    # The core completes the loop with its defaults and checks every field, once.
+    parsed = _core.parse_loop(loop)
+    sc.update(parsed.to_dict())
+    return sc, parsed
 
 
 def params_of(table: Any, where: str = "params") -> Params:
@@ -306,10 +313,10 @@ def run(
     rad/s), else a ValueError naming it and the tick. An exception raised by any of them is
     raised again as itself, with the tick it happened at in its notes.
     """
-    sc = load(scenario)
+    sc, loop = _load(scenario)
     plant_params, design = models(sc, params, design_params)
     ctl = _controller(controller, sc["dt"])
-    rows, info, metrics = _core.run_loop(plant_params, loop_part(sc), design, ctl, estimator, plant)
+    rows, info, metrics = _core.run_loop(plant_params, loop, design, ctl, estimator, plant)
     data = {name: rows[:, i].copy() for i, name in enumerate(COLUMNS)}
     if sc["compare_linear"]:
         lin = _linear_response(design, np.asarray(sc["plant"]["x0"]), data["u"], sc["dt"])
@@ -317,5 +324,4 @@ def run(
             data[f"{n}_lin"] = lin[:, i]
     gains = {k: info.pop(k) for k in ("K", "controller_poles", "v_max", "L")}
     gains["controller"] = "external" if controller is not None else "state feedback"
-    info.pop("config", None)
     return Run(sc, plant_params, design, gains, data, info, metrics)

@@ -34,5 +34,5 @@ pub use check::{show, Check, ConfigError};
 pub use flat::{flat_len, flat_rows, from_flat, FlatRow, Scalar};
 pub use schema::{schema, Entry, Kind, Value};
 pub use set::set_path;
-pub use validate::validate;
+pub use validate::{validate, Valid};
 pub use visit::{Choice, Config, Field, Meta, Path, Shape, Visitor};

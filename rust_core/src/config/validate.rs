@@ -3,6 +3,30 @@
 use super::{Config, ConfigError, Field, Meta, Path, Shape, Visitor};
 use nalgebra::Complex;
 
+/// A configuration that passed [`validate`]: the typed value a boundary parses and checks once
+/// and passes on (a constructor that takes one does not check it again).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Valid<T>(T);
+
+impl<T: Config> Valid<T> {
+    /// `config` if it passes [`validate`].
+    pub fn new(config: T) -> Result<Self, ConfigError> {
+        validate(&config)?;
+        Ok(Self(config))
+    }
+
+    pub fn into_inner(self) -> T {
+        self.0
+    }
+}
+
+impl<T> std::ops::Deref for Valid<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        &self.0
+    }
+}
+
 /// Checks every field and every cross-field rule; the first failure, named by its path.
 pub fn validate<T: Config>(config: &T) -> Result<(), ConfigError> {
     let mut v = Validator {

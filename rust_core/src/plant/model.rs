@@ -383,7 +383,8 @@ impl Pendulum {
                 values.len()
             ),
         })?;
-        Params::from_array(arr).and_then(Self::new)
+        // Validated once, by `new`.
+        Self::new(Params::unvalidated(arr))
     }
 
     /// The paper's parameter set.

@@ -143,11 +143,17 @@ macro_rules! param_table {
 
             /// Builds from values in table order, validating every entry.
             pub fn from_array(v: &[f64; NUM_PARAMS]) -> Result<Self, ParamError> {
-                let mut it = v.iter().copied();
-                // The macro expands one `next()` per field, in table order.
-                let p = Params { $( $field: it.next().unwrap_or(f64::NAN), )* };
+                let p = Self::unvalidated(v);
                 p.validate()?;
                 Ok(p)
+            }
+
+            /// The values in table order as they are, for a caller that validates next
+            /// (`Pendulum::new` does).
+            pub(crate) fn unvalidated(v: &[f64; NUM_PARAMS]) -> Self {
+                let mut it = v.iter().copied();
+                // The macro expands one `next()` per field, in table order.
+                Params { $( $field: it.next().unwrap_or(f64::NAN), )* }
             }
 
             fn preset(paper: bool) -> Self {

@@ -18,7 +18,7 @@
 //! 7. row k is recorded; the plant advances x_k -> x_{k+1} with u held;
 //!    `estimator.set_input(u)`.
 
-use crate::config::{validate, ConfigError};
+use crate::config::{ConfigError, Valid};
 use crate::control::estimator::{Estimator, EstimatorConfig, EstimatorKind};
 use crate::control::feedback::StateFeedbackConfig;
 use crate::control::{
@@ -374,7 +374,18 @@ impl<X: External> ClosedLoop<X> {
         config: LoopConfig,
         external: X,
     ) -> Result<Self, ConfigError> {
-        validate(&config)?;
+        Self::from_valid(model, design, Valid::new(config)?, external)
+    }
+
+    /// As [`ClosedLoop::with_external`], for a configuration already validated (not checked
+    /// again).
+    pub fn from_valid(
+        model: Pendulum,
+        design: Pendulum,
+        config: Valid<LoopConfig>,
+        external: X,
+    ) -> Result<Self, ConfigError> {
+        let config = config.into_inner();
         let replaced = external.replaces();
         let c = &config;
         let law = &c.controller.law;
