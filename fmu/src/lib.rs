@@ -9,8 +9,8 @@
 //!
 //! Every instance owns its data, so any number of instances can run at once in any threads;
 //! one instance refuses a second concurrent call (a per-instance try-lock) instead of racing.
-//! The only process-wide mutable data is the registry of live FMU states
-//! ([`component::states`]).
+//! The process-wide mutable data is the registry of live FMU states ([`component::states`])
+//! and the counter that gives each instance its id (a state's owner), an atomic.
 
 pub mod checks;
 pub mod component;

@@ -250,8 +250,10 @@ pub struct LoopResult {
     pub reference_finished: bool,
 }
 
-/// Blocks supplied from outside the core (e.g. Python callables): each method returns None
-/// when that block is not replaced. [`Native`] replaces nothing.
+/// Blocks supplied from outside the core (e.g. Python callables). [`External::replaces`] says
+/// which blocks are replaced, and the loop calls only those blocks' methods; each returns an
+/// `Err` with the reason when the block fails (the defaults: an error for a block that is
+/// not there, nothing to do for a reset or an input). [`Native`] replaces nothing.
 pub trait External {
     /// Which blocks are replaced (decided once, when the loop is built).
     fn replaces(&self) -> Replaced {
