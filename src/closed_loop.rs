@@ -407,43 +407,25 @@ fn summarize<'py>(
     node_to_py(py, &summarize_record(&cfg, basis, flat, &result).to_node())
 }
 
-/// Runs `$body` with `$T` the configuration type named `$name`: "loop" (a whole scenario), or
-/// one block's ("plant", "sensor", "controller", "estimator", "reference", "swing_up"); an
-/// unknown name is a ValueError listing the known ones. The one list of those names.
+/// Runs `$body` with `$T` the configuration type named `$name` ("loop", a whole scenario, or
+/// a block's); an unknown name is a ValueError listing the known ones. The list below is the
+/// one list of those names.
 macro_rules! by_config_name {
     ($name:expr, $T:ident => $body:expr) => {
+        by_config_name!(@match $name, $T => $body;
+            "loop" LoopConfig, "plant" PlantConfig, "sensor" SensorConfig,
+            "controller" StateFeedbackConfig, "estimator" EstimatorConfig,
+            "reference" ReferenceConfig, "swing_up" SwingUpConfig)
+    };
+    (@match $name:expr, $T:ident => $body:expr; $($key:literal $ty:ty),*) => {
         match $name {
-            "loop" => {
-                type $T = LoopConfig;
+            $($key => {
+                type $T = $ty;
                 $body
-            }
-            "plant" => {
-                type $T = PlantConfig;
-                $body
-            }
-            "sensor" => {
-                type $T = SensorConfig;
-                $body
-            }
-            "controller" => {
-                type $T = StateFeedbackConfig;
-                $body
-            }
-            "estimator" => {
-                type $T = EstimatorConfig;
-                $body
-            }
-            "reference" => {
-                type $T = ReferenceConfig;
-                $body
-            }
-            "swing_up" => {
-                type $T = SwingUpConfig;
-                $body
-            }
+            })*
             n => Err(value_error(format!(
-                "no configuration {n:?}; known: loop, plant, sensor, controller, estimator, \
-                 reference, swing_up"
+                "no configuration {n:?}; known: {}",
+                [$($key),*].join(", ")
             ))),
         }
     };
