@@ -1,6 +1,8 @@
-//! The closed loop from a scenario's configuration dict (read through the core schema), with
-//! any of its controller, estimator or plant replaced by Python objects; the core's metrics of
-//! a run or of any record with the loop's columns; the schema itself; pole placement.
+//! The closed loop from a scenario's configuration (a dict read through the core schema, or a
+//! `LoopConfig` parsed once), with any of its controller, estimator or plant replaced by
+//! Python objects; the core's metrics of a run or of any record with the loop's columns; the
+//! schema itself and the flat rows of every configuration; the balance law's voltage limit;
+//! pole placement.
 
 use crate::config::{config_error, from_dict, parse, schema_list, to_dict};
 use crate::{pendulum, value_error};

@@ -1,5 +1,6 @@
 //! ODE integrators on fixed-size vectors: fixed-step RK4 for the hot loop (deterministic,
-//! allocation-free) and adaptive Dormand-Prince 5(4) as an accuracy reference.
+//! allocation-free) and adaptive Dormand-Prince 5(4) as an accuracy reference, and the cap on
+//! RK4 substeps per control step ([`MAX_SUBSTEPS`]).
 
 use nalgebra::SVector;
 use std::fmt;
