@@ -1,21 +1,25 @@
-//! The closed loop from a scenario's configuration dict (read through the core schema), with
-//! any of its controller, estimator or plant replaced by Python objects; the core's metrics of
-//! a run or of any record with the loop's columns; the schema itself; pole placement.
+//! The closed loop from a scenario's configuration (a dict read through the core schema, or a
+//! `LoopConfig` parsed once), with any of its controller, estimator or plant replaced by
+//! Python objects; the core's metrics of a run or of any record with the loop's columns; the
+//! schema itself and the flat rows of every configuration; the balance law's voltage limit;
+//! pole placement.
 
-use crate::config::{config_error, from_dict, schema_list, to_dict};
+use crate::config::{config_error, from_dict, parse, schema_list, to_dict};
 use crate::{pendulum, value_error};
 use nalgebra::{Complex, SMatrix};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
+use rotpen_core::config::Valid;
 use rotpen_core::control::place::place;
 use rotpen_core::control::{
     EstimatorConfig, ReferenceConfig, SensorConfig, StateFeedbackConfig, SwingUpConfig,
 };
+use rotpen_core::sim::closed_loop::Native;
 use rotpen_core::sim::closed_loop::{
-    External, LoopConfig, LoopResult, PlantConfig, Replaced, COLUMNS, NCOL,
+    ControllerConfig, External, LoopConfig, LoopResult, PlantConfig, Replaced, COLUMNS, NCOL,
 };
-use rotpen_core::sim::metrics::{summarize_rows, Basis, Node, Summarizer};
+use rotpen_core::sim::metrics::{summarize_record, summarize_rows, Basis, Node};
 use rotpen_core::{ClosedLoop, Mat4, Pendulum, State};
 
 /// A metrics tree as nested dicts and lists of plain Python values (None where missing).
@@ -282,7 +286,10 @@ fn run_loop<'py>(
     Bound<'py, PyAny>,
 )> {
     let (model, design) = models(params, design_params)?;
-    let cfg: LoopConfig = from_dict(config)?;
+    let cfg: Valid<LoopConfig> = match config.cast::<ParsedLoop>() {
+        Ok(parsed) => parsed.get().0.clone(),
+        Err(_) => parse(config)?,
+    };
     let none_if = |o: Option<Bound<'py, PyAny>>| o.filter(|v| !v.is_none());
     let blocks = PyBlocks {
         py,
@@ -304,14 +311,15 @@ fn run_loop<'py>(
     }
     let replaced = blocks.replaces();
     let info = PyDict::new(py);
-    let (result, angles_only) = if replaced == Replaced::default() {
+    let dt = cfg.dt;
+    let (result, angles_only, config_used) = if replaced == Replaced::default() {
         // No Python objects inside: the loop runs without the GIL.
-        let mut cl = ClosedLoop::new(model, design, cfg.clone()).map_err(config_error)?;
+        let mut cl = ClosedLoop::from_valid(model, design, cfg, Native).map_err(config_error)?;
         loop_info(py, &cl, &info)?;
-        (py.detach(move || cl.run()), false)
+        let (result, config) = py.detach(move || (cl.run(), cl.config));
+        (result, false, config)
     } else {
-        let mut cl =
-            ClosedLoop::with_external(model, design, cfg.clone(), blocks).map_err(config_error)?;
+        let mut cl = ClosedLoop::from_valid(model, design, cfg, blocks).map_err(config_error)?;
         loop_info(py, &cl, &info)?;
         let result = cl.run();
         let blocks = cl.external_mut();
@@ -320,7 +328,7 @@ fn run_loop<'py>(
             // what the block returned already says so). A Ctrl-C lands in whichever Python code
             // runs at the time: it is the user's, not the block's.
             let tick = result.steps;
-            let t = tick as f64 * cfg.dt;
+            let t = tick as f64 * dt;
             if !blocks.refused && !err.is_instance_of::<pyo3::exceptions::PyKeyboardInterrupt>(py) {
                 let note =
                     format!("raised by a Python block of the loop at tick {tick} (t = {t} s)");
@@ -328,7 +336,8 @@ fn run_loop<'py>(
             }
             return Err(err);
         }
-        (result, blocks.angles_only)
+        let angles_only = blocks.angles_only;
+        (result, angles_only, cl.config)
     };
     if result.rows.is_empty() && result.error.is_some() {
         return Err(value_error(format!(
@@ -341,12 +350,11 @@ fn run_loop<'py>(
     } else {
         Basis::TrueState
     };
-    let summary = summarize_rows(&cfg, basis, &result);
+    let summary = summarize_rows(&config_used, basis, &result);
     info.set_item("steps", result.steps)?;
     info.set_item("error", result.error.clone())?;
     info.set_item("estimator_warnings", result.estimator_warnings)?;
     info.set_item("reference_finished", result.reference_finished)?;
-    info.set_item("config", to_dict(py, &cfg)?)?;
     let n = result.steps;
     let rows = PyArray1::from_vec(py, result.rows).reshape([n, NCOL])?;
     Ok((rows, info, node_to_py(py, &summary.to_node())?))
@@ -381,42 +389,55 @@ fn summarize<'py>(
             )))
         }
     };
-    let a = rows.as_array();
-    let mut s = Summarizer::new(&cfg, basis);
-    let mut row = [0.0; NCOL];
-    for r in a.rows() {
-        for (o, v) in row.iter_mut().zip(r.iter()) {
-            *o = *v;
+    let steps = rows.shape()[0];
+    // Row-major as given (Python passes a C-contiguous array), else copied in row order.
+    let copied: Vec<f64>;
+    let flat = match rows.as_slice() {
+        Ok(s) => s,
+        Err(_) => {
+            copied = rows.as_array().iter().copied().collect();
+            &copied
         }
-        s.push(&row);
-    }
+    };
     let result = LoopResult {
         rows: Vec::new(),
-        steps: a.nrows(),
+        steps,
         error,
         estimator_warnings,
         reference_finished,
     };
-    node_to_py(py, &s.finish(&result).to_node())
+    node_to_py(py, &summarize_record(&cfg, basis, flat, &result).to_node())
+}
+
+/// Runs `$body` with `$T` the configuration type named `$name` ("loop", a whole scenario, or
+/// a block's); an unknown name is a ValueError listing the known ones. The list below is the
+/// one list of those names.
+macro_rules! by_config_name {
+    ($name:expr, $T:ident => $body:expr) => {
+        by_config_name!(@match $name, $T => $body;
+            "loop" LoopConfig, "plant" PlantConfig, "sensor" SensorConfig,
+            "controller" StateFeedbackConfig, "estimator" EstimatorConfig,
+            "reference" ReferenceConfig, "swing_up" SwingUpConfig)
+    };
+    (@match $name:expr, $T:ident => $body:expr; $($key:literal $ty:ty),*) => {
+        match $name {
+            $($key => {
+                type $T = $ty;
+                $body
+            })*
+            n => Err(value_error(format!(
+                "no configuration {n:?}; known: {}",
+                [$($key),*].join(", ")
+            ))),
+        }
+    };
 }
 
 /// The schema of a configuration: "loop" (a whole scenario), or one block's ("plant",
 /// "sensor", "controller", "estimator", "reference", "swing_up").
 #[pyfunction]
 fn schema<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyList>> {
-    match name {
-        "loop" => schema_list::<LoopConfig>(py),
-        "plant" => schema_list::<PlantConfig>(py),
-        "sensor" => schema_list::<SensorConfig>(py),
-        "controller" => schema_list::<StateFeedbackConfig>(py),
-        "estimator" => schema_list::<EstimatorConfig>(py),
-        "reference" => schema_list::<ReferenceConfig>(py),
-        "swing_up" => schema_list::<SwingUpConfig>(py),
-        n => Err(value_error(format!(
-            "no configuration {n:?}; known: loop, plant, sensor, controller, estimator, \
-             reference, swing_up"
-        ))),
-    }
+    by_config_name!(name, T => schema_list::<T>(py))
 }
 
 /// The gains a loop configuration is built with on these models, without running it:
@@ -448,16 +469,8 @@ fn flat_config<'py>(
     prefix: &str,
 ) -> PyResult<Bound<'py, PyList>> {
     use rotpen_core::config::{flat_rows, FlatRow, Scalar};
-    let rows: Vec<FlatRow> = match name {
-        "loop" => flat_rows(&from_dict::<LoopConfig>(config)?, prefix),
-        "plant" => flat_rows(&from_dict::<PlantConfig>(config)?, prefix),
-        "sensor" => flat_rows(&from_dict::<SensorConfig>(config)?, prefix),
-        "controller" => flat_rows(&from_dict::<StateFeedbackConfig>(config)?, prefix),
-        "estimator" => flat_rows(&from_dict::<EstimatorConfig>(config)?, prefix),
-        "reference" => flat_rows(&from_dict::<ReferenceConfig>(config)?, prefix),
-        "swing_up" => flat_rows(&from_dict::<SwingUpConfig>(config)?, prefix),
-        n => return Err(value_error(format!("no configuration {n:?}"))),
-    };
+    let rows: Vec<FlatRow> =
+        by_config_name!(name, T => from_dict::<T>(config).map(|c| flat_rows(&c, prefix)))?;
     let out = PyList::empty(py);
     for r in rows {
         let (ty, v): (&str, Bound<'py, PyAny>) = match r.scalar {
@@ -473,6 +486,40 @@ fn flat_config<'py>(
         out.append((r.name, ty, v))?;
     }
     Ok(out)
+}
+
+/// The state-feedback law of a loop's `controller` table with its voltage limit resolved as the
+/// loop resolves it (`StateFeedbackConfig::resolved_v_max`): its own `v_max`, else the plant's
+/// motor limit `motor_v_max`.
+#[pyfunction]
+fn balance_law<'py>(
+    py: Python<'py>,
+    controller: &Bound<'py, PyAny>,
+    motor_v_max: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let mut law = from_dict::<ControllerConfig>(controller)?.law;
+    law.v_max = Some(law.resolved_v_max(motor_v_max));
+    to_dict(py, &law)
+}
+
+/// A loop configuration parsed and validated once (`parse_loop`): `run_loop` takes it as it
+/// is, where a dict would be read and checked again.
+#[pyclass(module = "rotpen._core", name = "LoopConfig", frozen)]
+struct ParsedLoop(Valid<LoopConfig>);
+
+#[pymethods]
+impl ParsedLoop {
+    /// The complete configuration as a dict (every field, the defaults filled in).
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        to_dict(py, &*self.0)
+    }
+}
+
+/// A (partial) loop configuration dict completed with the core's defaults, validated, as the
+/// typed value `run_loop` takes.
+#[pyfunction]
+fn parse_loop(config: &Bound<'_, PyAny>) -> PyResult<ParsedLoop> {
+    parse(config).map(ParsedLoop)
 }
 
 /// A (partial) loop configuration completed with the core's defaults and validated.
@@ -598,6 +645,9 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(summarize, m)?)?;
     m.add_function(wrap_pyfunction!(schema, m)?)?;
     m.add_function(wrap_pyfunction!(loop_config, m)?)?;
+    m.add_function(wrap_pyfunction!(balance_law, m)?)?;
+    m.add_function(wrap_pyfunction!(parse_loop, m)?)?;
+    m.add_class::<ParsedLoop>()?;
     m.add_function(wrap_pyfunction!(design_gains, m)?)?;
     m.add_function(wrap_pyfunction!(flat_config, m)?)?;
     m.add_function(wrap_pyfunction!(place_poles, m)?)?;

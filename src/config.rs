@@ -10,8 +10,8 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyComplex, PyDict, PyList, PyString};
 use rotpen_core::config::{
-    self, Config, ConfigError as CoreConfigError, Entry, Field, Kind, Meta, Path, Shape, Value,
-    Visitor,
+    self, Config, ConfigError as CoreConfigError, Entry, Field, Kind, Meta, Path, Shape, Valid,
+    Value, Visitor,
 };
 
 pyo3::create_exception!(
@@ -32,15 +32,27 @@ pub(crate) fn config_error(e: CoreConfigError) -> PyErr {
     })
 }
 
-/// Reads a configuration of type `T` from a (possibly partial) dict.
-pub(crate) fn from_dict<T: Config>(obj: &Bound<'_, PyAny>) -> PyResult<T> {
+/// Reads a configuration of type `T` from a (possibly partial) dict and validates it: the
+/// typed value to pass on, parsed once.
+pub(crate) fn parse<T: Config>(obj: &Bound<'_, PyAny>) -> PyResult<Valid<T>> {
     let mut cfg = T::default();
-    update(&mut cfg, obj)?;
-    Ok(cfg)
+    read(&mut cfg, obj)?;
+    Valid::new(cfg).map_err(config_error)
+}
+
+/// Reads a configuration of type `T` from a (possibly partial) dict, validated.
+pub(crate) fn from_dict<T: Config>(obj: &Bound<'_, PyAny>) -> PyResult<T> {
+    parse(obj).map(Valid::into_inner)
 }
 
 /// Overwrites the fields of `cfg` that the dict gives, then validates the whole.
 pub(crate) fn update<T: Config>(cfg: &mut T, obj: &Bound<'_, PyAny>) -> PyResult<()> {
+    read(cfg, obj)?;
+    config::validate(cfg).map_err(config_error)
+}
+
+/// Overwrites the fields of `cfg` that the dict gives (types checked, unknown keys refused).
+fn read<T: Config>(cfg: &mut T, obj: &Bound<'_, PyAny>) -> PyResult<()> {
     let dict = obj.cast::<PyDict>().map_err(|_| {
         config_error(CoreConfigError::new(
             "",
@@ -52,14 +64,11 @@ pub(crate) fn update<T: Config>(cfg: &mut T, obj: &Bound<'_, PyAny>) -> PyResult
         path: Path::default(),
         error: None,
     };
-    cfg.visit(&mut r);
-    if r.error.is_none() {
-        r.close_level();
+    r.fields_of(cfg);
+    match r.error {
+        Some(e) => Err(config_error(e)),
+        None => Ok(()),
     }
-    if let Some(e) = r.error {
-        return Err(config_error(e));
-    }
-    config::validate(cfg).map_err(config_error)
 }
 
 struct Level<'py> {
@@ -270,6 +279,14 @@ impl<'py> Reader<'py> {
         }
     }
 
+    /// Reads `x`'s fields from the current level, then refuses the keys no field took.
+    fn fields_of<T: Config>(&mut self, x: &mut T) {
+        x.visit(self);
+        if self.error.is_none() {
+            self.close_level();
+        }
+    }
+
     fn with<T>(&mut self, m: &Meta, r: Result<T, String>, set: impl FnOnce(T)) {
         match r {
             Ok(x) => set(x),
@@ -450,12 +467,7 @@ impl<'py> Visitor for Reader<'py> {
             return;
         };
         self.levels.push(Level::new(d.clone()));
-        let pushed = self.path.push(m.name);
-        x.visit(self);
-        if self.error.is_none() {
-            self.close_level();
-        }
-        self.path.pop(pushed);
+        self.within(m.name, |r| r.fields_of(x));
         self.levels.pop();
     }
 
@@ -479,16 +491,15 @@ impl<'py> Visitor for Reader<'py> {
             };
             let mut t = T::default();
             self.levels.push(Level::item(d.clone()));
-            let pushed = self.path.push(&name);
-            t.visit(self);
-            if self.error.is_none() {
-                self.close_level();
-            }
-            self.path.pop(pushed);
+            self.within(&name, |r| r.fields_of(&mut t));
             self.levels.pop();
             out.push(t);
         }
         *x = out;
+    }
+
+    fn path(&mut self) -> Option<&mut Path> {
+        Some(&mut self.path)
     }
 }
 

@@ -9,8 +9,10 @@ import numpy.typing as npt
 ArrayLike = npt.ArrayLike
 __version__: str
 STATE_NAMES: list[str]
-#: The most control ticks one run may take (rotpen_core::closed_loop::MAX_STEPS).
+#: The most control ticks one run may take (rotpen_core::sim::closed_loop::MAX_STEPS).
 MAX_STEPS: int
+#: The most RK4 substeps per control step (rotpen_core::plant::MAX_SUBSTEPS).
+MAX_SUBSTEPS: int
 
 def param_table() -> list[dict[str, Any]]: ...
 def validate_params(params: Any) -> None: ...
@@ -59,11 +61,18 @@ METRICS: list[tuple[str, str, str]]
 
 def schema(name: str) -> list[dict[str, Any]]: ...
 def loop_config(config: dict[str, Any]) -> dict[str, Any]: ...
+
+class LoopConfig:
+    """A loop configuration parsed and validated once; `run_loop` takes it as it is."""
+    def to_dict(self) -> dict[str, Any]: ...
+
+def parse_loop(config: dict[str, Any]) -> LoopConfig: ...
+def balance_law(controller: dict[str, Any], motor_v_max: float) -> dict[str, Any]: ...
 def flat_config(name: str, config: dict[str, Any], prefix: str = "") -> list[tuple[str, str, Any]]: ...
 def design_gains(params: Any, config: dict[str, Any], design_params: Any = None) -> dict[str, Any]: ...
 def run_loop(
     params: Any,
-    config: dict[str, Any],
+    config: dict[str, Any] | LoopConfig,
     design_params: Any = None,
     controller: Any = None,
     estimator: Any = None,

@@ -1,8 +1,13 @@
 //! ODE integrators on fixed-size vectors: fixed-step RK4 for the hot loop (deterministic,
-//! allocation-free) and adaptive Dormand-Prince 5(4) as an accuracy reference.
+//! allocation-free) and adaptive Dormand-Prince 5(4) as an accuracy reference, and the cap on
+//! RK4 substeps per control step ([`MAX_SUBSTEPS`]).
 
 use nalgebra::SVector;
 use std::fmt;
+
+/// Most RK4 substeps per control step any block takes (the plant, an estimator): a typo
+/// cannot make one step run for hours.
+pub const MAX_SUBSTEPS: u32 = 10_000;
 
 /// One classical RK4 step of x_dot = f(x).
 #[inline(always)]

@@ -18,7 +18,7 @@
 //! 7. row k is recorded; the plant advances x_k -> x_{k+1} with u held;
 //!    `estimator.set_input(u)`.
 
-use crate::config::{control_steps, validate, ConfigError};
+use crate::config::{ConfigError, Valid};
 use crate::control::estimator::{Estimator, EstimatorConfig, EstimatorKind};
 use crate::control::feedback::StateFeedbackConfig;
 use crate::control::{
@@ -44,7 +44,7 @@ crate::config! {
         /// Initial state [theta, alpha, theta_dot, alpha_dot] (alpha = 0 upright, pi hanging).
         x0: State = State::zeros() => "rad|rad|rad/s|rad/s", State;
         /// RK4 substeps per control step.
-        substeps: u32 = 2 => "", Range(1.0, 10000.0);
+        substeps: u32 = 2 => "", Range(1.0, crate::plant::MAX_SUBSTEPS as f64);
         /// Clamp the input to the motor's limit V_max before it reaches the motor.
         saturate: bool = false => "", Any;
     }
@@ -88,6 +88,28 @@ crate::config! {
 pub const MAX_STEPS: usize = 100_000_000;
 /// Most RK4 substeps (plant and estimator together) a run may take (about a minute or two).
 pub const MAX_WORK: f64 = 2e9;
+
+/// round(duration / dt), the control periods of a run or an episode, checked to be at least
+/// one and at most `max` (`what` names them in the message, e.g. "ticks per run").
+pub fn control_steps(duration: f64, dt: f64, max: f64, what: &str) -> Result<f64, ConfigError> {
+    let steps = (duration / dt).round();
+    if steps < 1.0 {
+        return Err(ConfigError::new(
+            "duration",
+            format!("must be at least one control period dt = {dt}, got {duration}"),
+        ));
+    }
+    if steps > max {
+        return Err(ConfigError::new(
+            "duration",
+            format!(
+                "duration / dt = {steps:e} exceeds the cap of {max} {what} ({:.0} s at dt = {dt})",
+                max * dt
+            ),
+        ));
+    }
+    Ok(steps)
+}
 
 fn check_loop(c: &LoopConfig) -> Result<(), ConfigError> {
     let steps = control_steps(c.duration, c.dt, MAX_STEPS as f64, "ticks per run")?;
@@ -228,8 +250,10 @@ pub struct LoopResult {
     pub reference_finished: bool,
 }
 
-/// Blocks supplied from outside the core (e.g. Python callables): each method returns None
-/// when that block is not replaced. [`Native`] replaces nothing.
+/// Blocks supplied from outside the core (e.g. Python callables). [`External::replaces`] says
+/// which blocks are replaced, and the loop calls only those blocks' methods; each returns an
+/// `Err` with the reason when the block fails (the defaults: an error for a block that is
+/// not there, nothing to do for a reset or an input). [`Native`] replaces nothing.
 pub trait External {
     /// Which blocks are replaced (decided once, when the loop is built).
     fn replaces(&self) -> Replaced {
@@ -352,11 +376,22 @@ impl<X: External> ClosedLoop<X> {
         config: LoopConfig,
         external: X,
     ) -> Result<Self, ConfigError> {
-        validate(&config)?;
+        Self::from_valid(model, design, Valid::new(config)?, external)
+    }
+
+    /// As [`ClosedLoop::with_external`], for a configuration already validated (not checked
+    /// again).
+    pub fn from_valid(
+        model: Pendulum,
+        design: Pendulum,
+        config: Valid<LoopConfig>,
+        external: X,
+    ) -> Result<Self, ConfigError> {
+        let config = config.into_inner();
         let replaced = external.replaces();
         let c = &config;
         let law = &c.controller.law;
-        let v_max = law.v_max.unwrap_or(model.params().V_max);
+        let v_max = law.resolved_v_max(model.params().V_max);
         let controller = if c.controller.enabled && !replaced.controller {
             Some(
                 StateFeedback::new(&design, law, model.params().V_max)
