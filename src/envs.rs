@@ -11,7 +11,7 @@ use numpy::{
 };
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
-use rotpen_core::rl::vec_env::{EnvConfig, EnvError, StepOut, VecEnv as CoreVecEnv};
+use rotpen_core::rl::{EnvConfig, EnvError, StepOut, VecEnv as CoreVecEnv};
 use rotpen_core::{Params, Pendulum, NUM_PARAMS};
 
 fn env_error(e: EnvError) -> PyErr {

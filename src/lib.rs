@@ -86,8 +86,8 @@ fn numpy_kind(obj: &Bound<'_, PyAny>) -> Option<u8> {
 
 const REAL_KINDS: &[u8] = b"fiu";
 
-/// Most threads a call may ask for (more is a typo, not a machine).
-pub(crate) const MAX_THREADS: i64 = 1024;
+/// Most threads a call may ask for: the core's limit.
+pub(crate) const MAX_THREADS: i64 = rotpen_core::parallel::MAX_THREADS as i64;
 
 /// A real number: an int or float (not a bool), or a numpy real scalar or 0-d array. Strings,
 /// bytes, bools and complex numbers are refused, not coerced: a ValueError naming `name`.

@@ -11,11 +11,11 @@ use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyString, PyTuple};
 use rotpen_core::config::{set_path, validate};
+use rotpen_core::parallel::Threads;
 use rotpen_core::sim::closed_loop::LoopConfig;
 use rotpen_core::sim::metrics::{Node, Summary};
 use rotpen_core::sim::sweep::{run_each, Case};
 use rotpen_core::{Params, Pendulum, NUM_PARAMS};
-use std::sync::{Arc, Mutex, OnceLock};
 
 /// A leaf of a flattened summary: its kind and value.
 enum Leaf {
@@ -130,42 +130,16 @@ fn columns<'py>(py: Python<'py>, summaries: &[Summary]) -> PyResult<Bound<'py, P
     PyTuple::new(py, [cols.into_any(), kinds.into_any()])
 }
 
-/// A rayon pool of `threads` threads (None: rayon's global pool, all cores), built once per
-/// thread count and kept: a sweep calls the core once per chunk, and building a pool costs
-/// a few hundred microseconds.
-fn pool(threads: usize) -> PyResult<Option<Arc<rayon::ThreadPool>>> {
-    type Pools = Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>>;
-    static POOLS: OnceLock<Pools> = OnceLock::new();
-    if threads == 0 {
-        return Ok(None);
-    }
+/// The threads of a call: `threads` (0: one per core) on the core's one pool, whose workers
+/// stay up between calls (a sweep calls the core once per chunk).
+fn threads_arg(threads: usize) -> PyResult<Threads> {
     if threads > MAX_THREADS as usize {
         return Err(value_error(format!(
             "threads must be at most {MAX_THREADS} (0 = all cores), got {threads}"
         )));
     }
-    let mut pools = POOLS
-        .get_or_init(Default::default)
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
-    if let Some((_, p)) = pools.iter().find(|(n, _)| *n == threads) {
-        return Ok(Some(p.clone()));
-    }
-    let p = Arc::new(
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .map_err(|e| value_error(format!("threads: {e}")))?,
-    );
-    pools.push((threads, p.clone()));
-    Ok(Some(p))
-}
-
-fn in_pool<T: Send>(pool: &Option<Arc<rayon::ThreadPool>>, f: impl FnOnce() -> T + Send) -> T {
-    match pool {
-        Some(p) => p.install(f),
-        None => f(),
-    }
+    Threads::new((threads != 0).then_some(threads))
+        .map_err(|e| value_error(format!("threads: {e}")))
 }
 
 /// A model from one row of 16 parameters (the reason why not, as a case's `invalid`).
@@ -269,12 +243,9 @@ fn run_sweep<'py>(
             ov.push((path, flat, per));
         }
     }
-    let pool = pool(threads)?;
-    let summaries: Vec<Summary> = py.detach(|| {
-        in_pool(&pool, || {
-            run_each(n, |i| build_case(&base, prow, drows, &ov, i))
-        })
-    });
+    let threads = threads_arg(threads)?;
+    let summaries: Vec<Summary> =
+        py.detach(|| run_each(threads, n, |i| build_case(&base, prow, drows, &ov, i)));
     columns(py, &summaries)
 }
 
@@ -350,9 +321,8 @@ fn run_cases<'py>(
         .try_iter()?
         .map(|item| case_of(&item?))
         .collect::<PyResult<_>>()?;
-    let pool = pool(threads)?;
-    let summaries: Vec<Summary> =
-        py.detach(|| in_pool(&pool, || run_each(cases.len(), |i| &cases[i])));
+    let threads = threads_arg(threads)?;
+    let summaries: Vec<Summary> = py.detach(|| run_each(threads, cases.len(), |i| &cases[i]));
     columns(py, &summaries)
 }
 

@@ -6,7 +6,8 @@
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use nalgebra::{Complex, SMatrix};
 use rotpen_core::control::place::{place_observer_with, Placement};
-use rotpen_core::plant::batch::{sin_cos, BatchPlant, Kernel};
+use rotpen_core::plant::batch::{BatchPlant, Kernel};
+use rotpen_core::simd::sin_cos;
 use rotpen_core::{Pendulum, Plant, State};
 use wide::f64x4;
 

@@ -8,6 +8,8 @@
 //!   gain design;
 //! - [`sim`]: the closed loop, its metrics and sweeps;
 //! - [`rl`]: the vector environments;
+//! - [`simd`]: the SIMD lane types and sin/cos on lanes;
+//! - [`parallel`]: the one thread pool, and how work is shared over it;
 //! - [`linalg`], [`rng`]: small numerical helpers.
 
 // `!(x > 0.0)` is how validation rejects NaN along with the out-of-range values.
@@ -17,10 +19,12 @@
 pub mod config;
 pub mod control;
 pub mod linalg;
+pub mod parallel;
 pub mod plant;
 pub mod rl;
 pub mod rng;
 pub mod sim;
+pub mod simd;
 
 pub use config::{Config, ConfigError};
 pub use plant::{

@@ -46,7 +46,7 @@ pub fn out_of_range(x: &[f64]) -> Option<usize> {
 const RK4_STABILITY: f64 = 2.8;
 
 /// Arithmetic the model is written over: `f64` for one pendulum, SIMD lanes for a batch
-/// (`crate::plant::batch::Lane`). Both run the same functions below, so the same bits per lane.
+/// (`crate::simd::Lane`). Both run the same functions below, so the same bits per lane.
 pub trait Real:
     Copy
     + Add<Output = Self>

@@ -42,279 +42,20 @@
 
 use crate::config::{validate, ConfigError};
 use crate::control::{Sensor, SensorConfig};
-use crate::plant::batch::{sin_cos_slice, BatchError, BatchPlant, Kernel};
-use crate::plant::model::{out_of_range, wrap_angle, Pendulum, State, ANGLE_MAX, RATE_MAX};
+use crate::parallel::{Rows, Threads};
+use crate::plant::batch::{BatchError, BatchPlant, Kernel};
+use crate::plant::model::{out_of_range, wrap_angle, Pendulum, State};
 use crate::plant::params::{Params, NUM_PARAMS};
 use crate::plant::scalar::check_step;
+use crate::rl::config::{ActionKind, Autoreset, EnvConfig, ObsKind, MAX_DELAY};
+use crate::rl::error::EnvError;
 use crate::rng::Rng;
-use rayon::prelude::*;
+use crate::simd::sin_cos_slice;
 use std::f64::consts::PI;
-use std::fmt;
 
-/// Pendulums per chunk: enough work per task to amortize a rayon task, and 16 tasks at
-/// N = 4096 to balance two to eight threads.
+/// Pendulums per chunk: enough work per task to amortize sharing it with a worker, and 16
+/// tasks at N = 4096 to balance two to eight threads.
 pub const CHUNK: usize = 256;
-/// Longest observation delay, in control periods.
-pub const MAX_DELAY: u32 = 64;
-
-crate::choice! {
-    /// What an observation holds, from the measured angles y = [y_θ, y_α] and the true rates.
-    pub enum ObsKind {
-        SinCos = "sincos": "[cos y_θ, sin y_θ, cos y_α, sin y_α, θ̇, α̇]",
-        Angles = "angles": "[y_θ, wrap(y_α), θ̇, α̇] (wrap to (-π, π], 0 upright)",
-        Measured = "measured": "[y_θ, wrap(y_α)]: the encoder angles only, as a rig gives them"
-    }
-}
-
-crate::choice! {
-    /// When an env whose episode ended starts the next one (gymnasium 1.x's autoreset modes).
-    pub enum Autoreset {
-        NextStep = "next_step": "at the next step: its action is ignored, reward 0, the new first observation",
-        SameStep = "same_step": "within the step that ended it: the new first observation, the final one in final_obs",
-        Disabled = "disabled": "never inside step (reset it yourself)"
-    }
-}
-
-crate::config! {
-    /// Weights of the reward r = upright (1 + cos α) / 2 + upright_linear (1 - |wrap(α)| / π)
-    /// - voltage (u / V_max)^2 - arm_speed θ̇^2 - arm_travel (1 - cos θ) / 2, per control
-    /// step, on the state the step reached. Defaults: the balance task's; the swing-up's are
-    /// [`RewardConfig::swing_up`].
-    pub struct RewardConfig {
-        /// Weight of (1 + cos α) / 2: 1 upright, 0 hanging.
-        upright: f64 = 1.0 => "", NonNegative;
-        /// Weight of 1 - |wrap(α)| / π: 1 upright, 0 hanging, linear in the angle (so that any
-        /// swing away from hanging pays at once, where the cosine's gain is quadratic).
-        upright_linear: f64 = 0.0 => "", NonNegative;
-        /// Weight of (u / V_max)^2, the squared voltage as a fraction of the limit.
-        voltage: f64 = 0.05 => "", NonNegative;
-        /// Weight of θ̇^2, the squared arm speed.
-        arm_speed: f64 = 0.002 => "s^2/rad^2", NonNegative;
-        /// Weight of (1 - cos θ) / 2: 0 at the arm's zero, 1 half a turn away (about θ^2 / 4
-        /// near zero; whole turns score alike, as the observation shows them alike).
-        arm_travel: f64 = 0.08 => "", NonNegative;
-    }
-}
-
-impl RewardConfig {
-    /// The swing-up task's weights: the linear upright term (doing nothing scores 0, any
-    /// swing scores more) and light penalties (so that exploring is not worse than resting).
-    pub fn swing_up() -> Self {
-        Self {
-            upright: 0.0,
-            upright_linear: 1.0,
-            voltage: 0.01,
-            arm_speed: 0.0005,
-            arm_travel: 0.1,
-        }
-    }
-}
-
-crate::choice! {
-    /// What an action is.
-    pub enum ActionKind {
-        Volts = "volts": "the motor voltage, clamped to ±V_max",
-        Normalized = "normalized": "a in [-1, 1] (clamped), applied as a V_max"
-    }
-}
-
-crate::config! {
-    /// One environment (all envs of a vector share it): timing, episode, start, reward,
-    /// termination, observation, sensor and autoreset.
-    pub struct EnvConfig {
-        /// Control period: the action is held for dt.
-        dt: f64 = 0.01 => "s", Range(1e-5, 1.0);
-        /// RK4 substeps per control period.
-        substeps: u32 = 2 => "", Range(1.0, 1000.0);
-        /// Episode length in steps (5 s at the default dt): truncated after this many; absent:
-        /// never (a wrapper such as gymnasium's TimeLimit ends the episode).
-        max_episode_steps: Option<u32> = Some(500) => "", Range(1.0, 4294967295.0);
-        /// What an action is: volts or normalized to [-1, 1].
-        action: ActionKind = ActionKind::Volts => "", Any;
-        /// Centre of the initial state [θ, α, θ̇, α̇] (α = 0 upright, π hanging).
-        x0: State = State::new(0.0, PI, 0.0, 0.0) => "rad|rad|rad/s|rad/s", Any;
-        /// Half-widths of the uniform spread around x0 drawn at each reset.
-        x0_spread: [f64; 4] = [0.05; 4] => "rad|rad|rad/s|rad/s", NonNegative;
-        /// Terminated when |α| (wrapped to (-π, π]) exceeds this; absent: never.
-        alpha_limit: Option<f64> = None => "rad", Positive;
-        /// Terminated when |θ| exceeds this (a rig's end stops or cable); absent: never.
-        theta_limit: Option<f64> = None => "rad", Positive;
-        /// The reward's weights.
-        reward: RewardConfig = RewardConfig::default() => "", Any;
-        /// What an observation holds.
-        observation: ObsKind = ObsKind::SinCos => "", Any;
-        /// Append the voltage applied over the last step (0 after a reset).
-        last_action: bool = false => "", Any;
-        /// Sensor latency: the observation carries the measurement of this many steps ago.
-        obs_delay: u32 = 0 => "", Range(0.0, 64.0);
-        /// Standard deviation of the white Gaussian noise on the measured [θ, α].
-        noise_std: [f64; 2] = [0.0; 2] => "rad", NonNegative;
-        /// Encoder resolution of the measured angles (applied before the noise); 0: exact.
-        quantization: f64 = 0.0 => "rad", NonNegative;
-        /// When an env whose episode ended is reset.
-        autoreset: Autoreset = Autoreset::NextStep => "", Any;
-        /// Caught when |α| (wrapped) first falls below this (the paper's hand-over angle).
-        catch_angle: f64 = crate::control::swing_up::SwingUpConfig::default().catch_angle => "rad", Range(1e-9, PI);
-        /// Lost when |α| (wrapped) exceeds this after the catch (the paper's criterion).
-        lost_angle: f64 = crate::sim::metrics::LOST_ANGLE_DEG.to_radians() => "rad", Range(1e-9, PI);
-        /// A success is held at least this long after the catch (and to the episode's end).
-        hold_time: f64 = 1.0 => "s", NonNegative;
-    }
-}
-
-impl EnvConfig {
-    /// The swing-up task (the default): from hanging, no termination, 5 s episodes.
-    pub fn swing_up() -> Self {
-        Self {
-            reward: RewardConfig::swing_up(),
-            ..Self::default()
-        }
-    }
-
-    /// The balance task: from near upright, terminated when |α| passes 0.35 rad (20 deg).
-    pub fn balance() -> Self {
-        Self {
-            x0: State::zeros(),
-            x0_spread: [0.1, 0.05, 0.05, 0.05],
-            alpha_limit: Some(0.35),
-            ..Self::default()
-        }
-    }
-
-    /// The defaults of a task by name: "swing_up" or "balance".
-    pub fn for_task(task: &str) -> Option<Self> {
-        match task {
-            "swing_up" => Some(Self::swing_up()),
-            "balance" => Some(Self::balance()),
-            _ => None,
-        }
-    }
-
-    /// Steps per episode (u32::MAX: never truncated).
-    pub fn episode_steps(&self) -> u32 {
-        self.max_episode_steps.unwrap_or(u32::MAX)
-    }
-
-    /// Steps a success must be held after the catch.
-    fn hold_steps(&self) -> u32 {
-        (self.hold_time / self.dt).round().min(f64::from(u32::MAX)) as u32
-    }
-
-    /// Values of the measurement part of an observation.
-    pub fn measurement_dim(&self) -> usize {
-        match self.observation {
-            ObsKind::SinCos => 6,
-            ObsKind::Angles => 4,
-            ObsKind::Measured => 2,
-        }
-    }
-
-    /// Values of an observation.
-    pub fn obs_dim(&self) -> usize {
-        self.measurement_dim() + usize::from(self.last_action)
-    }
-
-    /// The sensor measures exactly (no noise, no quantization).
-    fn exact_sensor(&self) -> bool {
-        self.noise_std == [0.0; 2] && self.quantization == 0.0
-    }
-}
-
-/// Why a call was refused (nothing changed) or failed.
-#[derive(Debug, Clone, PartialEq)]
-pub enum EnvError {
-    Config(ConfigError),
-    /// An action is not finite.
-    BadAction {
-        index: usize,
-        value: f64,
-    },
-    /// A buffer or argument does not have the size the call needs.
-    BadLength {
-        what: &'static str,
-        expected: usize,
-        got: usize,
-    },
-    /// An env index out of range.
-    BadIndex {
-        what: &'static str,
-        index: usize,
-    },
-    /// A reset state outside the model's valid range (NaN included).
-    BadState {
-        index: usize,
-        value: f64,
-    },
-    /// Pending parameters need a vector built with one model per env.
-    SharedModel,
-    /// An env's state left the model's valid range: the vector is left part-stepped and
-    /// must be reset.
-    Diverged {
-        env: usize,
-    },
-    /// A step after a divergence, before a full reset.
-    NeedsReset,
-    /// The batch refused (the arguments and every model's RK4 step are checked before, so
-    /// only a state or an allocation can end here).
-    Batch(BatchError),
-    /// dt / substeps is beyond an env model's RK4 stability limit (`Pendulum::h_max`).
-    TooLong {
-        env: usize,
-        h: f64,
-        h_max: f64,
-    },
-}
-
-impl fmt::Display for EnvError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Self::Config(e) => write!(f, "{e}"),
-            Self::BadAction { index, value } => {
-                write!(f, "actions[{index}] = {value} is not finite")
-            }
-            Self::BadLength {
-                what,
-                expected,
-                got,
-            } => write!(f, "{what} must have {expected} values, got {got}"),
-            Self::BadIndex { what, index } => write!(f, "{what}: env index {index} out of range"),
-            Self::BadState { index, value } => write!(
-                f,
-                "state[{}, {}] = {value:?} is not finite or outside the model's valid range \
-                 (|angles| <= {ANGLE_MAX:e} rad, |rates| <= {RATE_MAX:e} rad/s)",
-                index / 4,
-                index % 4
-            ),
-            Self::SharedModel => write!(
-                f,
-                "this vector shares one model across its envs; build it with one model per env \
-                 to give envs their own parameters"
-            ),
-            Self::Diverged { env } => write!(
-                f,
-                "env {env}: the state became non-finite or left the model's valid range (use \
-                 more substeps or a smaller dt); reset the environment"
-            ),
-            Self::TooLong { env, h, h_max } => write!(
-                f,
-                "env {env}: dt / substeps = {h:?} s is beyond RK4's stability limit for its \
-                 parameters ({h_max:.3e} s): use at least {} substeps",
-                (h / h_max).ceil()
-            ),
-            Self::NeedsReset => write!(f, "an earlier step diverged: reset every env first"),
-            Self::Batch(e) => write!(f, "{e}"),
-        }
-    }
-}
-
-impl std::error::Error for EnvError {}
-
-impl From<ConfigError> for EnvError {
-    fn from(e: ConfigError) -> Self {
-        Self::Config(e)
-    }
-}
-
 /// The outputs of [`VecEnv::step`], one row per env (`obs` and `final_obs`: `obs_dim` values
 /// a row).
 pub struct StepOut<'a> {
@@ -428,8 +169,6 @@ struct Chunk {
     models: Vec<Pendulum>,
     slots: Vec<Slot>,
     cold: Vec<Cold>,
-    /// The kernel's output buffer, swapped with the batch state after each step.
-    next: Vec<f64>,
     /// The applied (clamped) inputs.
     u: Vec<f64>,
     /// Measurements kept for the delay: `ring` entries of `mdim` values per env.
@@ -505,18 +244,6 @@ impl Trig {
         [self.sin[i], self.cos[i], self.sin[n + i], self.cos[n + i]]
     }
 }
-
-/// A chunk with its actions and output rows, as the step's iterators hand them out.
-type ChunkArgs<'a> = (
-    &'a mut Chunk,
-    &'a [f64],
-    &'a mut [f32],
-    &'a mut [f64],
-    &'a mut [bool],
-    &'a mut [bool],
-    &'a mut [bool],
-    &'a mut [f32],
-);
 
 /// Output rows of one chunk.
 struct ChunkOut<'a> {
@@ -655,16 +382,14 @@ impl Chunk {
                 a.max(-s.v_max).min(s.v_max)
             };
         }
-        self.batch
-            .advance_into(&self.u, cfg.dt, false, &mut self.next)
-            .map_err(|e| match e {
-                BatchError::Diverged { pendulum, .. } => EnvError::Diverged {
-                    env: self.start + pendulum,
-                },
-                e => EnvError::Batch(e),
-            })?;
-        // `advance_into` wrote the whole new state: make it the batch's without a copy.
-        std::mem::swap(&mut self.batch.state, &mut self.next);
+        // The batch builds the new state in its own buffer and swaps it in (no copy).
+        let start = self.start;
+        self.batch.step(&self.u, cfg.dt).map_err(|e| match e {
+            BatchError::Diverged { pendulum, .. } => EnvError::Diverged {
+                env: start + pendulum,
+            },
+            e => EnvError::Batch(e),
+        })?;
         // Only a sin/cos observation needs the sines and cosines of what is observed.
         let sin_cos_obs = lay.cfg.observation == ObsKind::SinCos;
         let arm_cos = cfg.reward.arm_travel != 0.0;
@@ -764,8 +489,8 @@ pub struct VecEnv {
     n: usize,
     per_env: bool,
     chunks: Vec<Chunk>,
-    pool: Option<rayon::ThreadPool>,
-    threads: usize,
+    /// The threads a step runs on, one chunk per task.
+    threads: Threads,
     broken: bool,
 }
 
@@ -853,7 +578,6 @@ impl VecEnv {
                 models: ms,
                 slots,
                 cold,
-                next: vec![0.0; 4 * len],
                 u: vec![0.0; len],
                 ring: vec![0.0; len * lay.ring * lay.mdim],
                 trig: Trig::new(len),
@@ -861,29 +585,17 @@ impl VecEnv {
                 measured_trig: Trig::new(if lay.exact_sensor { 0 } else { len }),
             });
         }
-        let threads = threads
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |v| v.get()))
-            .max(1);
-        let pool = if threads > 1 && chunks.len() > 1 {
-            Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .map_err(|_| EnvError::BadLength {
-                        what: "threads",
-                        expected: 1,
-                        got: threads,
-                    })?,
-            )
-        } else {
-            None
-        };
+        let threads = Threads::new(threads).map_err(|e| {
+            EnvError::Batch(BatchError::Threads {
+                threads: e.threads,
+                reason: e.reason,
+            })
+        })?;
         let mut env = Self {
             lay,
             n,
             per_env,
             chunks,
-            pool,
             threads,
             broken: false,
         };
@@ -905,7 +617,7 @@ impl VecEnv {
     }
 
     pub fn threads(&self) -> usize {
-        self.threads
+        self.threads.get()
     }
 
     /// Whether envs can be given their own parameters ([`Self::set_pending`]).
@@ -1245,11 +957,6 @@ impl VecEnv {
             });
         }
         let lay = &self.lay;
-        let fold = |acc: Result<usize, EnvError>, r: Result<usize, EnvError>| match (acc, r) {
-            (Err(a), Err(b)) => Err(first_error(a, b)),
-            (Err(e), _) | (_, Err(e)) => Err(e),
-            (Ok(a), Ok(b)) => Ok(a + b),
-        };
         let StepOut {
             obs,
             reward,
@@ -1258,50 +965,49 @@ impl VecEnv {
             reset,
             final_obs,
         } = out;
-        let one = |(c, a, obs, reward, terminated, truncated, reset, final_obs): ChunkArgs<'_>| {
-            c.step(
-                lay,
-                a,
-                ChunkOut {
-                    obs,
-                    reward,
-                    terminated,
-                    truncated,
-                    reset,
-                    final_obs,
-                },
-            )
+        let rows = (
+            Rows::new(&mut self.chunks, 1),
+            Rows::new(obs, CHUNK * od),
+            Rows::new(reward, CHUNK),
+            Rows::new(terminated, CHUNK),
+            Rows::new(truncated, CHUNK),
+            Rows::new(reset, CHUNK),
+            Rows::new(final_obs, CHUNK * od),
+        );
+        // One task per chunk; the first error by env index (by chunk: the envs of one
+        // chunk precede the next's), else the total reset count.
+        let step = |_: &mut (),
+                    k: usize,
+                    (c, obs, reward, terminated, truncated, reset, final_obs): (
+            &mut [Chunk],
+            _,
+            _,
+            _,
+            _,
+            _,
+            _,
+        )| {
+            let a = &actions[k * CHUNK..((k + 1) * CHUNK).min(n)];
+            let out = ChunkOut {
+                obs,
+                reward,
+                terminated,
+                truncated,
+                reset,
+                final_obs,
+            };
+            c[0].step(lay, a, out).map_err(|e| (k, e))
         };
-        // One task per chunk; the first error by env index, else the total reset count.
-        let result = match &self.pool {
-            Some(pool) => pool.install(|| {
-                (
-                    self.chunks.par_iter_mut(),
-                    actions.par_chunks(CHUNK),
-                    obs.par_chunks_mut(CHUNK * od),
-                    reward.par_chunks_mut(CHUNK),
-                    terminated.par_chunks_mut(CHUNK),
-                    truncated.par_chunks_mut(CHUNK),
-                    reset.par_chunks_mut(CHUNK),
-                    final_obs.par_chunks_mut(CHUNK * od),
-                )
-                    .into_par_iter()
-                    .map(one)
-                    .reduce(|| Ok(0), fold)
-            }),
-            None => self
-                .chunks
-                .iter_mut()
-                .zip(actions.chunks(CHUNK))
-                .zip(obs.chunks_mut(CHUNK * od))
-                .zip(reward.chunks_mut(CHUNK))
-                .zip(terminated.chunks_mut(CHUNK))
-                .zip(truncated.chunks_mut(CHUNK))
-                .zip(reset.chunks_mut(CHUNK))
-                .zip(final_obs.chunks_mut(CHUNK * od))
-                .map(|(((((((c, a), o), r), te), tr), re), f)| one((c, a, o, r, te, tr, re, f)))
-                .fold(Ok(0), fold),
+        let first = |a: Result<usize, (usize, EnvError)>, b| match (a, b) {
+            (Err(x), Err(y)) => Err(if y.0 < x.0 { y } else { x }),
+            (Err(e), _) | (_, Err(e)) => Err(e),
+            (Ok(x), Ok(y)) => Ok(x + y),
         };
+        let result = self
+            .threads
+            .run_parts(rows, || (), step, first)
+            .unwrap_or(Ok(0))
+            .map_err(|(_, e)| e);
         if result.is_err() {
             // Some chunks have stepped and others not: only a reset makes the vector whole.
             self.broken = true;
@@ -1318,13 +1024,6 @@ fn check_model(cfg: &EnvConfig, env: usize, model: &Pendulum) -> Result<(), EnvE
         }
         e => EnvError::Config(ConfigError::new("dt", e.to_string())),
     })
-}
-
-fn first_error(a: EnvError, b: EnvError) -> EnvError {
-    match (&a, &b) {
-        (EnvError::Diverged { env: x }, EnvError::Diverged { env: y }) if y < x => b,
-        _ => a,
-    }
 }
 
 fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), EnvError> {
@@ -1489,25 +1188,6 @@ mod tests {
             // step's endings are reset after the run).
             let (ended, reset) = (count(&ended), count(re));
             assert!(reset <= ended && reset + n >= ended, "{reset} {ended}");
-        }
-    }
-
-    #[test]
-    fn sin_cos_slice_is_the_kernels_sin_cos() {
-        use crate::plant::batch::{sin_cos_lanes, TRIG_ABS_BOUND, TRIG_REL_BOUND};
-        let mut rng = Rng::new(3);
-        for n in [0, 1, 3, 7, 8, 9, 31, 257] {
-            let x: Vec<f64> = (0..n).map(|_| 40.0 * rng.uniform() - 20.0).collect();
-            let (mut s, mut c) = (vec![0.0; n], vec![0.0; n]);
-            sin_cos_slice(&x, &mut s, &mut c);
-            for i in 0..n {
-                let (ls, lc) = sin_cos_lanes(wide::f64x4::splat(x[i]));
-                assert_eq!(s[i].to_bits(), ls.to_array()[0].to_bits());
-                assert_eq!(c[i].to_bits(), lc.to_array()[0].to_bits());
-                let (ws, wc) = x[i].sin_cos();
-                assert!((s[i] - ws).abs() <= TRIG_REL_BOUND * ws.abs() + TRIG_ABS_BOUND);
-                assert!((c[i] - wc).abs() <= TRIG_REL_BOUND * wc.abs() + TRIG_ABS_BOUND);
-            }
         }
     }
 
@@ -1831,122 +1511,5 @@ mod tests {
         let mut obs = vec![0.0; 12];
         env.reset(None, None, &mut obs).unwrap();
         assert!(env.step(&[0.0; 2], b.out()).is_ok());
-    }
-}
-
-#[cfg(test)]
-mod probe {
-    use super::*;
-
-    /// `PROBE_THREADS=1 cargo test --release vec_env::probe -- --ignored --nocapture`: runs
-    /// 2000 steps of the default swing-up at N = 4096 and prints the wall rate (for `perf stat`
-    /// comparisons of variants; not a test of speed).
-    #[test]
-    #[ignore]
-    fn rate() {
-        let threads = std::env::var("PROBE_THREADS").map_or(2, |v| v.parse().unwrap_or(2));
-        let n = 4096;
-        let mut env = VecEnv::new(
-            EnvConfig::swing_up(),
-            &[Pendulum::paper()],
-            n,
-            false,
-            Some(threads),
-        )
-        .unwrap();
-        let od = env.obs_dim();
-        let (mut obs, mut fo) = (vec![0.0f32; n * od], vec![0.0f32; n * od]);
-        let (mut r, mut te, mut tr, mut re) =
-            (vec![0.0; n], vec![false; n], vec![false; n], vec![false; n]);
-        let a: Vec<f64> = (0..n).map(|i| ((i * 7919) % 13) as f64 - 6.0).collect();
-        let steps = 2000;
-        let t0 = std::time::Instant::now();
-        for _ in 0..steps {
-            env.step(
-                &a,
-                StepOut {
-                    obs: &mut obs,
-                    reward: &mut r,
-                    terminated: &mut te,
-                    truncated: &mut tr,
-                    reset: &mut re,
-                    final_obs: &mut fo,
-                },
-            )
-            .unwrap();
-        }
-        let el = t0.elapsed().as_secs_f64();
-        eprintln!(
-            "threads {threads}: {:.1} M env-steps/s",
-            (n * steps) as f64 / el / 1e6
-        );
-    }
-}
-
-#[cfg(test)]
-mod probe_trig {
-    use super::*;
-
-    /// `cargo test --release probe_trig -- --ignored --nocapture`: the observation trig per
-    /// env, this module's against libm's (printed; not a test of speed).
-    #[test]
-    #[ignore]
-    fn trig_cost() {
-        let n = 4096;
-        let state: Vec<f64> = (0..4 * n).map(|i| (i as f64 * 0.37).sin() * 3.0).collect();
-        let mut out = vec![[0.0; 4]; n];
-        let mut trig = Trig::new(n);
-        let reps = 2000;
-        let t0 = std::time::Instant::now();
-        for _ in 0..reps {
-            trig.compute(std::hint::black_box(&state));
-        }
-        let a = t0.elapsed().as_secs_f64() / (reps * n) as f64;
-        let t0 = std::time::Instant::now();
-        for _ in 0..reps {
-            for (x, t) in std::hint::black_box(&state).chunks_exact(4).zip(&mut out) {
-                let (st, ct) = x[0].sin_cos();
-                let (sa, ca) = x[1].sin_cos();
-                *t = [st, ct, sa, ca];
-            }
-            std::hint::black_box(&out);
-        }
-        let b = t0.elapsed().as_secs_f64() / (reps * n) as f64;
-        eprintln!("per env: lanes {:.1} ns, libm {:.1} ns", a * 1e9, b * 1e9);
-    }
-}
-
-#[cfg(test)]
-mod probe_kernel {
-    use super::*;
-
-    /// `cargo test --release probe_kernel -- --ignored --nocapture`: the batch kernel on one
-    /// chunk, 1000 one-step calls (how the envs use it) against one 1000-step call (printed).
-    #[test]
-    #[ignore]
-    fn calls() {
-        let x0: Vec<f64> = (0..CHUNK)
-            .flat_map(|i| [0.0, 0.01 * i as f64, 0.0, 0.0])
-            .collect();
-        let b = BatchPlant::new(&[Pendulum::paper()], x0, 2, Some(1), Kernel::best()).unwrap();
-        let u1 = vec![0.5; CHUNK];
-        let u = vec![0.5; CHUNK * 1000];
-        let mut out = vec![0.0; 4 * CHUNK];
-        for _ in 0..3 {
-            let t0 = std::time::Instant::now();
-            for _ in 0..1000 {
-                b.advance_into(&u1, 0.01, false, &mut out).unwrap();
-            }
-            let one = t0.elapsed().as_secs_f64();
-            let t0 = std::time::Instant::now();
-            b.advance_into(&u, 0.01, false, &mut out).unwrap();
-            let run = t0.elapsed().as_secs_f64();
-            let per = |s: f64| s / (1000 * CHUNK) as f64 * 1e9;
-            eprintln!(
-                "substeps 2: {:.1} ns per pendulum-step in 1-step calls, {:.1} in one 1000-step call",
-                per(one),
-                per(run)
-            );
-        }
     }
 }

@@ -1,12 +1,13 @@
 //! The batch closed loop of sweeps: N independent cases (each its own plant, design model and
-//! [`LoopConfig`]) run in parallel with rayon, each scored by the [`Summarizer`] while its rows
+//! [`LoopConfig`]) run in parallel on the crate's pool ([`crate::parallel`]), each scored by
+//! the [`Summarizer`] while its rows
 //! stream through [`ClosedLoop::run_with`] (nothing is recorded), so a case of a sweep and the
 //! single run of the same scenario give the same numbers, bit for bit.
 
+use crate::parallel::{Rows, Threads};
 use crate::plant::model::Pendulum;
 use crate::sim::closed_loop::{ClosedLoop, LoopConfig, LoopResult};
 use crate::sim::metrics::{Basis, Summarizer, Summary};
-use rayon::prelude::*;
 use std::borrow::Borrow;
 
 /// One case: (plant, design model, loop configuration), or why it cannot run.
@@ -28,30 +29,35 @@ pub fn run_case(case: &Case, summarizer: &mut Summarizer) -> Summary {
     summarizer.finish(&out)
 }
 
-/// Runs cases 0..n in parallel on the current rayon pool (one case per task, one summarizer
-/// per thread) and returns their summaries in order; `case(i)` builds or lends case i.
-/// Identical for any thread count.
-pub fn run_each<C: Borrow<Case>>(n: usize, case: impl Fn(usize) -> C + Sync) -> Vec<Summary> {
-    (0..n)
-        .into_par_iter()
-        .with_max_len(1)
-        .map_init(Summarizer::default, |s, i| run_case(case(i).borrow(), s))
-        .collect()
+/// Runs cases 0..n in parallel on `threads` (one case per task, one summarizer per thread)
+/// and returns their summaries in order; `case(i)` builds or lends case i. Identical for any
+/// thread count.
+pub fn run_each<C: Borrow<Case>>(
+    threads: Threads,
+    n: usize,
+    case: impl Fn(usize) -> C + Sync,
+) -> Vec<Summary> {
+    let mut out: Vec<Option<Summary>> = (0..n).map(|_| None).collect();
+    threads.run_parts(
+        Rows::new(&mut out, 1),
+        Summarizer::default,
+        |s, i, row| {
+            if let Some(slot) = row.first_mut() {
+                *slot = Some(run_case(case(i).borrow(), s));
+            }
+        },
+        |(), ()| (),
+    );
+    // Every case ran (`run_parts` runs each index once).
+    out.into_iter().flatten().collect()
 }
 
-/// Runs every case in parallel (`threads` rayon threads; 0 = rayon's default, all cores) and
-/// returns their summaries in order. Identical for any thread count.
+/// Runs every case in parallel (`threads` threads; 0 = one per core) and returns their
+/// summaries in order. Identical for any thread count.
 pub fn run_cases(cases: &[Case], threads: usize) -> Result<Vec<Summary>, String> {
-    let work = || run_each(cases.len(), |i| &cases[i]);
-    if threads == 0 {
-        Ok(work())
-    } else {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .map_err(|e| format!("thread pool: {e}"))?;
-        Ok(pool.install(work))
-    }
+    let threads =
+        Threads::new((threads != 0).then_some(threads)).map_err(|e| format!("threads: {e}"))?;
+    Ok(run_each(threads, cases.len(), |i| &cases[i]))
 }
 
 #[cfg(test)]

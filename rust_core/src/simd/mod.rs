@@ -1,0 +1,16 @@
+//! Explicit SIMD over f64 lanes: the lane types ([`lanes`]: portable `wide` vectors and pairs
+//! or triples of any lane type), one file per instruction set (`avx2`, `avx512`: selected
+//! at run time by their users), and sin/cos on lanes with its error bound ([`trig`]).
+
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod avx2;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod avx512;
+pub mod lanes;
+pub mod trig;
+
+pub use lanes::{Lane, Pair, Tri, PAD};
+pub use trig::{
+    sin_cos, sin_cos_lanes, sin_cos_slice, ExactTrig, FastTrig, SIMD_TRIG_MAX_ARG, TRIG_ABS_BOUND,
+    TRIG_REL_BOUND,
+};
