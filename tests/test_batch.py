@@ -8,7 +8,7 @@ from rotpen import _core
 P = rotpen.Params.paper()
 DT = 1e-3
 # The vectorized sin/cos is within 2 eps relative (+1e-28 absolute) of libm's (see
-# rust_core/src/plant/batch.rs, TRIG_REL_BOUND); over these short, mostly non-chaotic runs those
+# rust_core/src/simd/trig.rs, TRIG_REL_BOUND); over these short, mostly non-chaotic runs those
 # last-bit differences stay far below this. exact=True batches are compared bit for bit.
 TOL = 1e-12
 

@@ -1,6 +1,6 @@
 """Monte Carlo and design sweeps: many closed-loop runs of one scenario with some fields
-varied, built and run in bulk by the Rust core (rayon, GIL released) on this machine or on a
-Dask cluster. `rotpen.sweep` is `sweep` below.
+varied, built and run in bulk by the Rust core (its thread pool, GIL released) on this
+machine or on a Dask cluster. `rotpen.sweep` is `sweep` below.
 
 >>> df = rotpen.sweep("tracking-noise", vary={"params.m_p": {"rel_pct": 10}}, n=100, seed=1)
 >>> df["success"].mean()

@@ -50,8 +50,8 @@ def chunks(todo: list[int], size: int) -> Iterator[np.ndarray]:
 
 def local(plan: Plan, todo: list[int], chunk_size: int | None, threads: int | None) -> Iterator[dict]:
     """Chunks through the core on this machine, two in flight: while one chunk's last cases
-    leave a core idle, the next chunk's fill it (both calls share one rayon pool and release
-    the GIL). Rows come back in chunk order."""
+    leave a core idle, the next chunk's fill it (both calls share the core's one thread pool
+    and release the GIL). Rows come back in chunk order."""
     ncpu = os.cpu_count() or 1
     size = chunk_size or max(2 * ncpu, min(4096, math.ceil(len(todo) / 20)))
     nthreads = 0 if threads is None else threads

@@ -35,10 +35,12 @@
 //! constant from them). Every env's computation depends only on its own seed, parameters and
 //! actions: the same bits whatever N, the chunking or the thread count.
 //!
-//! The envs are split into chunks of [`CHUNK`] pendulums, each a single-threaded
-//! [`BatchPlant`]; a step is one parallel pass over the chunks that integrates a chunk and
-//! then scores and observes it while its state is in cache. Nothing is allocated in `step`
-//! by this module.
+//! The configuration is [`crate::rl::config`]'s, the errors [`crate::rl::error`]'s. The envs
+//! are split into chunks of [`CHUNK`] pendulums, each a single-threaded [`BatchPlant`]
+//! stepped by [`BatchPlant::step`]; a step is one parallel pass over the chunks (one task per
+//! chunk on [`crate::parallel`]'s pool) that integrates a chunk and then scores and observes
+//! it while its state is in cache. Nothing is allocated in `step` after the first (which
+//! sizes each batch's next-state buffer).
 
 use crate::config::{validate, ConfigError};
 use crate::control::{Sensor, SensorConfig};

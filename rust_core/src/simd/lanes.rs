@@ -1,4 +1,4 @@
-//! The lane types: a SIMD vector of f64 the batch kernel and the model are written over
+//! The lane types: a SIMD vector of f64 the batch kernel is written over
 //! ([`Lane`], on top of the model's [`Real`]), its portable implementations on `wide::f64x4`
 //! and `wide::f64x8`, and [`Pair`] / [`Tri`], two or three vectors side by side. The
 //! instruction-set lanes are in `simd::avx2` and `simd::avx512`.
