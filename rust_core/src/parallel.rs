@@ -97,8 +97,8 @@ impl Threads {
 
     /// Runs `task(state, i)` once for every `i in 0..tasks` (see the module docs for how they
     /// are shared) and folds the results with `combine`, which must not depend on the order
-    /// it is given them in (the tasks finish in any order). `state` is the calling
-    /// participant's, made by `init` at its first task. None when there are no tasks.
+    /// it is given them in (the tasks finish in any order). `state` is the running thread's
+    /// own, made by `init` at its first task of the call. None when there are no tasks.
     /// Allocates nothing but what `init` and `task` do.
     pub fn run<S, R: Send>(
         self,

@@ -40,7 +40,8 @@ pub enum EnvError {
     /// A step after a divergence, before a full reset.
     NeedsReset,
     /// The batch refused (the arguments and every model's RK4 step are checked before, so
-    /// only a state or an allocation can end here).
+    /// only a state or an allocation can end here), or the worker threads could not be
+    /// started.
     Batch(BatchError),
     /// dt / substeps is beyond an env model's RK4 stability limit (`Pendulum::h_max`).
     TooLong {

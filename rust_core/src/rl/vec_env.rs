@@ -247,6 +247,17 @@ impl Trig {
     }
 }
 
+/// A chunk (a one-element slice) and its output rows, as a step's tasks get them.
+type ChunkRows<'a> = (
+    &'a mut [Chunk],
+    &'a mut [f32],
+    &'a mut [f64],
+    &'a mut [bool],
+    &'a mut [bool],
+    &'a mut [bool],
+    &'a mut [f32],
+);
+
 /// Output rows of one chunk.
 struct ChunkOut<'a> {
     obs: &'a mut [f32],
@@ -978,17 +989,8 @@ impl VecEnv {
         );
         // One task per chunk; the first error by env index (by chunk: the envs of one
         // chunk precede the next's), else the total reset count.
-        let step = |_: &mut (),
-                    k: usize,
-                    (c, obs, reward, terminated, truncated, reset, final_obs): (
-            &mut [Chunk],
-            _,
-            _,
-            _,
-            _,
-            _,
-            _,
-        )| {
+        let step = |_: &mut (), k: usize, rows: ChunkRows<'_>| {
+            let (c, obs, reward, terminated, truncated, reset, final_obs) = rows;
             let a = &actions[k * CHUNK..((k + 1) * CHUNK).min(n)];
             let out = ChunkOut {
                 obs,
