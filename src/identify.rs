@@ -4,9 +4,10 @@
 use crate::{finite_real, fixed, floats, pendulum, state, try_zeros, value_error};
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyList, PyString, PyTuple};
-use rotpen_core::plant::model::MODEL_CONSTANT_NAMES;
-use rotpen_core::plant::sensitivity::{self, Directions, SensitivityError, NUM_CONSTANTS};
+use pyo3::types::{PyDict, PyList, PyString, PyTuple};
+use rotpen_core::plant::sensitivity::{
+    self, Directions, SensitivityError, CONSTANT_NAMES, NUM_CONSTANTS,
+};
 use rotpen_core::{Params, NUM_PARAMS};
 
 fn matrix<'py, const R: usize, const C: usize>(
@@ -19,7 +20,7 @@ fn matrix<'py, const R: usize, const C: usize>(
     PyArray2::from_vec2(py, &rows).map_err(|e| value_error(e.to_string()))
 }
 
-/// df/dp at (x, u): 4 x 16, one column per parameter in table order.
+/// df/dp at (x, u): 4 x NUM_PARAMS, one column per parameter in table order.
 #[pyfunction]
 fn param_jacobian<'py>(
     py: Python<'py>,
@@ -39,7 +40,8 @@ fn param_jacobian<'py>(
     matrix(py, &j)
 }
 
-/// dk/dp: 8 x 16, the model constants (a1, c1, h12, h22, gt, kv, br_eff, bp) by the parameters.
+/// dk/dp: NUM_CONSTANTS x NUM_PARAMS, the constants the dynamics read (a1, c1, h12, h22, gt,
+/// kv, br_eff, bp, fc_r, fc_p: `identifiable_constants`) by the parameters.
 #[pyfunction]
 fn constants_jacobian<'py>(
     py: Python<'py>,
@@ -49,7 +51,22 @@ fn constants_jacobian<'py>(
     matrix(py, &sensitivity::constants_jacobian(m.params()))
 }
 
-/// Names (parameters, or model constants with `constants=True`) as indices, each checked.
+/// The constants the dynamics read (the identifiable combinations of the parameters), by
+/// name in the order of the rows of `constants_jacobian`.
+#[pyfunction]
+fn identifiable_constants<'py>(
+    py: Python<'py>,
+    params: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let m = pendulum(params)?;
+    let d = PyDict::new(py);
+    for (name, v) in CONSTANT_NAMES.iter().zip(sensitivity::constants_of(&m)) {
+        d.set_item(name, v)?;
+    }
+    Ok(d)
+}
+
+/// Names (parameters, or constants with `constants=True`) as indices, each checked.
 fn directions(names: &Bound<'_, PyAny>, constants: bool) -> PyResult<Vec<usize>> {
     if names.is_instance_of::<PyString>() {
         return Err(value_error("free must be a list of names, not a string"));
@@ -67,7 +84,7 @@ fn directions(names: &Bound<'_, PyAny>, constants: bool) -> PyResult<Vec<usize>>
             .extract()
             .map_err(|_| value_error(format!("free: {item} is not a name")))?;
         let idx = if constants {
-            MODEL_CONSTANT_NAMES.iter().position(|n| *n == name)
+            CONSTANT_NAMES.iter().position(|n| *n == name)
         } else {
             Params::index_of(&name)
         };
@@ -89,7 +106,8 @@ fn directions(names: &Bound<'_, PyAny>, constants: bool) -> PyResult<Vec<usize>>
 
 /// Simulates from x0 over the time stamps t with u[i] held on [t_i, t_{i+1}) (RK4, substeps
 /// no longer than max_step) and returns (states (n, 4), sensitivities (n, 4, 4 + m)):
-/// d x(t_i) / d [x0, free], `free` naming parameters (or model constants, `constants=True`).
+/// d x(t_i) / d [x0, free], `free` naming parameters (or the constants of
+/// `identifiable_constants`, `constants=True`).
 #[pyfunction]
 #[pyo3(signature = (params, free, x0, t, u, max_step, constants = false))]
 #[allow(clippy::too_many_arguments)]
@@ -136,6 +154,7 @@ fn simulate_sensitivities<'py>(
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(param_jacobian, m)?)?;
     m.add_function(wrap_pyfunction!(constants_jacobian, m)?)?;
+    m.add_function(wrap_pyfunction!(identifiable_constants, m)?)?;
     m.add_function(wrap_pyfunction!(simulate_sensitivities, m)?)?;
     Ok(())
 }

@@ -5,6 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 
+# The smoothed Coulomb law of docs/guide/identification.md: tau = -F tanh(omega / OMEGA_S).
+OMEGA_S = 0.01
+
+
+def friction(p, thd, ald):
+    """The joints' Coulomb friction torques (arm, pendulum), opposing the motion."""
+    return -p.Fc_r * np.tanh(thd / OMEGA_S), -p.Fc_p * np.tanh(ald / OMEGA_S)
+
 
 def f_numpy(p, x, u):
     th, al, thd, ald = x
@@ -29,7 +37,7 @@ def f_numpy(p, x, u):
     )
     G = np.array([0.0, -0.5 * p.m_p * p.L_p * p.g * s])
     B = np.array([eta * p.K_g * p.k_t / p.R_m, 0.0])
-    qdd = np.linalg.solve(H, B * u - C @ np.array([thd, ald]) - G)
+    qdd = np.linalg.solve(H, B * u - C @ np.array([thd, ald]) - G + np.array(friction(p, thd, ald)))
     return np.array([thd, ald, qdd[0], qdd[1]])
 
 
@@ -54,7 +62,8 @@ def f_numpy_batch(p, x, u):
     c11 = 0.25 * p.m_p * p.L_p**2 * np.sin(2 * al) * ald + eta * p.K_g**2 * p.k_t * p.k_m / p.R_m + p.B_r
     c12 = 0.5 * p.m_p * p.L_r * p.L_p * s * ald
     c21 = -0.125 * p.m_p * p.L_p**2 * np.sin(2 * al) * thd
-    r1 = eta * p.K_g * p.k_t / p.R_m * u - c11 * thd - c12 * ald
-    r2 = -c21 * thd - p.B_p * ald + 0.5 * p.m_p * p.L_p * p.g * s
+    f1, f2 = friction(p, thd, ald)
+    r1 = eta * p.K_g * p.k_t / p.R_m * u - c11 * thd - c12 * ald + f1
+    r2 = -c21 * thd - p.B_p * ald + 0.5 * p.m_p * p.L_p * p.g * s + f2
     det = h11 * h22 - h12 * h12
     return np.column_stack([thd, ald, (h22 * r1 - h12 * r2) / det, (h11 * r2 - h12 * r1) / det])

@@ -136,6 +136,16 @@ def test_bad_params_name_the_pendulum():
         rotpen.BatchPlant(bad, np.zeros((3, 4)))
 
 
+def test_coulomb_friction_is_refused_by_name():
+    # The SIMD kernels do not model it: refused, never simulated without it.
+    rows = np.array([P.values] * 3)
+    rows[2, rotpen.PARAM_NAMES.index("Fc_p")] = 1e-4
+    with pytest.raises(ValueError, match=r"params\[2\].*Fc_p.*do not model Coulomb friction"):
+        rotpen.BatchPlant(rows, np.zeros((3, 4)))
+    with pytest.raises(ValueError, match=r"Fc_r.*do not model Coulomb friction"):
+        rotpen.BatchPlant(P.replace(Fc_r=0.01), np.zeros((2, 4)))
+
+
 def test_bad_steps_and_runs_advance_nothing():
     x0 = np.tile([0.0, 0.1, 0.0, 0.0], (3, 1))
     b = rotpen.BatchPlant(P, x0)

@@ -221,6 +221,12 @@ BAD_ACTIONS = ["1.0", b"1", True, np.bool_(False), 1 + 0j, np.array([1 + 0j]), n
                float("nan"), object()]
 
 
+def test_coulomb_friction_is_refused_by_name():
+    # The envs step on the SIMD kernels, which do not model it.
+    with pytest.raises(ValueError, match=r"Fc_r.*do not model Coulomb friction"):
+        envs.RotpenEnv("swing_up", params=Params.paper().replace(Fc_r=0.002))
+
+
 @pytest.mark.parametrize("env_id", IDS)
 def test_mistyped_arguments_are_refused_and_change_nothing(env_id):
     env = gym.make(env_id).unwrapped

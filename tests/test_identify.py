@@ -37,7 +37,7 @@ def fit():
 
 def test_param_jacobian_matches_differences_of_the_independent_model():
     rng = np.random.default_rng(5)
-    base = Params.table1().replace(B_p=0.002, m_p=0.2)
+    base = Params.table1().replace(B_p=0.002, m_p=0.2, Fc_r=0.004, Fc_p=2e-4)
     for _ in range(20):
         x = rng.uniform([-2, -4, -10, -20], [2, 4, 10, 20])
         u = rng.uniform(-6, 6)
@@ -118,6 +118,34 @@ def test_given_initial_state_and_single_shooting():
     f = identify([short], TRUE.replace(B_r=0.0015), ["B_r"], x0=[[0, math.pi, 0, 0]], segment=None)
     assert np.allclose(f.x0["chirp"], [0, math.pi, 0, 0])
     assert abs(f.values["B_r"] - TRUE.B_r) <= 0.03 * TRUE.B_r
+
+
+def test_recovers_coulomb_friction_next_to_viscous_damping():
+    # A rig with Coulomb friction on both joints: the fit tells it from the viscous damping
+    # (friction's torque keeps its size as the motion slows, damping's shrinks with it).
+    rig = TRUE.replace(Fc_r=0.003, Fc_p=1.5e-4)
+    chirp = excitation.chirp(6.0, 0.002, 2.5, 0.2, 4.0, theta_range=1.5).simulate(
+        rig, x0=(0, math.pi, 0, 0), seed=1, name="chirp", **RIG)
+    swing = excitation.free_swing(6.0, 0.002).simulate(rig, x0=(0, 0.7, 0, 0), seed=2, name="swing", **RIG)
+    free = ["Fc_r", "Fc_p", "B_r", "B_p"]
+    # Starting 30-40 % off, from a nonzero guess (the fit scales each value).
+    start = rig.replace(Fc_r=0.002, Fc_p=1e-4, B_r=0.0015, B_p=0.0005)
+    f = identify([chirp, swing], start, free)
+    for name in free:
+        got, want, se = f.values[name], rig[name], f.stderr[name]
+        assert abs(got - want) <= 0.03 * want, (name, got, want, se)
+        assert abs(got - want) <= 3 * se, (name, got, want, se)
+    assert "fc_r" in f.constants and "Fc_r" in f.report()
+    # The frictionless model cannot fit the same logs as well.
+    plain = identify([chirp, swing], start.replace(Fc_r=0.0, Fc_p=0.0), ["B_r", "B_p"])
+    worst = max(v for chans in f.nrmse.values() for v in chans.values())
+    assert max(v for chans in plain.nrmse.values() for v in chans.values()) > 1.5 * worst
+
+
+def test_friction_is_fitted_from_a_nonzero_start():
+    chirp, _ = _rig_experiments()
+    with pytest.raises(ValueError, match="Fc_r starts at Fc_r = 0; give a nonzero starting value"):
+        identify([chirp], Params.paper(), ["Fc_r"])
 
 
 # -- identifiability ----------------------------------------------------------------------------

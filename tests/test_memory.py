@@ -65,11 +65,11 @@ def test_batchplant_with_a_huge_x0(extra_mib):
 
 @pytest.mark.parametrize("extra_mib", [50, 100, 170])
 def test_batchplant_with_a_huge_params_array(extra_mib):
-    # 2e6 (N, 16) rows (256 MB) and x0 (64 MB) exist; the batch then needs two state copies
+    # 2e6 (N, 18) rows (288 MB) and x0 (64 MB) exist; the batch then needs two state copies
     # (64 MB each) and 128 MB of constants: the limits fall at each of the three.
     run_limited(f"""
         n = 2 * 10**6
-        rows = np.empty((n, 16)); rows[:] = P.values
+        rows = np.empty((n, len(P.values))); rows[:] = P.values
         x0 = np.zeros((n, 4))
         limit({extra_mib} * 2**20)
         expect_memory_error(lambda: rotpen.BatchPlant(rows, x0, threads=1))

@@ -27,7 +27,7 @@ def test_presets_and_fields():
     q = P.replace(m_p=0.14)
     assert q.m_p == 0.14 and P.m_p == 0.127 and q != P
     assert Params(m_p=0.14) == q
-    assert len(rotpen.PARAM_TABLE) == len(P.values) == 16
+    assert len(rotpen.PARAM_TABLE) == len(P.values) == 18
 
 
 @pytest.mark.parametrize(
@@ -149,6 +149,34 @@ def test_derivatives_match_independent_numpy_model():
         u = rng.uniform(-6, 6)
         np.testing.assert_allclose(rotpen.derivatives(P, x, u), f_numpy(P, x, u), rtol=1e-12, atol=1e-10)
         assert rotpen.energy(P, x) == pytest.approx(energy_numpy(P, x), rel=1e-12, abs=1e-15)
+
+
+def test_coulomb_friction_matches_the_independent_model_and_dissipates():
+    q = P.replace(Fc_r=0.004, Fc_p=2e-4)
+    for x in random_states(100):
+        u = rng.uniform(-6, 6)
+        x = x * np.array([1, 1, 0.01, 0.01]) if rng.uniform() < 0.5 else x  # rates where tanh turns
+        np.testing.assert_allclose(rotpen.derivatives(q, x, u), f_numpy(q, x, u), rtol=1e-12, atol=1e-10)
+        a, _ = rotpen.jacobians(q, x, u)
+        for j in range(4):
+            h = 1e-7 if j >= 2 else 1e-6 * (1 + abs(x[j]))  # small against the tanh's 0.01 rad/s
+            e = np.zeros(4)
+            e[j] = h
+            fd = (f_numpy(q, x + e, u) - f_numpy(q, x - e, u)) / (2 * h)
+            np.testing.assert_allclose(a[:, j], fd, rtol=1e-6, atol=1e-6)
+    # Off by default, and then the same numbers as before it existed (no friction term at all).
+    assert P.Fc_r == P.Fc_p == 0.0
+    x = np.array([0.1, 0.2, 0.3, 0.4])
+    assert rotpen.derivatives(P.replace(Fc_r=0.0), x, 1.0).tobytes() == rotpen.derivatives(P, x, 1.0).tobytes()
+    # Only friction dissipates here: the energy falls at every sample of a free swing.
+    still = P.replace(B_r=0.0, B_p=0.0, k_m=0.0)
+    for f in (still, still.replace(Fc_r=0.002, Fc_p=1e-4)):
+        traj = rotpen.Plant(f, [0.0, 2.0, 1.0, 0.0], substeps=4).run(np.zeros(5000), 1e-3)
+        e = np.array([rotpen.energy(f, x) for x in traj])
+        if f.Fc_r == 0.0:
+            assert np.ptp(e) < 1e-7
+        else:
+            assert np.all(np.diff(e) <= 1e-12) and e[-1] < e[0] - 0.01
 
 
 def test_jacobians_match_central_differences():

@@ -746,7 +746,7 @@ n, steps = 1_000_000, 10
 p = Params.paper()
 x0 = np.empty((n, 4)); x0[:] = [0.0, 0.1, 0.0, 0.0]
 u = np.empty((steps, n)); u[:] = 0.5
-rows = np.empty((n, 16)); rows[:] = p.values
+rows = np.empty((n, len(p.values))); rows[:] = p.values
 out = {"n": n, "steps": steps, "state_bytes": x0.nbytes, "inputs_bytes": u.nbytes, "params_rows_bytes": rows.nbytes}
 for key, params in (("shared_params_delta", p), ("per_pendulum_params_delta", rows)):
     reset_peak()
@@ -774,7 +774,7 @@ def _memory_probe(log: Callable[[str], None]) -> dict[str, Any]:
     d = m["shared_params_delta"]
     log(f"  one Params for all:  {d * mb:8.1f} MiB  (= {d / sb:.2f} x the "
         f"{sb * mb:.1f} MiB state: state, x0 kept for reset(), the returned final state)")
-    log(f"  (N, 16) params rows: {m['per_pendulum_params_delta'] * mb:8.1f} MiB  (+ 8 constants per pendulum = "
+    log(f"  (N, P) params rows:  {m['per_pendulum_params_delta'] * mb:8.1f} MiB  (+ 8 constants per pendulum = "
         f"{m['n'] * 64 * mb:.1f} MiB, vs {m['params_rows_bytes'] * mb:.1f} MiB of parameter rows)")
     return m
 

@@ -32,7 +32,8 @@ from .params import PARAM_NAMES, PARAM_TABLE, Params
 __all__ = ["Fit", "GROUPS", "IdentifiabilityError", "identify", "simulate"]
 
 _ROW = {row["name"]: row for row in PARAM_TABLE}
-CONSTANT_NAMES = ("a1", "c1", "h12", "h22", "gt", "kv", "br_eff", "bp")
+#: The constants the dynamics read (the core's order: the rows of ``constants_jacobian``).
+CONSTANT_NAMES = tuple(_core.identifiable_constants(Params.paper()))
 #: What each model constant is, in the parameters (the combinations the data can see).
 CONSTANT_FORMULAS = {
     "a1": "J_r + m_p L_r^2",
@@ -43,6 +44,8 @@ CONSTANT_FORMULAS = {
     "kv": "eta_m eta_g K_g k_t / R_m",
     "br_eff": "eta_m eta_g K_g^2 k_t k_m / R_m + B_r",
     "bp": "B_p",
+    "fc_r": "Fc_r",
+    "fc_p": "Fc_p",
 }
 #: Identifiable groups that can be fitted by name in ``free``: each is realized by scaling
 #: parameters so that only that constant moves (the others held).
@@ -130,6 +133,8 @@ def _variables(free: Any, base: Params) -> list[_Var]:
             if p in touched:
                 raise ValueError(f"free: {v.name} and {touched[p]} both move {p}; name one of them")
             touched[p] = v.name
+    for v in out:
+        v.bounds()  # a variable starting at 0 cannot be scaled: named before anything else
     return out
 
 
@@ -146,15 +151,16 @@ def _realize(base: Params, variables: Sequence[_Var], s: np.ndarray) -> Params:
 
 
 def _variable_constant_jacobian(base: Params, variables: Sequence[_Var]) -> np.ndarray:
-    """dk/ds (8 x m) at s = 1, each column relative (the change of k for a 1 % change of s)."""
+    """dk/ds (constants x m) at s = 1, each column relative (the change of k for a 1 % change
+    of s)."""
     dk = _core.constants_jacobian(base)
     cols = []
     for v in variables:
-        col = np.zeros(8)
+        col = np.zeros(len(CONSTANT_NAMES))
         for p, d in v.dparams(1.0).items():
             col += dk[:, PARAM_NAMES.index(p)] * d
         cols.append(col)
-    k = np.array(list(_core.model_constants(base).values()))
+    k = np.array(list(_core.identifiable_constants(base).values()))
     scale = np.where(np.abs(k) > 0, np.abs(k), 1.0)
     return np.column_stack(cols) / scale[:, None]
 
@@ -503,9 +509,7 @@ class Fit:
 
     def params_toml(self) -> str:
         """The fitted parameters as a TOML table a scenario can name (``params = "params.toml"``)."""
-        lines = ["# rotpen identified parameters (rotpen identify); every value in SI units", 'preset = "paper"']
-        lines += [f"{n} = {v!r}" for n, v in self.params.as_dict().items()]
-        return "\n".join(lines) + "\n"
+        return self.params.to_toml("rotpen identified parameters (rotpen identify); every value in SI units")
 
     def write(self, out_dir: str | Path, figures: bool = True) -> list[Path]:
         """Writes params.toml, report.md and (``figures``) fit_EXPERIMENT.png per experiment
@@ -851,7 +855,7 @@ def _result(problem: _Problem, sol, exps: list[Experiment], dropped) -> Fit:
     values, stderr = {}, {}
     for i, v in enumerate(variables):
         if v.name in GROUPS:
-            k = _core.model_constants(params)[v.name]
+            k = _core.identifiable_constants(params)[v.name]
             # the constant is proportional to s (kv) or affine in it (br_eff); its SE from s's
             dk = _constant_derivative(problem.base, v, float(z[i]))
             values[v.name], stderr[v.name] = k, abs(dk) * math.sqrt(cov[i, i])
@@ -884,9 +888,9 @@ def _constant_derivative(base: Params, v: _Var, s: float) -> float:
 
 def _constants_with_errors(base: Params, variables: list[_Var], s: np.ndarray, cov: np.ndarray) -> dict:
     p = _realize(base, variables, s)
-    k = _core.model_constants(p)
+    k = _core.identifiable_constants(p)
     dk = _core.constants_jacobian(p)
-    dks = np.zeros((8, len(variables)))
+    dks = np.zeros((len(CONSTANT_NAMES), len(variables)))
     for j, v in enumerate(variables):
         for n, d in v.dparams(float(s[j])).items():
             dks[:, j] += dk[:, PARAM_NAMES.index(n)] * d

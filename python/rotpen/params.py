@@ -19,13 +19,13 @@ _INDEX = {name: i for i, name in enumerate(PARAM_NAMES)}
 #: sources of each number are in docs/guide/identification.md; J_r and J_p are computed from
 #: the published masses and lengths (uniform rods), the damping is not published (0 here:
 #: identify B_r and B_p on your rig), nor are efficiencies (1: no gearbox, the motor's losses
-#: are in R_m and k_t).
+#: are in R_m and k_t); Coulomb friction is off (identify Fc_r, Fc_p if the rig shows it).
 QUBE_SERVO2 = {
     "m_r": 0.095, "L_r": 0.085, "m_p": 0.024, "L_p": 0.129,
     "J_r": 0.095 * 0.085**2 / 3.0,  # rod about its end
     "J_p": 0.024 * 0.129**2 / 12.0,  # rod about its centre
     "k_t": 0.042, "k_m": 0.042, "R_m": 8.4, "K_g": 1.0, "eta_m": 1.0, "eta_g": 1.0,
-    "B_r": 0.0, "B_p": 0.0, "g": 9.81, "V_max": 10.0,
+    "B_r": 0.0, "B_p": 0.0, "g": 9.81, "V_max": 10.0, "Fc_r": 0.0, "Fc_p": 0.0,
 }
 _PRESETS = {
     "paper": tuple(row["paper"] for row in PARAM_TABLE),
@@ -89,10 +89,17 @@ class Params:
             raise ValueError(f"preset must be one of {list(PRESET_NAMES)}, got {name!r}")
         return cls.from_values(_PRESETS[name])
 
+    def to_toml(self, comment: str = "rotpen parameters; every value in SI units") -> str:
+        """The parameters as the TOML `from_file` reads: ``preset = "paper"``, then every
+        value (``comment`` heads the file)."""
+        lines = [f"# {comment}", 'preset = "paper"']
+        lines += [f"{n} = {v!r}" for n, v in self.as_dict().items()]
+        return "\n".join(lines) + "\n"
+
     @classmethod
     def from_file(cls, path: Any) -> Params:
         """From a TOML file of a preset and values (``preset = "paper"``, then NAME = value),
-        e.g. the params.toml that `rotpen identify` writes."""
+        e.g. the params.toml that `rotpen identify` writes (`to_toml`)."""
         from pathlib import Path
 
         try:
@@ -119,7 +126,7 @@ class Params:
 
     @classmethod
     def from_values(cls, values: Any) -> Params:
-        """From the 16 values in table order (validated like the keyword form)."""
+        """From the values in table order, one per parameter (validated like the keyword form)."""
         if isinstance(values, (str, bytes)):
             raise ValueError(f"params values must be a sequence of {len(PARAM_NAMES)} numbers, got {values!r}")
         try:

@@ -1304,6 +1304,16 @@ struct Counter(AtomicUsize);
 /// threads to share a 1024-pendulum step.
 const TILE_PACKS: usize = 8;
 
+/// The kernels integrate the frictionless model only: a model with Coulomb friction is
+/// refused (`BadModel`, naming Fc_r or Fc_p), never silently simulated without it.
+fn refuse_friction(m: &Pendulum, index: usize) -> Result<(), BatchError> {
+    m.require_frictionless("the batch kernels")
+        .map_err(|e| BatchError::BadModel {
+            index,
+            reason: e.to_string(),
+        })
+}
+
 impl BatchPlant {
     /// A batch from one model per pendulum (`models.len() == 1` broadcasts) and the stacked
     /// initial states (`x0.len() == 4 n`). `threads`: worker threads (None: one per core;
@@ -1386,6 +1396,7 @@ impl BatchPlant {
                 index: i,
                 reason: e.to_string(),
             })?;
+            refuse_friction(&m, i)?;
             if m.h_max() < h_max.0 {
                 h_max = (m.h_max(), i);
             }
@@ -1460,6 +1471,7 @@ impl BatchPlant {
                 got: i,
             });
         }
+        refuse_friction(model, i)?;
         let npad = self.npad;
         // Lane i; the padding lanes copy the last pendulum (all lanes for a single one).
         let lanes = if i + 1 == self.n { i..npad } else { i..i + 1 };

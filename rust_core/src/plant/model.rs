@@ -1,5 +1,6 @@
 //! The nonlinear rotary-pendulum plant in manipulator form
-//! H(q) q_dd + C(q, q_d) q_d + G(q) = B u, with alpha = 0 upright.
+//! H(q) q_dd + C(q, q_d) q_d + G(q) + F(q_d) = B u, with alpha = 0 upright and F the optional,
+//! smoothed Coulomb friction of the two joints ([`Coulomb`]; absent by default).
 //!
 //! The paper's printing errors are corrected here (see `docs/paper-notes.md`):
 //! C(1,2) carries alpha_dot, and the potential is (1/2) m_p g L_p cos(alpha).
@@ -44,6 +45,63 @@ pub fn out_of_range(x: &[f64]) -> Option<usize> {
 /// RK4's stability limit on the negative real axis is h |lambda| = 2.785 (2.828 on the
 /// imaginary axis); a substep beyond 2.8 / rho is refused (see [`ModelConstants::h_max`]).
 const RK4_STABILITY: f64 = 2.8;
+
+/// The joint speed (rad/s) over which the smoothed Coulomb friction turns from -F to +F:
+/// tau = -F tanh(omega / COULOMB_SMOOTHING). Small against any speed an encoder resolves (one
+/// count of 4096 per 2 ms is 0.77 rad/s), so the law is Coulomb's wherever the data can tell;
+/// smooth (analytic), so RK4 and the analytic Jacobians see a differentiable right-hand side.
+/// Its slope at rest, F / COULOMB_SMOOTHING, is a viscous damping there, counted in
+/// [`Pendulum::h_max`].
+pub const COULOMB_SMOOTHING: f64 = 0.01;
+
+/// Coulomb friction of the arm and pendulum joints (the parameters `Fc_r`, `Fc_p`, in N m),
+/// smoothed by [`COULOMB_SMOOTHING`]. A [`Pendulum`] holds one only when either is nonzero:
+/// without friction the model runs exactly the frictionless operations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Coulomb {
+    /// Fc_r: friction torque level of the arm joint, N m.
+    pub arm: f64,
+    /// Fc_p: friction torque level of the pendulum joint, N m.
+    pub pendulum: f64,
+}
+
+impl Coulomb {
+    /// The friction of a parameter set; None when both levels are 0.
+    pub fn of(p: &Params) -> Option<Self> {
+        (p.Fc_r != 0.0 || p.Fc_p != 0.0).then_some(Self {
+            arm: p.Fc_r,
+            pendulum: p.Fc_p,
+        })
+    }
+
+    /// tanh(omega / COULOMB_SMOOTHING) of the two joint rates: the friction torques per unit
+    /// level, with the sign of the motion.
+    #[inline]
+    pub fn shapes(td: f64, ad: f64) -> [f64; 2] {
+        [
+            (td / COULOMB_SMOOTHING).tanh(),
+            (ad / COULOMB_SMOOTHING).tanh(),
+        ]
+    }
+
+    /// The generalized friction torques on (arm, pendulum) at rates (td, ad): -F tanh(omega /
+    /// COULOMB_SMOOTHING), opposing the motion.
+    #[inline]
+    pub fn torques(&self, td: f64, ad: f64) -> [f64; 2] {
+        let [sr, sp] = Self::shapes(td, ad);
+        [-self.arm * sr, -self.pendulum * sp]
+    }
+
+    /// d torque / d rate of each joint: -F (1 - tanh^2) / COULOMB_SMOOTHING.
+    #[inline]
+    pub fn slopes(&self, td: f64, ad: f64) -> [f64; 2] {
+        let [sr, sp] = Self::shapes(td, ad);
+        [
+            -self.arm * (1.0 - sr * sr) / COULOMB_SMOOTHING,
+            -self.pendulum * (1.0 - sp * sp) / COULOMB_SMOOTHING,
+        ]
+    }
+}
 
 /// Arithmetic the model is written over: `f64` for one pendulum, SIMD lanes for a batch
 /// (`crate::plant::batch::Lane`). Both run the same functions below, so the same bits per lane.
@@ -97,7 +155,8 @@ const MIN_MASS_CONDITION: f64 = 1e-6;
 impl ModelConstants<f64> {
     /// H^-1 and the right-hand side r of H q_dd = r at alpha's (sin, cos) = (s, c), the rates
     /// (td, ad) and the input u: what every analytic derivative of q_dd = H^-1 r starts from
-    /// (df/dx and df/du in `Pendulum::jacobians`, df/dk in `sensitivity`).
+    /// (df/dx and df/du in `Pendulum::jacobians`, df/dk in `sensitivity`), without friction
+    /// (see [`Pendulum::inverse_mass_and_rhs`]).
     pub(crate) fn inverse_mass_and_rhs(
         &self,
         s: f64,
@@ -178,11 +237,15 @@ impl ModelConstants<f64> {
     /// with its 5.5 times stronger back-EMF, about 0.012 s). Faster motion adds Coriolis
     /// terms; a step that then blows up leaves the valid range and is refused as a divergence.
     pub fn h_max(&self) -> f64 {
+        self.h_max_damped(self.br_eff, self.bp)
+    }
+
+    /// [`Self::h_max`] with the arm's and the pendulum's damping at rest given (`br`, `bp`:
+    /// the model's own plus what friction adds there).
+    pub fn h_max_damped(&self, br: f64, bp: f64) -> f64 {
         let det = self.a1 * self.h22 - self.h12 * self.h12;
         // H^-1 = [[h22, h12], [h12, a1]] / det up to the sign of the off-diagonal.
-        let j22 = ((self.h22 * self.br_eff + self.h12 * self.bp)
-            .max(self.h12 * self.br_eff + self.a1 * self.bp))
-            / det;
+        let j22 = ((self.h22 * br + self.h12 * bp).max(self.h12 * br + self.a1 * bp)) / det;
         let j21 = self.h12.max(self.a1) * self.gt / det;
         let rho = 0.5 * (j22 + (j22 * j22 + 4.0 * j21).sqrt());
         RK4_STABILITY / rho
@@ -195,11 +258,32 @@ impl<T: Real> ModelConstants<T> {
     /// operations in the same order, so the same bits in every lane type).
     #[inline(always)]
     pub fn derivatives_sc(&self, x: &[T; 4], u: T, s: T, c: T) -> [T; 4] {
+        let (r1, r2) = self.rhs_sc(x, u, s, c);
+        self.solve_sc(x, r1, r2, s, c)
+    }
+
+    /// [`Self::derivatives_sc`] with the generalized torques `tau` (friction) added to the
+    /// right-hand side r.
+    #[inline(always)]
+    pub fn derivatives_with_torques_sc(&self, x: &[T; 4], u: T, s: T, c: T, tau: [T; 2]) -> [T; 4] {
+        let (r1, r2) = self.rhs_sc(x, u, s, c);
+        self.solve_sc(x, r1 + tau[0], r2 + tau[1], s, c)
+    }
+
+    /// r = B u - C q_d - G.
+    #[inline(always)]
+    fn rhs_sc(&self, x: &[T; 4], u: T, s: T, c: T) -> (T, T) {
         let (td, ad) = (x[2], x[3]);
         let s2 = T::splat(2.0) * s * c;
-        // r = B u - C q_d - G
         let r1 = self.kv * u - self.br_eff * td - self.c1 * s2 * ad * td - self.h12 * s * ad * ad;
         let r2 = T::splat(0.5) * self.c1 * s2 * td * td - self.bp * ad + self.gt * s;
+        (r1, r2)
+    }
+
+    /// x_dot = [q_d, H^-1 r].
+    #[inline(always)]
+    fn solve_sc(&self, x: &[T; 4], r1: T, r2: T, s: T, c: T) -> [T; 4] {
+        let (td, ad) = (x[2], x[3]);
         let h11 = self.a1 + self.c1 * s * s;
         let h12 = -self.h12 * c;
         let inv_det = T::splat(1.0) / (h11 * self.h22 - h12 * h12);
@@ -209,6 +293,34 @@ impl<T: Real> ModelConstants<T> {
             (self.h22 * r1 - h12 * r2) * inv_det,
             (h11 * r2 - h12 * r1) * inv_det,
         ]
+    }
+}
+
+/// The right-hand side [`rk4`] integrates, given alpha's (s, c): the model's constants (the
+/// frictionless plant, scalar or lanes) or [`WithCoulomb`] (scalar only).
+pub trait Dynamics<T> {
+    fn derivatives_sc(&self, x: &[T; 4], u: T, s: T, c: T) -> [T; 4];
+}
+
+impl<T: Real> Dynamics<T> for ModelConstants<T> {
+    #[inline(always)]
+    fn derivatives_sc(&self, x: &[T; 4], u: T, s: T, c: T) -> [T; 4] {
+        ModelConstants::derivatives_sc(self, x, u, s, c)
+    }
+}
+
+/// The scalar model with Coulomb friction: its torques at the stage's rates added to r.
+#[derive(Debug, Clone, Copy)]
+pub struct WithCoulomb<'a> {
+    pub k: &'a ModelConstants,
+    pub friction: Coulomb,
+}
+
+impl Dynamics<f64> for WithCoulomb<'_> {
+    #[inline(always)]
+    fn derivatives_sc(&self, x: &[f64; 4], u: f64, s: f64, c: f64) -> [f64; 4] {
+        let tau = self.friction.torques(x[2], x[3]);
+        self.k.derivatives_with_torques_sc(x, u, s, c, tau)
     }
 }
 
@@ -313,13 +425,13 @@ fn axpy<T: Real>(x: &[T; 4], k: &[T; 4], h: T) -> [T; 4] {
     ]
 }
 
-/// `substeps` classical RK4 steps of the plant with u held, the same operations as
+/// `substeps` classical RK4 steps of the plant `k` with u held, the same operations as
 /// [`crate::plant::integrate::rk4`] on [`Pendulum::derivatives`] except where the stage sin/cos
 /// come from (`trig`, see [`StageTrig`]): the first stage's from `trig.sin_cos`, the others
 /// shifted from it. That takes three of the four sin/cos calls off the serial chain of stages.
 #[inline(always)]
-pub fn rk4<T: Real, G: StageTrig<T>>(
-    k: &ModelConstants<T>,
+pub fn rk4<T: Real, D: Dynamics<T>, G: StageTrig<T>>(
+    k: &D,
     x: [T; 4],
     u: T,
     h: &StepSizes<T>,
@@ -356,6 +468,7 @@ pub fn rk4<T: Real, G: StageTrig<T>>(
 pub struct Pendulum {
     params: Params,
     k: ModelConstants,
+    coulomb: Option<Coulomb>,
     h_max: f64,
 }
 
@@ -365,10 +478,20 @@ impl Pendulum {
     pub fn new(params: Params) -> Result<Self, ParamError> {
         params.validate()?;
         let k = ModelConstants::new(&params)?;
+        let coulomb = Coulomb::of(&params);
+        let h_max = match coulomb {
+            None => k.h_max(),
+            // The friction's slope at rest is a damping there.
+            Some(f) => k.h_max_damped(
+                k.br_eff + f.arm / COULOMB_SMOOTHING,
+                k.bp + f.pendulum / COULOMB_SMOOTHING,
+            ),
+        };
         Ok(Self {
             params,
             k,
-            h_max: k.h_max(),
+            coulomb,
+            h_max,
         })
     }
 
@@ -382,9 +505,35 @@ impl Pendulum {
         &self.params
     }
 
-    /// The derived constants the dynamics are computed from.
+    /// The derived constants the dynamics are computed from (with [`Self::coulomb`]).
     pub fn constants(&self) -> &ModelConstants {
         &self.k
+    }
+
+    /// The joints' Coulomb friction, None when the parameters switch it off (Fc_r = Fc_p = 0).
+    pub fn coulomb(&self) -> Option<&Coulomb> {
+        self.coulomb.as_ref()
+    }
+
+    /// Ok when the model has no Coulomb friction; else an error naming the nonzero parameter,
+    /// for the code paths that do not model it (`what`, e.g. "the batch kernels").
+    pub fn require_frictionless(&self, what: &str) -> Result<(), ParamError> {
+        let Some(f) = self.coulomb else {
+            return Ok(());
+        };
+        let (name, value) = if f.arm != 0.0 {
+            ("Fc_r", f.arm)
+        } else {
+            ("Fc_p", f.pendulum)
+        };
+        Err(ParamError {
+            name: name.to_string(),
+            value,
+            reason: format!(
+                "{what} do not model Coulomb friction: set Fc_r and Fc_p to 0, or use the \
+                 scalar plant (rotpen.run, Plant)"
+            ),
+        })
     }
 
     /// Largest RK4 substep accepted for this model (see [`ModelConstants::h_max`]).
@@ -433,6 +582,14 @@ impl Pendulum {
         Vector2::new(0.0, -self.k.gt * alpha.sin())
     }
 
+    /// F(q_d): the Coulomb friction of the manipulator form (zero without friction).
+    pub fn friction_vector(&self, x: &State) -> Vector2<f64> {
+        self.coulomb.map_or(Vector2::zeros(), |f| {
+            let tau = f.torques(x[2], x[3]);
+            Vector2::new(-tau[0], -tau[1])
+        })
+    }
+
     /// B of the manipulator form: volts to generalized forces.
     pub fn input_vector(&self) -> Vector2<f64> {
         Vector2::new(self.k.kv, 0.0)
@@ -442,7 +599,13 @@ impl Pendulum {
     #[inline]
     pub fn derivatives(&self, x: &State, u: f64) -> State {
         let (s, c) = x[1].sin_cos();
-        State::from(self.k.derivatives_sc(&[x[0], x[1], x[2], x[3]], u, s, c))
+        let xs = [x[0], x[1], x[2], x[3]];
+        State::from(match self.coulomb {
+            None => self.k.derivatives_sc(&xs, u, s, c),
+            Some(f) => self
+                .k
+                .derivatives_with_torques_sc(&xs, u, s, c, f.torques(x[2], x[3])),
+        })
     }
 
     /// The state after `substeps` RK4 steps covering `dt` with u held: [`rk4`] with libm for
@@ -450,14 +613,37 @@ impl Pendulum {
     #[inline]
     pub fn rk4(&self, x: &State, u: f64, dt: f64, substeps: u32) -> State {
         let h = StepSizes::new(dt, substeps);
-        State::from(rk4(
-            &self.k,
-            [x[0], x[1], x[2], x[3]],
-            u,
-            &h,
-            substeps,
-            &Libm,
-        ))
+        let xs = [x[0], x[1], x[2], x[3]];
+        State::from(match self.coulomb {
+            None => rk4(&self.k, xs, u, &h, substeps, &Libm),
+            Some(friction) => {
+                let with = WithCoulomb {
+                    k: &self.k,
+                    friction,
+                };
+                rk4(&with, xs, u, &h, substeps, &Libm)
+            }
+        })
+    }
+
+    /// H^-1 and the right-hand side r of H q_dd = r (friction included), at alpha's (s, c),
+    /// the rates (td, ad) and the input u: what every analytic derivative starts from.
+    pub(crate) fn inverse_mass_and_rhs(
+        &self,
+        s: f64,
+        c: f64,
+        td: f64,
+        ad: f64,
+        u: f64,
+    ) -> (Matrix2<f64>, Vector2<f64>) {
+        let (hinv, r) = self.k.inverse_mass_and_rhs(s, c, td, ad, u);
+        match self.coulomb {
+            None => (hinv, r),
+            Some(f) => {
+                let tau = f.torques(td, ad);
+                (hinv, r + Vector2::new(tau[0], tau[1]))
+            }
+        }
     }
 
     /// Analytic Jacobians (df/dx, df/du) at any (x, u):
@@ -468,7 +654,7 @@ impl Pendulum {
         let (td, ad) = (x[2], x[3]);
         let s2 = 2.0 * s * c;
         let c2 = c * c - s * s;
-        let (hinv, r) = k.inverse_mass_and_rhs(s, c, td, ad, u);
+        let (hinv, r) = self.inverse_mass_and_rhs(s, c, td, ad, u);
         let qdd = hinv * r;
 
         let dh_dalpha = Matrix2::new(k.c1 * s2, k.h12 * s, k.h12 * s, 0.0);
@@ -476,8 +662,13 @@ impl Pendulum {
             -2.0 * k.c1 * c2 * ad * td - k.h12 * c * ad * ad,
             k.c1 * c2 * td * td + k.gt * c,
         );
-        let dr_dtd = Vector2::new(-k.br_eff - k.c1 * s2 * ad, k.c1 * s2 * td);
-        let dr_dad = Vector2::new(-k.c1 * s2 * td - 2.0 * k.h12 * s * ad, -k.bp);
+        let mut dr_dtd = Vector2::new(-k.br_eff - k.c1 * s2 * ad, k.c1 * s2 * td);
+        let mut dr_dad = Vector2::new(-k.c1 * s2 * td - 2.0 * k.h12 * s * ad, -k.bp);
+        if let Some(f) = self.coulomb {
+            let [sr, sp] = f.slopes(td, ad);
+            dr_dtd[0] += sr;
+            dr_dad[1] += sp;
+        }
 
         let d_alpha = hinv * (dr_alpha_minus(dr_dalpha, dh_dalpha, qdd));
         let d_td = hinv * dr_dtd;
@@ -499,10 +690,19 @@ impl Pendulum {
         0.5 * qd.dot(&(self.mass_matrix(x[1]) * qd)) + self.k.gt * x[1].cos()
     }
 
-    /// dE/dt: the power the input delivers minus what back-EMF and damping dissipate
-    /// (used to check the energy balance with damping on).
+    /// dE/dt: the power the input delivers minus what back-EMF, damping and friction
+    /// dissipate (used to check the energy balance with damping on).
     pub fn power_in(&self, x: &State, u: f64) -> f64 {
-        self.motor_torque(u, x[2]) * x[2] - self.params.B_r * x[2] * x[2] - self.k.bp * x[3] * x[3]
+        let p = self.motor_torque(u, x[2]) * x[2]
+            - self.params.B_r * x[2] * x[2]
+            - self.k.bp * x[3] * x[3];
+        match self.coulomb {
+            None => p,
+            Some(f) => {
+                let tau = f.torques(x[2], x[3]);
+                p + tau[0] * x[2] + tau[1] * x[3]
+            }
+        }
     }
 }
 
@@ -551,21 +751,50 @@ mod tests {
         assert!((b[2] - 15.0712).abs() < 5e-4 && (b[3] - 6.0715).abs() < 5e-4);
     }
 
+    /// The paper's set with Coulomb friction on both joints (levels like a bench-top rig's).
+    fn with_friction() -> Pendulum {
+        let p = Params::paper().with("Fc_r", 0.004).unwrap();
+        Pendulum::new(p.with("Fc_p", 2e-4).unwrap()).unwrap()
+    }
+
+    /// A random state; with `slow`, rates within a few COULOMB_SMOOTHING of 0 (where the
+    /// friction law turns).
+    fn random_state(seed: &mut Rng, slow: bool) -> State {
+        let rate = if slow { 6.0 * COULOMB_SMOOTHING } else { 1.0 };
+        State::new(
+            4.0 * seed.uniform() - 2.0,
+            8.0 * seed.uniform() - 4.0,
+            rate * (20.0 * seed.uniform() - 10.0),
+            rate * (40.0 * seed.uniform() - 20.0),
+        )
+    }
+
     #[test]
     fn jacobian_matches_central_differences_at_random_states() {
-        let m = Pendulum::paper();
-        let mut seed = Rng::new(7);
+        check_jacobian(&Pendulum::paper(), 7, false);
+    }
+
+    #[test]
+    fn jacobian_with_friction_matches_central_differences() {
+        check_jacobian(&with_friction(), 8, false);
+        check_jacobian(&with_friction(), 9, true);
+    }
+
+    fn check_jacobian(m: &Pendulum, seed: u64, slow: bool) {
+        let m = *m;
+        let mut seed = Rng::new(seed);
         for _ in 0..500 {
-            let x = State::new(
-                4.0 * seed.uniform() - 2.0,
-                8.0 * seed.uniform() - 4.0,
-                20.0 * seed.uniform() - 10.0,
-                40.0 * seed.uniform() - 20.0,
-            );
+            let x = random_state(&mut seed, slow);
             let u = 12.0 * seed.uniform() - 6.0;
             let (a, b) = m.jacobians(&x, u);
             for j in 0..4 {
-                let h = 1e-6 * (1.0 + x[j].abs());
+                // The friction's tanh turns over COULOMB_SMOOTHING: the rates take steps
+                // small against it.
+                let h = if j >= 2 && m.coulomb().is_some() {
+                    1e-7
+                } else {
+                    1e-6 * (1.0 + x[j].abs())
+                };
                 let mut xp = x;
                 let mut xm = x;
                 xp[j] += h;
@@ -588,19 +817,126 @@ mod tests {
 
     #[test]
     fn manipulator_form_is_consistent_with_derivatives() {
+        for (m, x) in [
+            (Pendulum::paper(), State::new(0.3, 2.0, -1.5, 4.0)),
+            (with_friction(), State::new(0.3, 2.0, -1.5, 4.0)),
+            (with_friction(), State::new(0.3, 2.0, 0.004, -0.007)),
+        ] {
+            let u = 2.5;
+            let f = m.derivatives(&x, u);
+            let qd = Vector2::new(x[2], x[3]);
+            let qdd = Vector2::new(f[2], f[3]);
+            let lhs = m.mass_matrix(x[1]) * qdd
+                + m.coriolis_matrix(&x) * qd
+                + m.gravity_vector(x[1])
+                + m.friction_vector(&x);
+            assert!((lhs - m.input_vector() * u).amax() < 1e-12);
+        }
+        assert_eq!(
+            Pendulum::paper().friction_vector(&State::new(0.0, 0.0, 5.0, 5.0)),
+            Vector2::zeros()
+        );
+    }
+
+    #[test]
+    fn friction_is_off_by_default_and_named_where_it_is_not_modelled() {
         let m = Pendulum::paper();
-        let x = State::new(0.3, 2.0, -1.5, 4.0);
-        let u = 2.5;
-        let f = m.derivatives(&x, u);
-        let qd = Vector2::new(x[2], x[3]);
-        let qdd = Vector2::new(f[2], f[3]);
-        let lhs = m.mass_matrix(x[1]) * qdd + m.coriolis_matrix(&x) * qd + m.gravity_vector(x[1]);
-        assert!((lhs - m.input_vector() * u).amax() < 1e-12);
+        assert!(m.coulomb().is_none() && m.require_frictionless("x").is_ok());
+        assert!(Pendulum::new(Params::table1()).unwrap().coulomb().is_none());
+        let f = with_friction();
+        assert_eq!(
+            f.coulomb(),
+            Some(&Coulomb {
+                arm: 0.004,
+                pendulum: 2e-4
+            })
+        );
+        let e = f.require_frictionless("the batch kernels").unwrap_err();
+        assert_eq!(e.name, "Fc_r");
+        let p = Params::paper().with("Fc_p", 1e-3).unwrap();
+        let e = Pendulum::new(p)
+            .unwrap()
+            .require_frictionless("the batch kernels")
+            .unwrap_err();
+        assert_eq!(e.name, "Fc_p");
+        assert!(
+            e.to_string().contains("do not model Coulomb friction"),
+            "{e}"
+        );
+        // The table's descriptions quote the smoothing speed this module uses.
+        for name in ["Fc_r", "Fc_p"] {
+            let info = &crate::plant::params::PARAM_TABLE[Params::index_of(name).unwrap()];
+            assert!(
+                info.description
+                    .contains(&format!("omega_s = {COULOMB_SMOOTHING} rad/s")),
+                "{}",
+                info.description
+            );
+        }
+        // Friction at rest adds its slope F / omega_s to the damping: a shorter RK4 limit.
+        assert!(
+            f.h_max() < 0.5 * m.h_max(),
+            "{} vs {}",
+            f.h_max(),
+            m.h_max()
+        );
+    }
+
+    #[test]
+    fn friction_dissipates_energy_monotonically_in_a_free_swing() {
+        // Only friction dissipates (no viscous damping, no back-EMF, 0 V): the energy must
+        // fall at every step until the motion stops, by what the friction's power says; and
+        // without friction the same swing keeps its energy.
+        let base = Params::paper()
+            .with("B_r", 0.0)
+            .and_then(|p| p.with("B_p", 0.0))
+            .and_then(|p| p.with("k_m", 0.0))
+            .unwrap();
+        let free = Pendulum::new(base).unwrap();
+        let rubbing = Pendulum::new(
+            base.with("Fc_r", 0.002)
+                .and_then(|p| p.with("Fc_p", 5e-4))
+                .unwrap(),
+        )
+        .unwrap();
+        let x0 = State::new(0.0, 2.0, 1.0, 0.0);
+        let (dt, sub) = (1e-3, 4);
+        let (mut x, mut y) = (x0, x0);
+        let e0 = free.energy(&x0);
+        let mut e_prev = rubbing.energy(&x0);
+        let mut rises = 0;
+        for _ in 0..20_000 {
+            x = free.rk4(&x, 0.0, dt, sub);
+            y = rubbing.rk4(&y, 0.0, dt, sub);
+            let e = rubbing.energy(&y);
+            // A step's energy change is its friction work (<= 0) up to RK4's error, which
+            // the free swing bounds (< 1e-9 J per step here).
+            if e > e_prev + 1e-12 {
+                rises += 1;
+            }
+            assert!(e <= e_prev + 1e-9, "energy rose by {}", e - e_prev);
+            e_prev = e;
+        }
+        assert!((free.energy(&x) - e0).abs() < 1e-7 * e0.abs().max(1.0));
+        assert_eq!(rises, 0, "the energy rose at {rises} steps");
+        // ... and most of the swing's energy above the bottom is gone (the pendulum swings
+        // within 0.1 rad after 20 s).
+        let bottom = -rubbing.gravity_torque();
+        assert!(
+            e_prev - bottom < 0.05 * (e0 - bottom),
+            "E = {e_prev} vs bottom {bottom}"
+        );
     }
 
     #[test]
     fn energy_rate_equals_input_power() {
-        let m = Pendulum::paper();
+        for m in [Pendulum::paper(), with_friction()] {
+            energy_rate_matches(&m);
+        }
+    }
+
+    fn energy_rate_matches(m: &Pendulum) {
+        let m = *m;
         let mut seed = Rng::new(3);
         for _ in 0..100 {
             let x = State::from_fn(|_, _| 6.0 * seed.uniform() - 3.0);
@@ -729,6 +1065,11 @@ mod tests {
             }
             v[9] = v[9].min(1.0);
             v[10] = v[10].min(1.0);
+            if t % 3 == 0 {
+                // Coulomb friction: its slope at rest is a damping there.
+                v[Params::index_of("Fc_r").unwrap()] = 0.01 * seed.uniform();
+                v[Params::index_of("Fc_p").unwrap()] = 1e-3 * seed.uniform();
+            }
             let Ok(p) = Params::from_array(&v) else {
                 continue;
             };

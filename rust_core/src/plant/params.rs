@@ -8,7 +8,7 @@ use std::fmt;
 pub enum Constraint {
     /// Strictly positive (masses, lengths, inertias, resistance, gear ratio, efficiencies).
     Positive,
-    /// Zero or positive (damping and back-EMF, which the energy invariant tests switch off).
+    /// Zero or positive (damping, back-EMF and Coulomb friction, which 0 switches off).
     NonNegative,
 }
 
@@ -175,10 +175,12 @@ param_table! {
     B_p:   "N m s/rad", "Viscous damping of the pendulum",               0.0005, 0.0005, closed(0.0, 1e3);
     g:     "m/s^2",   "Gravitational acceleration",                      9.81,   9.81,   closed(1e-3, 1e3);
     V_max: "V",       "Motor input voltage limit",                       6.0,    6.0,    closed(1e-3, 1e4);
+    Fc_r:  "N m",     "Coulomb friction of the arm: torque -Fc_r tanh(theta_dot / omega_s), omega_s = 0.01 rad/s (0 switches it off)", 0.0, 0.0, closed(0.0, 1e3);
+    Fc_p:  "N m",     "Coulomb friction of the pendulum: torque -Fc_p tanh(alpha_dot / omega_s), omega_s = 0.01 rad/s (0 switches it off)", 0.0, 0.0, closed(0.0, 1e3);
 }
 
 /// Number of physical parameters.
-pub const NUM_PARAMS: usize = 16;
+pub const NUM_PARAMS: usize = 18;
 
 /// The largest motor voltage limit the table allows (V_max's upper bound): a bound on any
 /// voltage a configuration gives directly (an input pulse's amplitude).

@@ -4,13 +4,39 @@
 //! parameters, integrated alongside it (the exact derivative of the discrete RK4 map, built
 //! from df/dx of [`Pendulum::jacobians`] and df/dp at every stage).
 
-use crate::plant::model::{out_of_range, ModelConstants, Pendulum, State};
+use crate::plant::model::{out_of_range, Coulomb, Pendulum, State, MODEL_CONSTANT_NAMES};
 use crate::plant::params::{Params, NUM_PARAMS};
 use nalgebra::{Matrix2, SMatrix, Vector2};
 use std::fmt;
 
-/// Number of model constants ([`crate::plant::model::MODEL_CONSTANT_NAMES`]).
-pub const NUM_CONSTANTS: usize = 8;
+/// Number of constants the dynamics read: the 8 model constants and the 2 Coulomb levels.
+pub const NUM_CONSTANTS: usize = MODEL_CONSTANT_NAMES.len() + 2;
+
+/// The constants the dynamics read, in the order of the rows of [`constants_jacobian`]: the
+/// model constants ([`MODEL_CONSTANT_NAMES`]), then the Coulomb friction levels of the arm
+/// and the pendulum (`fc_r` = Fc_r, `fc_p` = Fc_p: they enter alone). The identifiable
+/// combinations of the parameters.
+pub const CONSTANT_NAMES: [&str; NUM_CONSTANTS] = {
+    let mut names = [""; NUM_CONSTANTS];
+    let mut i = 0;
+    while i < MODEL_CONSTANT_NAMES.len() {
+        names[i] = MODEL_CONSTANT_NAMES[i];
+        i += 1;
+    }
+    names[i] = "fc_r";
+    names[i + 1] = "fc_p";
+    names
+};
+
+/// The values of [`CONSTANT_NAMES`] for a model.
+pub fn constants_of(m: &Pendulum) -> [f64; NUM_CONSTANTS] {
+    let mut v = [0.0; NUM_CONSTANTS];
+    let k = m.constants().to_array();
+    v[..k.len()].copy_from_slice(&k);
+    v[k.len()] = m.params().Fc_r;
+    v[k.len() + 1] = m.params().Fc_p;
+    v
+}
 /// d k / d p: each model constant's derivative by each table parameter.
 pub type ConstantsJacobian = SMatrix<f64, NUM_CONSTANTS, NUM_PARAMS>;
 /// d f / d k.
@@ -20,8 +46,9 @@ pub type ParamJacobian = SMatrix<f64, 4, NUM_PARAMS>;
 /// Most sensitivity columns of one simulation: the 4 initial states and every parameter.
 pub const MAX_COLUMNS: usize = 4 + NUM_PARAMS;
 
-/// dk/dp of [`ModelConstants::new`], row per constant (a1, c1, h12, h22, gt, kv, br_eff, bp),
-/// column per parameter in table order. m_r and V_max do not enter: their columns are zero.
+/// dk/dp of [`crate::plant::model::ModelConstants::new`] and the friction levels, row per
+/// constant of [`CONSTANT_NAMES`], column per parameter in table order. m_r and V_max do not
+/// enter: their columns are zero.
 pub fn constants_jacobian(p: &Params) -> ConstantsJacobian {
     let i = |name: &str| Params::index_of(name).unwrap_or_else(|| unreachable!("{name}"));
     let mut d = ConstantsJacobian::zeros();
@@ -65,13 +92,16 @@ pub fn constants_jacobian(p: &Params) -> ConstantsJacobian {
     d[(6, i("B_r"))] = 1.0;
     // bp = B_p
     d[(7, i("B_p"))] = 1.0;
+    // fc_r = Fc_r, fc_p = Fc_p
+    d[(8, i("Fc_r"))] = 1.0;
+    d[(9, i("Fc_p"))] = 1.0;
     d
 }
 
 /// df/dk at (x, u) with (s, c) = (sin, cos) of x[1]: q_dd = H^-1 r, so
 /// d q_dd / dk = H^-1 (dr/dk - dH/dk q_dd). Rows 0 and 1 (the angle rates) are zero.
 fn constants_sensitivity(
-    k: &ModelConstants,
+    m: &Pendulum,
     x: &[f64; 4],
     u: f64,
     s: f64,
@@ -79,10 +109,11 @@ fn constants_sensitivity(
 ) -> ConstantsSensitivity {
     let (td, ad) = (x[2], x[3]);
     let s2 = 2.0 * s * c;
-    let (hinv, r) = k.inverse_mass_and_rhs(s, c, td, ad, u);
+    let (hinv, r) = m.inverse_mass_and_rhs(s, c, td, ad, u);
     let qdd = hinv * r;
-    // (dH/dk, dr/dk) per constant, in MODEL_CONSTANT_NAMES order.
+    // (dH/dk, dr/dk) per constant, in CONSTANT_NAMES order.
     let z = Matrix2::zeros();
+    let [fr, fp] = Coulomb::shapes(td, ad);
     let parts: [(Matrix2<f64>, Vector2<f64>); NUM_CONSTANTS] = [
         (Matrix2::new(1.0, 0.0, 0.0, 0.0), Vector2::zeros()),
         (
@@ -98,6 +129,8 @@ fn constants_sensitivity(
         (z, Vector2::new(u, 0.0)),
         (z, Vector2::new(-td, 0.0)),
         (z, Vector2::new(0.0, -ad)),
+        (z, Vector2::new(-fr, 0.0)),
+        (z, Vector2::new(0.0, -fp)),
     ];
     let mut out = ConstantsSensitivity::zeros();
     for (j, (dh, dr)) in parts.iter().enumerate() {
@@ -114,14 +147,14 @@ impl Pendulum {
     pub fn param_jacobian(&self, x: &State, u: f64) -> ParamJacobian {
         let (s, c) = x[1].sin_cos();
         let xs = [x[0], x[1], x[2], x[3]];
-        constants_sensitivity(self.constants(), &xs, u, s, c) * constants_jacobian(self.params())
+        constants_sensitivity(self, &xs, u, s, c) * constants_jacobian(self.params())
     }
 
     /// df/dk at (x, u): the derivatives by the model constants themselves (the identifiable
     /// combinations of the parameters).
     pub fn constants_sensitivity(&self, x: &State, u: f64) -> ConstantsSensitivity {
         let (s, c) = x[1].sin_cos();
-        constants_sensitivity(self.constants(), &[x[0], x[1], x[2], x[3]], u, s, c)
+        constants_sensitivity(self, &[x[0], x[1], x[2], x[3]], u, s, c)
     }
 }
 
@@ -155,7 +188,7 @@ impl std::error::Error for SensitivityError {}
 pub enum Directions<'a> {
     /// Table parameters, by index.
     Params(&'a [usize]),
-    /// Model constants, by index in [`crate::plant::model::MODEL_CONSTANT_NAMES`].
+    /// Constants the dynamics read, by index in [`CONSTANT_NAMES`].
     Constants(&'a [usize]),
 }
 
@@ -182,7 +215,7 @@ fn stage(
     let f = m.derivatives(&x, u);
     let (a, _) = m.jacobians(&x, u);
     let (s, c) = y[1].sin_cos();
-    let fk = constants_sensitivity(m.constants(), y, u, s, c);
+    let fk = constants_sensitivity(m, y, u, s, c);
     let mut k = [[0.0; MAX_COLUMNS]; 4];
     // Rows 0, 1: d(theta_dot, alpha_dot) = rows 2, 3 of S.
     k[0][..ncol].copy_from_slice(&sy[2][..ncol]);
@@ -349,8 +382,11 @@ mod tests {
     use crate::plant::params::PARAM_TABLE;
     use crate::rng::Rng;
 
+    /// The paper's set with Coulomb friction (so its columns are tested too), every value but
+    /// the efficiencies scaled by 0.6..1.4.
     fn perturbed(seed: &mut Rng) -> Params {
-        let mut v = Params::paper().to_array();
+        let p = Params::paper().with("Fc_r", 0.004).unwrap();
+        let mut v = p.with("Fc_p", 2e-4).unwrap().to_array();
         for (i, x) in v.iter_mut().enumerate() {
             if !matches!(PARAM_TABLE[i].name, "eta_m" | "eta_g") {
                 *x *= 0.6 + 0.8 * seed.uniform();
@@ -406,6 +442,18 @@ mod tests {
     #[test]
     fn sensitivities_match_finite_differences_of_the_simulation() {
         let m = Pendulum::new(Params::paper().with("B_p", 0.002).unwrap()).unwrap();
+        sensitivities_match(&m, &["J_p", "B_r", "k_t"]);
+    }
+
+    #[test]
+    fn sensitivities_with_friction_match_finite_differences_of_the_simulation() {
+        let p = Params::paper().with("Fc_r", 0.003).unwrap();
+        let m = Pendulum::new(p.with("Fc_p", 1e-4).unwrap()).unwrap();
+        sensitivities_match(&m, &["Fc_r", "Fc_p", "J_p"]);
+    }
+
+    fn sensitivities_match(m: &Pendulum, names: &[&str]) {
+        let m = *m;
         let n = 400;
         let t: Vec<f64> = (0..n)
             .map(|i| 0.002 * i as f64 + 1e-4 * ((i * 7) % 3) as f64)
@@ -413,11 +461,7 @@ mod tests {
         let u: Vec<f64> = (0..n)
             .map(|i| 3.0 * (0.01 * (i * i) as f64).sin())
             .collect();
-        let free = [
-            Params::index_of("J_p").unwrap(),
-            Params::index_of("B_r").unwrap(),
-            Params::index_of("k_t").unwrap(),
-        ];
+        let free: Vec<usize> = names.iter().map(|n| Params::index_of(n).unwrap()).collect();
         let x0 = [0.1, 2.5, -0.5, 1.0];
         let ncol = 4 + free.len();
         let run = |m: &Pendulum, x0: [f64; 4]| {

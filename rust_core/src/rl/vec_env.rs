@@ -1312,6 +1312,10 @@ impl VecEnv {
 
 /// An env model must take the config's RK4 substep (else every step of it would fail).
 fn check_model(cfg: &EnvConfig, env: usize, model: &Pendulum) -> Result<(), EnvError> {
+    // The envs step on the batch kernels, which do not model Coulomb friction.
+    model
+        .require_frictionless("the vector envs")
+        .map_err(|e| EnvError::Config(ConfigError::new("params", e.to_string())))?;
     check_step(model, cfg.dt, cfg.substeps).map_err(|e| match e {
         crate::plant::scalar::StepError::TooLong { h, h_max } => {
             EnvError::TooLong { env, h, h_max }
@@ -1664,17 +1668,19 @@ mod tests {
         // A refused snapshot changes nothing.
         let before = b.snapshot();
         let len = b.snapshot_len();
+        // The slot's fields follow the state and the parameters.
+        let slot = 4 + NUM_PARAMS;
         for (at, v) in [
             (1, f64::NAN),
             (4, -1.0),
-            (20 + 1, 0.5),
-            (20 + 1, 1e9),
-            (20 + 8, 0.0),
+            (slot + 1, 0.5),
+            (slot + 1, 1e9),
+            (slot + 8, 0.0),
             (len + 3, 1e300),
         ] {
             let mut bad = before.clone();
             bad[at] = v;
-            if at == 20 + 8 {
+            if at == slot + 8 {
                 bad[at..at + Rng::SLOTS].fill(0.0);
             }
             assert!(b.restore(&bad).is_err(), "value {v} at {at}");
