@@ -105,7 +105,7 @@ pub unsafe extern "C" fn fmi2Instantiate(
     instance_name: *const c_char,
     fmu_type: c_int,
     guid: *const c_char,
-    _resource_location: *const c_char,
+    resource_location: *const c_char,
     functions: *const Fmi2Callbacks,
     _visible: Fmi2Boolean,
     logging_on: Fmi2Boolean,
@@ -141,8 +141,16 @@ pub unsafe extern "C" fn fmi2Instantiate(
             0 => return fail(&name, format!("{} does not support Model Exchange", spec.name())),
             t => return fail(&name, format!("invalid fmuType {t}")),
         };
+        // Start values from the FMU's resources (`rotpen fmu build --params`), if it has them.
+        let dir = string(resource_location, "fmuResourceLocation")
+            .ok()
+            .and_then(|uri| spec::resource_dir_of_uri(&uri));
+        let start = match spec.start_values_in(dir.as_deref()) {
+            Ok(s) => s,
+            Err(e) => return fail(&name, e),
+        };
         let cname = CString::new(name.clone()).unwrap_or_default();
-        let comp = Component::new(FmiVersion::V2, Instance::new(spec, iface), cname, logger, logging_on != 0);
+        let comp = Component::new(FmiVersion::V2, Instance::with_start(spec, iface, start), cname, logger, logging_on != 0);
         comp.log_event(&format!("instantiated {} ({iface:?})", spec.name()));
         comp.into_raw()
     }))

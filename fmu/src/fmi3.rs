@@ -80,6 +80,7 @@ unsafe fn instantiate(
     iface: Interface,
     instance_name: *const c_char,
     token: *const c_char,
+    resource_path: *const c_char,
     logging_on: Fmi3Boolean,
     env: *mut c_void,
     log: Option<Fmi3Logger>,
@@ -112,8 +113,14 @@ unsafe fn instantiate(
         if let Some(e) = extra_check {
             return fail(&name, e);
         }
+        // Start values from the FMU's resources (`rotpen fmu build --params`), if it has them.
+        let dir = string(resource_path, "resourcePath").ok().filter(|p| !p.is_empty());
+        let start = match spec.start_values_in(dir.as_deref().map(std::path::Path::new)) {
+            Ok(s) => s,
+            Err(e) => return fail(&name, e),
+        };
         let cname = CString::new(name.clone()).unwrap_or_default();
-        let comp = Component::new(FmiVersion::V3, Instance::new(spec, iface), cname, logger, logging_on != 0);
+        let comp = Component::new(FmiVersion::V3, Instance::with_start(spec, iface, start), cname, logger, logging_on != 0);
         comp.log_event(&format!("instantiated {} ({iface:?})", spec.name()));
         comp.into_raw()
     }))
@@ -124,7 +131,7 @@ unsafe fn instantiate(
 pub unsafe extern "C" fn fmi3InstantiateModelExchange(
     instance_name: *const c_char,
     token: *const c_char,
-    _resource_path: *const c_char,
+    resource_path: *const c_char,
     _visible: Fmi3Boolean,
     logging_on: Fmi3Boolean,
     env: *mut c_void,
@@ -135,6 +142,7 @@ pub unsafe extern "C" fn fmi3InstantiateModelExchange(
         Interface::ModelExchange,
         instance_name,
         token,
+        resource_path,
         logging_on,
         env,
         log,
@@ -146,7 +154,7 @@ pub unsafe extern "C" fn fmi3InstantiateModelExchange(
 pub unsafe extern "C" fn fmi3InstantiateCoSimulation(
     instance_name: *const c_char,
     token: *const c_char,
-    _resource_path: *const c_char,
+    resource_path: *const c_char,
     _visible: Fmi3Boolean,
     logging_on: Fmi3Boolean,
     event_mode_used: Fmi3Boolean,
@@ -164,6 +172,7 @@ pub unsafe extern "C" fn fmi3InstantiateCoSimulation(
         Interface::CoSimulation,
         instance_name,
         token,
+        resource_path,
         logging_on,
         env,
         log,
@@ -175,7 +184,7 @@ pub unsafe extern "C" fn fmi3InstantiateCoSimulation(
 pub unsafe extern "C" fn fmi3InstantiateScheduledExecution(
     instance_name: *const c_char,
     token: *const c_char,
-    _resource_path: *const c_char,
+    resource_path: *const c_char,
     _visible: Fmi3Boolean,
     logging_on: Fmi3Boolean,
     env: *mut c_void,
@@ -190,6 +199,7 @@ pub unsafe extern "C" fn fmi3InstantiateScheduledExecution(
         Interface::CoSimulation,
         instance_name,
         token,
+        resource_path,
         logging_on,
         env,
         log,

@@ -55,6 +55,9 @@ pub struct Instance {
     pub spec: &'static Spec,
     pub interface: Interface,
     pub mode: Mode,
+    /// The values right after instantiation (the table's starts, or those of the FMU's
+    /// resources: [`crate::spec::START_FILE`]); `reset` returns to them.
+    start: Values,
     pub vals: Values,
     pub time: f64,
     model: Option<Box<dyn Model>>,
@@ -77,12 +80,18 @@ pub const TIME_RESOLUTION_STEPS: f64 = 1e-3;
 
 impl Instance {
     pub fn new(spec: &'static Spec, interface: Interface) -> Self {
+        Self::with_start(spec, interface, spec.start_values())
+    }
+
+    /// An instance starting from `start` (the spec's start values with some replaced).
+    pub fn with_start(spec: &'static Spec, interface: Interface, start: Values) -> Self {
         Self {
             spec,
             interface,
             mode: Mode::Instantiated,
-            vals: spec.start_values(),
-            scratch: spec.start_values(),
+            vals: start.clone(),
+            scratch: start.clone(),
+            start,
             time: 0.0,
             model: None,
             params_dirty: true,
@@ -93,7 +102,7 @@ impl Instance {
 
     /// Back to the state right after instantiation (start values, t = 0).
     pub fn reset(&mut self) {
-        *self = Self::new(self.spec, self.interface);
+        *self = Self::with_start(self.spec, self.interface, self.start.clone());
     }
 
     pub fn n_states(&self) -> usize {

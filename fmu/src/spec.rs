@@ -4,7 +4,13 @@
 
 use crate::model::{Causality, DependencyKind, UnitDef, Values, Var, VarType, Variability};
 use crate::units::UNITS;
+use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
+
+/// The file in an FMU's `resources/` folder that replaces parameters' start values (written
+/// by `rotpen fmu build --params`, whose model description states the same values): one
+/// `name = value` per line, `#` starts a comment.
+pub const START_FILE: &str = "start_values.txt";
 
 /// Log categories declared in every modelDescription.xml and accepted by SetDebugLogging.
 /// The `logStatus*` categories are on by default; `logEvents` and `logCalls` are debug output.
@@ -122,6 +128,83 @@ impl Spec {
     pub fn index(&self, name: &str) -> Option<usize> {
         self.vars.iter().position(|v| v.name == name)
     }
+
+    /// [`Self::start_values`] with the parameters [`START_FILE`]'s `text` names set to its
+    /// values, each checked against its row; an error names the line.
+    pub fn start_values_with(&self, text: &str) -> Result<Values, String> {
+        let mut v = self.start_values();
+        for (n, line) in text.lines().enumerate() {
+            let line = line.split('#').next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            let at = format!("{START_FILE} line {}", n + 1);
+            let Some((name, value)) = line.split_once('=') else {
+                return Err(format!("{at}: expected name = value, got {line:?}"));
+            };
+            let name = name.trim();
+            let i = self
+                .index(name)
+                .filter(|&i| {
+                    let row = &self.vars[i];
+                    row.causality == Causality::Parameter && row.has_start()
+                })
+                .ok_or_else(|| format!("{at}: {name:?} is not a parameter of {}", self.name()))?;
+            let x: f64 = value
+                .trim()
+                .parse()
+                .map_err(|_| format!("{at}: {:?} is not a number", value.trim()))?;
+            self.vars[i].check(x).map_err(|e| format!("{at}: {e}"))?;
+            v.var[i] = x;
+        }
+        Ok(v)
+    }
+
+    /// The start values of an instance whose resources folder is `dir` (None: the importer
+    /// gave none): with [`START_FILE`]'s values where the folder has one.
+    pub fn start_values_in(&self, dir: Option<&Path>) -> Result<Values, String> {
+        let Some(path) = dir.map(|d| d.join(START_FILE)).filter(|p| p.is_file()) else {
+            return Ok(self.start_values());
+        };
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        self.start_values_with(&text)
+    }
+}
+
+/// The folder an FMI 2 `fmuResourceLocation` names: a `file:` URI (`file:///path`,
+/// `file://localhost/path` or `file:/path`, percent-encoded); None for another scheme.
+pub fn resource_dir_of_uri(uri: &str) -> Option<PathBuf> {
+    let rest = uri.strip_prefix("file:")?;
+    let path = match rest.strip_prefix("//") {
+        Some(r) => r.strip_prefix("localhost").unwrap_or(r),
+        None => rest,
+    };
+    if !path.starts_with('/') {
+        return None;
+    }
+    let bytes = path.as_bytes();
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut i = 0;
+    while i < bytes.len() {
+        let hex = |b: u8| (b as char).to_digit(16);
+        match (
+            bytes[i],
+            bytes.get(i + 1).copied().and_then(hex),
+            bytes.get(i + 2).copied().and_then(hex),
+        ) {
+            (b'%', Some(h), Some(l)) => {
+                out.push((h * 16 + l) as u8);
+                i += 3;
+            }
+            (b, _, _) => {
+                out.push(b);
+                i += 1;
+            }
+        }
+    }
+    use std::os::unix::ffi::OsStringExt;
+    Some(PathBuf::from(std::ffi::OsString::from_vec(out)))
 }
 
 /// 128-bit FNV-1a of the unit name and a canonical dump of its table, as a GUID string.
@@ -172,4 +255,53 @@ pub fn by_token(token: &str) -> Option<&'static Spec> {
         .iter()
         .filter_map(|s| s.as_ref().ok())
         .find(|s| s.token == token)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_start_file_replaces_parameters_and_names_what_it_refuses() {
+        let spec = by_name("RotpenPlant").unwrap();
+        let (m_p, fc) = (spec.index("m_p").unwrap(), spec.index("Fc_r").unwrap());
+        let v = spec
+            .start_values_with("# fitted\nm_p = 0.14\n\n Fc_r=2e-3  # rubbing\n")
+            .unwrap();
+        assert_eq!((v.var[m_p], v.var[fc]), (0.14, 2e-3));
+        let mut want = spec.start_values();
+        want.var[m_p] = 0.14;
+        want.var[fc] = 2e-3;
+        assert_eq!(v, want);
+        for (text, says) in [
+            ("m_p 0.14", "line 1: expected name = value"),
+            ("\nnope = 1", "line 2: \"nope\" is not a parameter"),
+            ("theta = 1", "\"theta\" is not a parameter"),
+            ("m_p = heavy", "\"heavy\" is not a number"),
+            ("m_p = -1", "m_p = -1 is below its minimum"),
+        ] {
+            let e = spec.start_values_with(text).unwrap_err();
+            assert!(e.contains(says), "{text:?}: {e}");
+        }
+        assert_eq!(spec.start_values_in(None).unwrap(), spec.start_values());
+        let missing = Path::new("/nonexistent/rotpen/resources");
+        assert_eq!(
+            spec.start_values_in(Some(missing)).unwrap(),
+            spec.start_values()
+        );
+    }
+
+    #[test]
+    fn resource_uris_become_folders() {
+        for (uri, want) in [
+            ("file:///tmp/a%20b/resources/", Some("/tmp/a b/resources/")),
+            ("file://localhost/tmp/r", Some("/tmp/r")),
+            ("file:/tmp/r", Some("/tmp/r")),
+            ("file:///tmp/100%", Some("/tmp/100%")),
+            ("http://example.com/r", None),
+            ("file://host/r", None),
+        ] {
+            assert_eq!(resource_dir_of_uri(uri), want.map(PathBuf::from), "{uri}");
+        }
+    }
 }

@@ -18,9 +18,15 @@ and without one builds from the tree named by ``$ROTPEN_SOURCE`` or the working 
 Each ``.fmu`` gets ``modelDescription.xml`` and the library as
 ``binaries/linux64/<unit>.so`` (FMI 2) or ``binaries/x86_64-linux/<unit>.so`` (FMI 3).
 
+With ``params`` (``--params FILE``: the ``params.toml`` that ``rotpen identify`` writes, or a
+preset name) the physical parameters start at those values: the model description states them
+and ``resources/start_values.txt`` carries them to the library, which starts every instance of
+that ``.fmu`` there (an importer that sets nothing simulates the fitted rig).
+
 Command line::
 
-    python -m rotpen.fmu build --out DIR [--unit NAME ...] [--version 2|3 ...] [--from-source] [--debug]
+    python -m rotpen.fmu build --out DIR [--unit NAME ...] [--version 2|3 ...] [--params FILE] [--from-source]
+                               [--debug]
     python -m rotpen.fmu list
     python -m rotpen.fmu xml UNIT VERSION
 """
@@ -36,13 +42,17 @@ import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from .record import write_atomic
 
 __all__ = ["Artifacts", "Bundle", "build", "build_library", "bundled", "list_units", "main", "model_description",
-           "resolve", "source_root"]
+           "resolve", "source_root", "with_start_values"]
 
 VERSIONS = ("2", "3")
+#: The file in an FMU's resources/ the library takes start values from (``START_FILE`` in
+#: fmu/src/spec.rs): ``name = value`` per line.
+START_FILE = "start_values.txt"
 _PLATFORM = {"2": "linux64", "3": "x86_64-linux"}
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # fixed timestamps: the same sources give the same .fmu bytes
 
@@ -211,6 +221,31 @@ def _zip_entry(zf: zipfile.ZipFile, name: str, data: bytes, mode: int = 0o644) -
     zf.writestr(info, data)
 
 
+def with_start_values(xml: str, params: Any) -> tuple[str, str | None]:
+    """A unit's model description with its physical parameters' start values set to
+    ``params`` (a `rotpen.Params`), and the text of ``resources/start_values.txt`` that makes
+    the library start there; the description unchanged and None for a unit without them."""
+    import re
+
+    from .params import PARAM_NAMES
+
+    if not re.search(rf'\bname="{PARAM_NAMES[0]}"', xml):
+        return xml, None
+    lines = ["# rotpen fmu build --params: the physical parameters' start values"]
+    for name in PARAM_NAMES:
+        value = repr(float(params[name]))
+        n = re.escape(name)
+        # FMI 3: start on the variable's element; FMI 2: on its <Real> child.
+        pattern = (rf'(<Float64\s[^>]*?\bname="{n}"[^>]*?\bstart=")[^"]*(")|'
+                   rf'(<ScalarVariable\s[^>]*?\bname="{n}"[^>]*>\s*<Real\b[^>]*?\bstart=")[^"]*(")')
+        xml, count = re.subn(pattern, lambda m, v=value: f"{m.group(1) or m.group(3)}{v}{m.group(2) or m.group(4)}",
+                             xml)
+        if count != 1:
+            raise RuntimeError(f"the model description has {count} start values of {name}, not one")
+        lines.append(f"{name} = {value}")
+    return xml, "\n".join(lines) + "\n"
+
+
 def build(
     out_dir: str | os.PathLike[str],
     units: Iterable[str] | None = None,
@@ -218,14 +253,20 @@ def build(
     release: bool = True,
     quiet: bool = False,
     from_source: bool | None = None,
+    params: Any = None,
 ) -> dict[tuple[str, str], Path]:
     """Builds every unit (or ``units``) for every FMI version into ``out_dir``.
 
     Layout: ``out_dir/fmi2/<unit>.fmu`` and ``out_dir/fmi3/<unit>.fmu``. Returns
     ``{(unit, "2" | "3"): path}`` and prints where the files are unless ``quiet``. The library
     and descriptions come from the installed bundle or a cargo build (``from_source``, see
-    `resolve`); ``release`` applies to a cargo build only.
+    `resolve`); ``release`` applies to a cargo build only. ``params`` (a `rotpen.Params`, e.g.
+    a fitted set): the physical parameters' start values (default: the paper's set).
     """
+    from .params import Params
+
+    if params is not None and not isinstance(params, Params):
+        raise ValueError(f"params must be a rotpen.Params, got {type(params).__name__}")
     artifacts = resolve(from_source, release=release, quiet=quiet)
     known = list_units(artifacts)
     chosen = list(units) if units is not None else known
@@ -240,12 +281,17 @@ def build(
         folder.mkdir(parents=True, exist_ok=True)
         for unit in chosen:
             xml = model_description(unit, v, artifacts)
+            starts = None
+            if params is not None:
+                xml, starts = with_start_values(xml, params)
             path = folder / f"{unit}.fmu"
 
-            def pack(f, xml=xml, unit=unit, v=v) -> None:
+            def pack(f, xml=xml, unit=unit, v=v, starts=starts) -> None:
                 with zipfile.ZipFile(f, "w") as zf:
                     _zip_entry(zf, "modelDescription.xml", xml.encode())
                     _zip_entry(zf, f"binaries/{_PLATFORM[v]}/{unit}.so", library, 0o755)
+                    if starts is not None:
+                        _zip_entry(zf, f"resources/{START_FILE}", starts.encode())
 
             write_atomic(path, pack, mode="wb")  # an interrupted build leaves no half-written .fmu
             result[(unit, v)] = path
@@ -289,6 +335,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="build the library with cargo in the source tree even where the installed package "
                         "carries one (the default in a source tree)")
     b.add_argument("--debug", action="store_true", help="debug build of the library (with --from-source)")
+    b.add_argument("--params", metavar="FILE",
+                   help="start the physical parameters at these values: a parameter file (the params.toml "
+                        "rotpen identify writes) or a preset name; default: the paper's set (without it "
+                        "the build also writes the SSP files of the paper's diagrams)")
     sub.add_parser("list", help="list the units")
     sub.add_parser("table", help="print every unit's variable table (Markdown, as in the docs' FMU reference)")
     x = sub.add_parser("xml", help="print a generated modelDescription.xml")
@@ -297,10 +347,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.cmd == "build":
+            params = None
+            if args.params is not None:
+                from .params import PRESET_NAMES, Params
+
+                params = Params.preset(args.params) if args.params in PRESET_NAMES else Params.from_file(args.params)
             Path(args.out).mkdir(parents=True, exist_ok=True)  # a folder that cannot be made fails before cargo
             build(args.out, args.unit, args.version or VERSIONS, release=not args.debug,
-                  from_source=True if args.from_source or args.debug else None)
-            if not args.unit:
+                  from_source=True if args.from_source or args.debug else None, params=params)
+            if not args.unit and params is None:
+                # (The SSP systems are the shipped scenarios' diagrams: they bind those
+                # scenarios' own parameters, so they come with the default build only.)
                 from .cosim import write_ssps
 
                 for path in write_ssps(args.out):
