@@ -126,7 +126,11 @@ def doubles(*v):
     return (ct.c_double * len(v))(*v)
 
 
-VR_V_M, VR_THETA, VR_STATE, VR_SUBSTEPS, VR_SATURATE = 1, 2, 4, 32, 33
+# RotpenPlant: V_m; theta, alpha; the states; their derivatives; the physical parameters (12-29) and
+# x0 (30-33); then substeps and saturate (fmu/README.md).
+VR_V_M, VR_THETA, VR_STATE, VR_SUBSTEPS, VR_SATURATE = 1, 2, 4, 34, 35
+# ... then sensor.noise_std[1], [2], sensor.quantization, sensor.seed and noise_period.
+VR_NOISE, VR_SEED, VR_NOISE_PERIOD = 36, 39, 40
 
 
 def drive2(h: Child, kind: str, state: str):
@@ -678,7 +682,7 @@ def case_state_contents(h: Child) -> None:
     """Deserialized (and so also set) states are checked field by field, as the setters would."""
     drive = drive2 if h.prefix == "fmi2" else drive3
     c = drive(h, "cs", "inst")
-    h.expect(_set(h, c, 34, 0.01), OK, "noise on theta")
+    h.expect(_set(h, c, VR_NOISE, 0.01), OK, "noise on theta")
     c_ = c
     if h.prefix == "fmi2":
         h.expect(h.f("fmi2SetupExperiment")(c_, 0, 0.0, 0.0, 0, 0.0), OK, "setup")
@@ -694,9 +698,9 @@ def case_state_contents(h: Child) -> None:
     nan, inf = float("nan"), float("inf")
     bad = [
         ("time = NaN", _with(raw, 24, nan)), ("time = inf", _with(raw, 24, inf)),
-        ("sensor.noise_std[1] = -1", _with(raw, var + 8 * 34, -1.0)),
-        ("noise_period = -1", _with(raw, var + 8 * 38, -1.0)),
-        ("sensor.seed = -5", _with(raw, var + 8 * 37, -5.0)),
+        ("sensor.noise_std[1] = -1", _with(raw, var + 8 * VR_NOISE, -1.0)),
+        ("noise_period = -1", _with(raw, var + 8 * VR_NOISE_PERIOD, -1.0)),
+        ("sensor.seed = -5", _with(raw, var + 8 * VR_SEED, -5.0)),
         ("saturate = 0.5", _with(raw, var + 8 * VR_SATURATE, 0.5)),
         ("substeps = 1.5", _with(raw, var + 8 * VR_SUBSTEPS, 1.5)), ("m_p = -1", _with(raw, var + 8 * 13, -1.0)),
         ("state.theta = NaN", _with(raw, var + 8 * VR_STATE, nan)),

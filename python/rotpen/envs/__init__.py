@@ -88,7 +88,7 @@ MAX_EPISODE_STEPS: int = _core.env_config("swing_up")["max_episode_steps"]
 OPTIONS: list[dict[str, Any]] = _core.env_schema()
 
 def _valid(values: np.ndarray, h: float) -> bool:
-    """Whether the core accepts these 16 values as an env's model: each parameter in its range,
+    """Whether the core accepts these values (one per parameter) as an env's model: each parameter in its range,
     the derived constants finite, the mass matrix regular, and the RK4 substep h within the
     model's stability limit (the checks the env makes when it takes them)."""
     try:
@@ -153,7 +153,7 @@ class Randomizer:
         return any(n == name for _, n, _ in self.specs)
 
     def draw(self, rng: np.random.Generator, h: float, tries: int = 1000) -> np.ndarray:
-        """One episode's 16 values in table order; a draw the env would refuse as a model (a
+        """One episode's parameter values in table order; a draw the env would refuse as a model (a
         parameter outside its range, a singular mass matrix, or too stiff for the RK4 substep
         h) is drawn again."""
         values = np.array(self.nominal.values, dtype=float)
@@ -303,8 +303,8 @@ def _state_option(value: Any, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _params_row(value: Any, where: str) -> np.ndarray:
-    """16 parameter values in table order from a `Params`, a complete {NAME: value} dict or
-    16 numbers."""
+    """The parameter values in table order from a `Params`, a complete {NAME: value} dict or
+    the values themselves."""
     if isinstance(value, Params):
         return np.array(value.values, dtype=float)
     if isinstance(value, dict):
@@ -567,7 +567,7 @@ class RotpenVectorEnv(VectorEnv):
         return (result,) * self.num_envs
 
     def set_attr(self, name: str, values: Any) -> None:
-        """Gymnasium's vector API: "params" takes one `Params` (or 16 values) per env, the
+        """Gymnasium's vector API: "params" takes one `Params` (or its values) per env, the
         parameters of each env's next episode (an env made with ``randomize``); any other
         attribute is the vector's, so its values must agree."""
         n = self.num_envs
@@ -618,7 +618,7 @@ class RotpenVectorEnv(VectorEnv):
             raise ValueError(f"options: unknown key(s) {sorted(options)}; known: ['params', 'reset_mask', 'state']")
         if rows is not None:
             if not isinstance(rows, (list, tuple)) or len(rows) != n:
-                raise ValueError(f"options['params'] must be a list of num_envs = {n} Params (or 16 values each)")
+                raise ValueError(f"options['params'] must be a list of num_envs = {n} Params (or their values each)")
             rows = np.array([_params_row(v, f"options['params'][{i}]") for i, v in enumerate(rows)])
             if not self._rand.active:
                 if not (rows == np.asarray(self.nominal.values)).all():

@@ -1,5 +1,5 @@
 """Cases in bulk: a chunk of a plan as the arrays the core builds and runs its cases from
-(one base configuration, an (N, 16) parameter array, per-field value arrays), or, when a
+(one base configuration, an (N, NUM_PARAMS) parameter array, per-field value arrays), or, when a
 varied field is not a number (a choice, complex poles), one configuration per case. Either
 way the core returns the chunk's metrics as columns."""
 

@@ -536,7 +536,8 @@ impl Pendulum {
         })
     }
 
-    /// Largest RK4 substep accepted for this model (see [`ModelConstants::h_max`]).
+    /// Largest RK4 substep accepted for this model (see [`ModelConstants::h_max`]; with
+    /// Coulomb friction, its slope at rest counted as damping).
     pub fn h_max(&self) -> f64 {
         self.h_max
     }
