@@ -213,6 +213,12 @@ def test_every_parameter_enters_the_dynamics():
         v = base[name] * 1.3 if base[name] != 0 else 1e-3
         if v > PARAM_MAX[name]:  # the efficiencies are at most 1
             v = base[name] * 0.7
+        if name in ("Fc_r", "Fc_p"):
+            # The envs step on the SIMD kernels, which do not model Coulomb friction: a draw
+            # of it is refused by name, never simulated without it.
+            with pytest.raises(ValueError, match=f"{name}.*do not model Coulomb friction"):
+                trajectory({name: {"uniform": [v, v]}})
+            continue
         p, traj = trajectory({name: {"uniform": [v, v]}})
         assert p[name] == pytest.approx(v) and p.replace(**{name: base[name]}) == base
         plant = rotpen.Plant(p, x0, substeps=2)
