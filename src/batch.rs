@@ -58,13 +58,13 @@ fn batch_error(e: BatchError, n: usize, one_step: bool) -> PyErr {
     }
 }
 
-/// A validated model from one row of a (N, 16) parameter array.
+/// A validated model from one row of a (N, NUM_PARAMS) parameter array.
 fn model_row(row: &[f64]) -> Result<Pendulum, String> {
     Pendulum::from_values(row).map_err(|e| e.to_string())
 }
 
-/// The models: one `rotpen.Params` (or 16 numbers) for all, a sequence of N of them, or a
-/// (N, 16) array in table order (streamed from the array, each row validated as the batch is
+/// The models: one `rotpen.Params` (or NUM_PARAMS numbers) for all, a sequence of N of them, or a
+/// (N, NUM_PARAMS) array in table order (streamed from the array, each row validated as the batch is
 /// built).
 enum Models<'py> {
     One(Pendulum),
@@ -183,7 +183,7 @@ fn out_arg<'py>(out: &Bound<'py, PyAny>, shape: &[usize]) -> PyResult<Bound<'py,
 /// pendulums (SIMD lanes, a vectorized sin/cos) and across cores (`threads`).
 ///
 /// Arguments:
-///     params: one rotpen.Params for all, a list of N, or an (N, 16) array in table order.
+///     params: one rotpen.Params for all, a list of N, or an (N, NUM_PARAMS) array in table order.
 ///     x0: (N, 4) initial states [theta, alpha, theta_dot, alpha_dot] (rad, rad/s).
 ///     substeps: RK4 steps per step, 1..=10000.
 ///     threads: worker threads (None: one per core; 1: the calling thread only). Results do

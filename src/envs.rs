@@ -171,7 +171,7 @@ impl VecEnv {
         Ok(())
     }
 
-    /// Parameters for the next episode of the envs `indices`: `rows` (K, 16) in table order,
+    /// Parameters for the next episode of the envs `indices`: `rows` (K, NUM_PARAMS) in table order,
     /// each validated (every derived constant is recomputed by `Pendulum::new`).
     fn set_pending(&mut self, indices: Vec<i64>, rows: &Bound<'_, PyAny>) -> PyResult<()> {
         let idx = self.indices(&indices, "indices")?;
@@ -425,7 +425,7 @@ impl VecEnv {
         Ok(PyArray1::from_vec(py, v))
     }
 
-    /// Env i's current parameters, 16 values in table order.
+    /// Env i's current parameters, NUM_PARAMS values in table order.
     fn params(&self, i: i64) -> PyResult<Vec<f64>> {
         let i = self.indices(&[i], "i")?[0];
         Ok(self

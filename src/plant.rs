@@ -39,7 +39,7 @@ fn step_error(e: StepError, u: f64, dt: f64, at: Option<usize>) -> PyErr {
 /// in rad (alpha = 0 upright, pi hanging), and their rates in rad/s.
 ///
 /// Arguments:
-///     params: a rotpen.Params (or its 16 values in table order).
+///     params: a rotpen.Params (or its NUM_PARAMS values in table order).
 ///     x0: the initial state (default zeros: upright at rest); `reset()` returns to it.
 ///     substeps: RK4 steps per control step, 1..=10000; each covers dt / substeps.
 ///     saturate: clamp the input voltage to [-V_max, V_max] before it reaches the motor.

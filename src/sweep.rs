@@ -1,6 +1,6 @@
 //! The batch closed loop of `rotpen.sweep`: many cases in one call, built and run in parallel
 //! with the GIL released, each scored by the core's metrics while it runs. Cases come either
-//! in bulk (one base configuration, a (N, 16) parameter array and per-field arrays of values:
+//! in bulk (one base configuration, a (N, NUM_PARAMS) parameter array and per-field arrays of values:
 //! nothing per case crosses from Python) or one configuration dict each. The result is
 //! columnar: one list per metric, the metric names flattened (`waypoints[0].overshoot`).
 
@@ -94,7 +94,7 @@ fn threads_arg(threads: usize) -> PyResult<Threads> {
         .map_err(|e| value_error(format!("threads: {e}")))
 }
 
-/// A model from one row of 16 parameters (the reason why not, as a case's `invalid`).
+/// A model from one row of NUM_PARAMS parameters (the reason why not, as a case's `invalid`).
 fn model_of(row: &[f64], what: &str) -> Result<Pendulum, String> {
     Pendulum::from_values(row)
         .map_err(|e| format!("{what}.{}: {} (got {})", e.name, e.reason, e.value))
@@ -126,10 +126,10 @@ fn params_rows<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyA
     Ok(a)
 }
 
-/// Runs N cases of one base configuration in parallel, built in Rust. `params`: (N, 16)
+/// Runs N cases of one base configuration in parallel, built in Rust. `params`: (N, NUM_PARAMS)
 /// plant parameters in table order (a row that fails validation makes that case invalid);
 /// `design_params`: None (each case designs on its own plant), one row (every case designs on
-/// it: the nominal design), or (N, 16); `overrides`: {field path: values}, values of shape
+/// it: the nominal design), or (N, NUM_PARAMS); `overrides`: {field path: values}, values of shape
 /// (N,) or (N, k) for a vector field (paths as `set_path`: `swing_up.mu`, `plant.x0[1]`).
 /// Returns the metrics as columns.
 #[pyfunction]
