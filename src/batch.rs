@@ -226,7 +226,7 @@ pub struct BatchPlant {
 impl BatchPlant {
     #[new]
     #[pyo3(signature = (params, x0, substeps = None, threads = None, exact = None, kernel = None),
-           text_signature = "(params, x0, substeps=1, threads=None, exact=False, kernel=None)")]
+           text_signature = "(params, x0, substeps=2, threads=None, exact=False, kernel=None)")]
     fn new(
         py: Python<'_>,
         params: &Bound<'_, PyAny>,
@@ -238,7 +238,7 @@ impl BatchPlant {
     ) -> PyResult<Self> {
         let substeps = match substeps {
             Some(s) => integer(s, "substeps", 1, MAX_SUBSTEPS)? as u32,
-            None => 1,
+            None => rotpen_core::plant::DEFAULT_SUBSTEPS,
         };
         let threads = match threads.filter(|t| !t.is_none()) {
             None => None,

@@ -483,6 +483,28 @@ fn energy(params: &Bound<'_, PyAny>, x: &Bound<'_, PyAny>) -> PyResult<f64> {
     Ok(pendulum(params)?.energy(&state(x, "x")?))
 }
 
+/// Raises a ValueError naming `what` unless the `achieved` eigenvalues are the `requested`
+/// poles within `POLE_TOL` (the core's check of every placed gain).
+#[pyfunction]
+fn check_poles(
+    what: &str,
+    achieved: Vec<nalgebra::Complex<f64>>,
+    requested: Vec<nalgebra::Complex<f64>>,
+) -> PyResult<()> {
+    rotpen_core::control::design::check_poles(what, &achieved, &requested)
+        .map_err(|e| value_error(e.0))
+}
+
+/// round(duration / dt) by the core's rule (half away from zero), the control ticks of a run:
+/// a ValueError unless it is at least 1 and at most `MAX_STEPS`.
+#[pyfunction]
+fn control_steps(duration: f64, dt: f64) -> PyResult<u64> {
+    let max = rotpen_core::sim::closed_loop::MAX_STEPS as f64;
+    rotpen_core::config::control_steps(duration, dt, max, "ticks per run")
+        .map(|s| s as u64)
+        .map_err(config::config_error)
+}
+
 mod batch;
 mod blocks;
 mod closed_loop;
@@ -500,6 +522,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(jacobians, m)?)?;
     m.add_function(wrap_pyfunction!(energy, m)?)?;
     m.add_function(wrap_pyfunction!(model_constants, m)?)?;
+    m.add_function(wrap_pyfunction!(check_poles, m)?)?;
+    m.add_function(wrap_pyfunction!(control_steps, m)?)?;
     plant::register(m)?;
     batch::register(m)?;
     blocks::register(m)?;
@@ -510,6 +534,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("STATE_NAMES", rotpen_core::STATE_NAMES.to_vec())?;
     // The cap on a run's ticks, for the Python runners that allocate their own records.
     m.add("MAX_STEPS", rotpen_core::sim::closed_loop::MAX_STEPS)?;
+    m.add("POLE_TOL", rotpen_core::control::design::POLE_TOL)?;
+    m.add("DEFAULT_SUBSTEPS", rotpen_core::plant::DEFAULT_SUBSTEPS)?;
     // The one version (Cargo.toml's [workspace.package]): `rotpen.__version__` is this.
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

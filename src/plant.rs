@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyTuple};
 use rotpen_core::plant::integrate::{dopri5, Dopri5Options};
 use rotpen_core::plant::scalar::check_step;
+use rotpen_core::plant::DEFAULT_SUBSTEPS;
 use rotpen_core::{Plant as CorePlant, State, StepError};
 
 /// Most RK4 substeps per step a `Plant` or `BatchPlant` takes (a typo cannot make a call
@@ -62,7 +63,7 @@ pub struct Plant {
 impl Plant {
     #[new]
     #[pyo3(signature = (params, x0 = None, substeps = None, saturate = None),
-           text_signature = "(params, x0=None, substeps=1, saturate=False)")]
+           text_signature = "(params, x0=None, substeps=2, saturate=False)")]
     fn new(
         params: Bound<'_, PyAny>,
         x0: Option<&Bound<'_, PyAny>>,
@@ -76,7 +77,7 @@ impl Plant {
         };
         let substeps = match substeps {
             Some(s) => integer(s, "substeps", 1, MAX_SUBSTEPS)? as u32,
-            None => 1,
+            None => DEFAULT_SUBSTEPS,
         };
         let mut inner = CorePlant::new(model, x0, substeps);
         if let Some(s) = saturate {

@@ -90,7 +90,7 @@ def test_reset_len_and_views():
     x0 = np.zeros((4, 4))
     x0[:, 1] = 0.1
     b = rotpen.BatchPlant(P, x0)
-    assert b.n == len(b) == 4 and b.substeps == 1 and b.kernel == _core.batch_kernels()[0]
+    assert b.n == len(b) == 4 and b.substeps == _core.DEFAULT_SUBSTEPS == 2 and b.kernel == _core.batch_kernels()[0]
     first = b.run(np.ones((5, 4)), DT)
     b.reset()
     assert b.t == 0
@@ -313,7 +313,7 @@ def test_states_leaving_the_valid_range_are_a_divergence():
 
 
 def test_h_max_is_the_smallest_models():
-    b = rotpen.BatchPlant([P, rotpen.Params.table1()], np.zeros((2, 4)))
+    b = rotpen.BatchPlant([P, rotpen.Params.table1()], np.zeros((2, 4)), substeps=1)
     assert b.h_max == rotpen.Plant(rotpen.Params.table1()).h_max < rotpen.Plant(P).h_max
     with pytest.raises(ValueError, match="pendulum 1"):
         b.step(np.zeros(2), 1.5 * b.h_max)

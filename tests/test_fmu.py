@@ -165,6 +165,19 @@ def test_cosimulation_matches_plant_exactly(fmus, unzipped, version):
 
 
 @pytest.mark.parametrize("version", VERSIONS)
+def test_the_default_plant_is_the_default_plant_fmu(fmus, unzipped, version):
+    # One default of substeps (the core's), so neither side names it.
+    dt, n = 0.01, 300
+    u = 3.0 * np.sin(2.0 * np.arange(n) * dt)
+    ref = rotpen.Plant(rotpen.Params.paper(), X0).run(u, dt)
+    s = Slave(fmus, unzipped, version, **dict(zip(["x0.theta", "x0.alpha", "x0.theta_dot", "x0.alpha_dot"], X0)))
+    out = s.run(u, dt, STATE)
+    s.free()
+    assert rotpen.Plant(rotpen.Params.paper()).substeps == rotpen._core.DEFAULT_SUBSTEPS == 2
+    assert np.abs(out - ref).max() <= 1e-9
+
+
+@pytest.mark.parametrize("version", VERSIONS)
 def test_cosimulation_with_other_parameters_and_fmpy_driver(fmus, version):
     params = rotpen.Params.table1().replace(m_p=0.14, B_p=0.0)
     dt, n = 0.005, 400

@@ -119,7 +119,7 @@ def test_inputs_must_be_real_numbers_and_nothing_advances():
 
 
 def test_a_step_beyond_rk4_stability_is_refused_not_returned():
-    p = rotpen.Plant(P, [0, 0.1, 0, 0])
+    p = rotpen.Plant(P, [0, 0.1, 0, 0], substeps=1)
     assert 0.1 < p.h_max < 0.3
     for call in (lambda: p.step(6.0, 10.0), lambda: p.run([6.0], 10.0)):
         with pytest.raises(ValueError, match="dt, substeps.*stability.*46 substeps"):

@@ -45,6 +45,13 @@ def place_poles(a: ArrayLike, b: ArrayLike, poles: Sequence[complex]) -> npt.NDA
 def poles_from_specs(
     overshoot: float, settling_time: float, extra: Sequence[complex], zeta_step: float
 ) -> list[complex]: ...
+def check_poles(what: str, achieved: Sequence[complex], requested: Sequence[complex]) -> None: ...
+def control_steps(duration: float, dt: float) -> int: ...
+
+#: Relative pole error above which a placed gain is refused (rotpen_core::control::design::POLE_TOL).
+POLE_TOL: float
+#: RK4 substeps per control step when none are given (rotpen_core::plant::DEFAULT_SUBSTEPS).
+DEFAULT_SUBSTEPS: int
 
 class ConfigError(ValueError):
     """A configuration field that failed its check."""
@@ -90,7 +97,7 @@ def run_cases(
 
 class Plant:
     def __init__(
-        self, params: Any, x0: ArrayLike | None = None, substeps: int = 1, saturate: bool = False
+        self, params: Any, x0: ArrayLike | None = None, substeps: int = 2, saturate: bool = False
     ) -> None: ...
     def step(self, u: float, dt: float) -> tuple[float, float, float, float]: ...
     def run(self, u: ArrayLike, dt: float) -> npt.NDArray[np.float64]: ...
@@ -116,7 +123,7 @@ class BatchPlant:
         self,
         params: Any,
         x0: ArrayLike,
-        substeps: int = 1,
+        substeps: int = 2,
         threads: int | None = None,
         exact: bool = False,
         kernel: str | None = None,

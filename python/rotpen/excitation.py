@@ -70,7 +70,7 @@ class Excitation:
             raise ValueError(f"substeps must be an integer in 1..1000, got {substeps!r}")
         delay = _pos(delay, "delay", allow_zero=True)
         noise_std = _pos(noise_std, "noise_std", allow_zero=True)
-        plant = _core.Plant(p, x0=list(x0))
+        plant = _core.Plant(p, x0=list(x0), substeps=1)  # one RK4 step per recorded point of the fine grid
         h = self.dt / substeps
         n = self.t.size
         fine = np.empty((n * substeps + 1, 4))

@@ -100,7 +100,7 @@ pub fn eigenvalues(m: &Mat4) -> [Complex<f64>; 4] {
 }
 
 /// The worst relative distance from each requested pole to the nearest achieved one.
-pub fn pole_error(achieved: &[Complex<f64>; 4], requested: &[Complex<f64>; 4]) -> f64 {
+pub fn pole_error(achieved: &[Complex<f64>], requested: &[Complex<f64>]) -> f64 {
     requested
         .iter()
         .map(|p| {
@@ -120,12 +120,25 @@ pub fn check_achieved(
     closed: &Mat4,
     requested: &[Complex<f64>; 4],
 ) -> Result<(), DesignError> {
-    let achieved = eigenvalues(closed);
-    let err = pole_error(&achieved, requested);
+    check_poles(what, &eigenvalues(closed), requested)
+}
+
+/// Whether the `achieved` eigenvalues (of a closed loop of any size) are the `requested`
+/// poles within [`POLE_TOL`]; else an error naming `what`, both pole sets and the error.
+pub fn check_poles(
+    what: &str,
+    achieved: &[Complex<f64>],
+    requested: &[Complex<f64>],
+) -> Result<(), DesignError> {
+    let err = if achieved.len() == requested.len() {
+        pole_error(achieved, requested)
+    } else {
+        f64::INFINITY
+    };
     if err.is_finite() && err <= POLE_TOL {
         return Ok(());
     }
-    let fmt = |ps: &[Complex<f64>; 4]| {
+    let fmt = |ps: &[Complex<f64>]| {
         ps.iter()
             .map(|p| format!("{:.4}{:+.4}j", p.re, p.im))
             .collect::<Vec<_>>()
@@ -135,7 +148,7 @@ pub fn check_achieved(
         "{what}: the placed gain achieves poles [{}] for the requested [{}] (relative error \
          {err:.1e} > {POLE_TOL:e}); the request is numerically out of reach for this model \
          (poles far faster than the plant's own, or repeated)",
-        fmt(&achieved),
+        fmt(achieved),
         fmt(requested)
     )))
 }

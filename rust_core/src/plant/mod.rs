@@ -10,4 +10,4 @@ pub mod sensitivity;
 
 pub use model::{wrap_angle, Mat4, Pendulum, State, STATE_NAMES};
 pub use params::{Constraint, ParamError, ParamInfo, Params, NUM_PARAMS, PARAM_TABLE};
-pub use scalar::{Plant, StepError};
+pub use scalar::{Plant, StepError, DEFAULT_SUBSTEPS};

@@ -109,6 +109,10 @@ fn integrate(
     Ok(next)
 }
 
+/// RK4 substeps per control step when none are given: the one default of `Plant`, the plant
+/// of a closed loop (and its FMU unit) and the environments.
+pub const DEFAULT_SUBSTEPS: u32 = 2;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plant {
     pub model: Pendulum,

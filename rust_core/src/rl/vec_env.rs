@@ -125,7 +125,7 @@ crate::config! {
         /// Control period: the action is held for dt.
         dt: f64 = 0.01 => "s", Range(1e-5, 1.0);
         /// RK4 substeps per control period.
-        substeps: u32 = 2 => "", Range(1.0, 1000.0);
+        substeps: u32 = crate::plant::DEFAULT_SUBSTEPS => "", Range(1.0, 1000.0);
         /// Episode length in steps (5 s at the default dt): truncated after this many; absent:
         /// never (a wrapper such as gymnasium's TimeLimit ends the episode).
         max_episode_steps: Option<u32> = Some(500) => "", Range(1.0, 4294967295.0);

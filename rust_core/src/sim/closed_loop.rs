@@ -44,7 +44,7 @@ crate::config! {
         /// Initial state [theta, alpha, theta_dot, alpha_dot] (alpha = 0 upright, pi hanging).
         x0: State = State::zeros() => "rad|rad|rad/s|rad/s", State;
         /// RK4 substeps per control step.
-        substeps: u32 = 2 => "", Range(1.0, 10000.0);
+        substeps: u32 = crate::plant::DEFAULT_SUBSTEPS => "", Range(1.0, 10000.0);
         /// Clamp the input to the motor's limit V_max before it reaches the motor.
         saturate: bool = false => "", Any;
     }
