@@ -477,3 +477,10 @@ def test_the_custom_blocks_guide_runs_top_to_bottom():
     code = "\n".join(re.findall(r"```python\n(.*?)```", page.read_text(), re.S))
     assert "my_controller" in code
     exec(compile(code, str(page), "exec"), {})
+
+
+def test_the_blocks_count_ticks_as_the_loop_does():
+    # duration / dt = 2.5: the core rounds half away from zero (3 ticks); Python's round gave 2.
+    sc = rotpen.scenario.load("observer")
+    sc["duration"] = 2.5 * sc["dt"]
+    assert rotpen.blocks.from_scenario(sc).steps == 3 == len(rotpen.run(sc).data["t"])

@@ -1,5 +1,6 @@
 """Gain design (Sec. V): spec-to-poles, state feedback, the observer, and the Rust place."""
 
+import control
 import numpy as np
 import pytest
 import rotpen
@@ -102,3 +103,28 @@ def test_rust_place_rejects_bad_input():
         design.place(SYS.A, np.zeros((4, 1)), [-1, -2, -3, -4])
     with pytest.raises(ValueError, match="a must be 4x4"):
         design.place(np.eye(3), SYS.B, [-1, -2, -3, -4])
+
+
+def test_poles_out_of_numerical_reach_are_refused_as_the_core_refuses_them():
+    # python-control's place returns a K of ~1e14 for these whose closed loop is unstable in
+    # floating point; the core refuses them (the scenario path), and so does design.
+    poles = [-1e4, -2e4, -3e4, -4e4]
+    with pytest.raises(ValueError, match="poles: .*out of reach"):
+        design.state_feedback(SYS, poles)
+    with pytest.raises(ValueError, match="controller poles: .*out of reach"):
+        rotpen.run({"controller": {"poles": poles}, "duration": 0.01})
+    # With both angles measured the observer reaches them; with theta alone it does not.
+    assert np.allclose(np.sort(np.linalg.eigvals(SYS.A - design.observer_gain(SYS, poles) @ SYS.C).real), sorted(poles))
+    theta_only = control.ss(SYS.A, SYS.B, SYS.C[:1], 0)
+    with pytest.raises(ValueError, match="poles: .*out of reach"):
+        design.observer_gain(theta_only, poles)
+
+
+def test_poles_from_specs_is_the_cores_rule():
+    assert list(design.poles_from_specs(0.05, 2.0, (-30, -40), 0.1)) == rotpen._core.poles_from_specs(
+        0.05, 2.0, [-30, -40], 0.1)
+    assert list(design.poles_from_specs(round_zeta=None)) == rotpen._core.poles_from_specs(0.05, 2.0, [-30, -40], 0.0)
+    with pytest.raises(ValueError, match="round_zeta"):
+        design.poles_from_specs(round_zeta=0)
+    with pytest.raises(ValueError, match="extra"):
+        design.poles_from_specs(extra=[-30])

@@ -37,6 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import _core
 from ._core import (
     Ekf,
     LinearObserver,
@@ -79,8 +80,9 @@ class Blocks:
 
     @property
     def steps(self) -> int:
-        """The number of control ticks of the run (duration / dt, rounded)."""
-        return int(round(self.scenario["duration"] / self.scenario["dt"]))
+        """The number of control ticks of the run (duration / dt, rounded as the core rounds it:
+        half away from zero)."""
+        return _core.control_steps(self.scenario["duration"], self.scenario["dt"])
 
     @property
     def seen(self) -> str:

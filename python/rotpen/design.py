@@ -31,25 +31,19 @@ def poles_from_specs(
     round_zeta: float | None = 0.1,
 ) -> np.ndarray:
     """Dominant pair from overshoot (Eq. 28) and settling time (T_s = 4 / (zeta w_n), Eq. 30),
-    followed by the ``extra`` poles.
+    followed by the two ``extra`` poles: the core's design rule (the one the scenarios use).
 
     The paper rounds zeta = 0.690 (5 % overshoot) up to 0.7 (Eq. 29), which gives its
     -2 +- 2.04j. ``round_zeta`` rounds zeta *up* to that step (more damping, so the overshoot
-    spec still holds); ``None`` keeps the exact zeta.
+    spec still holds; the core's ``zeta_step``); ``None`` keeps the exact zeta.
     """
-    if not np.isfinite(settling_time) or settling_time <= 0:
-        raise ValueError(f"settling_time must be > 0, got {settling_time}")
-    z = damping_from_overshoot(overshoot)
-    if round_zeta is not None:
-        if not round_zeta > 0:
-            raise ValueError(f"round_zeta must be > 0 or None, got {round_zeta}")
-        z = min(np.ceil(z / round_zeta - 1e-9) * round_zeta, 0.999)
-    wn = 4.0 / (z * settling_time)
-    sigma, wd = z * wn, wn * np.sqrt(1.0 - z * z)
+    if round_zeta is not None and not round_zeta > 0:
+        raise ValueError(f"round_zeta must be > 0 or None, got {round_zeta}")
     extra = np.atleast_1d(np.asarray(extra, dtype=complex))
     if not np.all(np.isfinite(extra)):
         raise ValueError("extra poles must be finite")
-    return np.concatenate([[complex(-sigma, wd), complex(-sigma, -wd)], extra])
+    poles = _core.poles_from_specs(overshoot, settling_time, extra.tolist(), 0.0 if round_zeta is None else round_zeta)
+    return np.asarray(poles, dtype=complex)
 
 
 def controllable(sys: Any) -> bool:
@@ -73,17 +67,30 @@ def _poles(poles: Any, n: int) -> np.ndarray:
     return p
 
 
+def _checked(gain: np.ndarray, closed: np.ndarray, poles: np.ndarray) -> np.ndarray:
+    """`gain` if the closed loop's eigenvalues are the requested `poles` (the core's check
+    of every placed gain, tolerance `rotpen._core.POLE_TOL`); else a ValueError naming
+    ``poles``."""
+    _core.check_poles("poles", np.linalg.eigvals(closed).astype(complex).tolist(), poles.tolist())
+    return gain
+
+
 def state_feedback(sys: Any, poles: Any) -> np.ndarray:
-    """K (1 x n) with eig(A - B K) = poles, by python-control's place (u = K (r - x))."""
+    """K (1 x n) with eig(A - B K) = poles, by python-control's place (u = K (r - x)), checked
+    by the poles it achieves (a ValueError naming ``poles`` when they are out of reach)."""
     s = _sys(sys)
-    return np.asarray(control.place(s.A, s.B, _poles(poles, s.nstates)))
+    p = _poles(poles, s.nstates)
+    k = np.asarray(control.place(s.A, s.B, p))
+    return _checked(k, s.A - s.B @ k, p)
 
 
 def observer_gain(sys: Any, poles: Any) -> np.ndarray:
-    """L (n x p) with eig(A - L C) = poles (duality). Multi-output L is not unique: check it
-    by the eigenvalues of A - L C, not entry by entry."""
+    """L (n x p) with eig(A - L C) = poles (duality), checked like `state_feedback`.
+    Multi-output L is not unique: check it by the eigenvalues of A - L C, not entry by entry."""
     s = _sys(sys)
-    return np.asarray(control.place(s.A.T, s.C.T, _poles(poles, s.nstates))).T
+    p = _poles(poles, s.nstates)
+    lg = np.asarray(control.place(s.A.T, s.C.T, p)).T
+    return _checked(lg, s.A - lg @ s.C, p)
 
 
 def place(a: Any, b: Any, poles: Any) -> np.ndarray:
