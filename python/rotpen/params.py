@@ -107,15 +107,7 @@ class Params:
             raise ValueError(f"params file {p}: cannot read it ({e.strerror or e})") from None
         except tomllib.TOMLDecodeError as e:
             raise ValueError(f"params file {p}: not valid TOML ({e})") from None
-        table = table.get("params", table)
-        preset = table.pop("preset", "paper")
-        unknown = sorted(set(table) - set(PARAM_NAMES))
-        if unknown:
-            raise ValueError(f"params file {p}: unknown parameter(s) {unknown}; known: {list(PARAM_NAMES)}")
-        try:
-            return cls.preset(preset).replace(**table)
-        except ValueError as e:
-            raise ValueError(f"params file {p}: {e}") from None
+        return resolve(table.get("params", table), f"params file {p}")
 
     @classmethod
     def from_values(cls, values: Any) -> Params:
@@ -188,6 +180,39 @@ class Params:
         if preset == "paper":
             return f"Params({inner})"
         return f"Params.{preset}()" + (f".replace({inner})" if inner else "")
+
+
+def resolve(value: Any, where: str = "params") -> Params:
+    """The one reading of parameters wherever they are given (a scenario's ``params`` and
+    ``design_params``, a params file, an env's ``params=``): a `Params`; a preset name
+    (`PRESET_NAMES`); the path of a params TOML file (``"fit/params.toml"``, the file `rotpen
+    identify` writes); or a table {"preset": "paper", NAME: value, ...} (preset default
+    "paper"). Anything else, an unknown name or a bad value is a ValueError naming `where`."""
+    from pathlib import Path
+
+    if isinstance(value, Params):
+        return value
+    if isinstance(value, str) and value in _PRESETS:
+        return Params.preset(value)
+    if isinstance(value, (str, Path)):
+        if not Path(value).exists() and not str(value).endswith(".toml"):
+            raise ValueError(f"{where}: must be a preset name {list(PRESET_NAMES)}, a params .toml file, a "
+                             f"rotpen.Params or a table {{'preset': ..., NAME: value}}, got {value!r}")
+        return Params.from_file(value)
+    if not isinstance(value, dict):
+        raise ValueError(f"{where}: must be a table of parameters, got {value!r}")
+    table = dict(value)
+    preset = table.pop("preset", "paper")
+    if not isinstance(preset, str) or preset not in _PRESETS:
+        raise ValueError(f"{where}.preset: must be one of {list(PRESET_NAMES)}, got {preset!r}")
+    unknown = sorted(set(table) - set(PARAM_NAMES))
+    if unknown:
+        raise ValueError(f"{where}: unknown parameter(s) {unknown}; known: {list(PARAM_NAMES)}")
+    base = Params.preset(preset)
+    try:
+        return base.replace(**table) if table else base
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from None
 
 
 def _range_text(row: dict[str, Any]) -> str:

@@ -24,7 +24,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import _core
-from .params import PARAM_NAMES, PRESET_NAMES, Params
+from .params import PRESET_NAMES, Params, resolve
 from .record import COLUMNS, SCENARIO_FIELDS, Run, loop_part
 
 if sys.version_info >= (3, 11):
@@ -188,26 +188,10 @@ def load(scenario: str | Path | dict) -> dict:
 
 
 def params_of(table: Any, where: str = "params") -> Params:
-    """Parameters from a scenario's {"preset": "paper" | "table1" | "qube_servo2", NAME: value ...}
-    table, or the path of a params TOML file (``params = "fit/params.toml"``)."""
-    if isinstance(table, Params):
-        return table
-    if isinstance(table, (str, Path)):  # a params file, e.g. the params.toml of `rotpen identify`
-        return Params.from_file(table)
-    if not isinstance(table, dict):
-        raise ValueError(f"{where}: must be a table of parameters, got {table!r}")
-    p = dict(table)
-    preset = p.pop("preset", "paper")
-    if preset not in PRESETS:
-        raise ValueError(f"{where}.preset: must be one of {list(PRESETS)}, got {preset!r}")
-    unknown = sorted(set(p) - set(PARAM_NAMES))
-    if unknown:
-        raise ValueError(f"{where}: unknown parameter(s) {unknown}; known: {list(PARAM_NAMES)}")
-    base = Params.preset(preset)
-    try:
-        return base.replace(**p) if p else base
-    except ValueError as e:
-        raise ValueError(f"{where}: {e}") from None
+    """Parameters from a scenario's ``params`` (or ``design_params``): `rotpen.params.resolve`
+    (a {"preset": "paper" | "table1" | "qube_servo2", NAME: value ...} table, a preset name or
+    the path of a params TOML file, ``params = "fit/params.toml"``)."""
+    return resolve(table, where)
 
 
 def models(sc: dict, params: Params | None = None, design_params: Params | None = None) -> tuple[Params, Params]:
