@@ -425,7 +425,9 @@ def test_sb3_adapter_follows_the_vec_env_contract(monkeypatch):
 
 
 def test_bench_rows_have_the_bench_layout():
-    out = envs.bench(0.02, log=lambda s: None, asynchronous=False)
+    from rotpen.bench import envs as env_bench
+
+    out = env_bench.run(0.02, log=lambda s: None, asynchronous=False)
     for name in ("rotpen_vector_n4096_t2", "rotpen_vector_n4096_t1", "rotpen_vector_n4096_t2_noisy",
                  "rotpen_sync_n16", "rotpen_single", "pendulum_v1_sync_n16", "pendulum_v1_single"):
         row = out["results"][name]

@@ -5,6 +5,8 @@ anti-aliased NumPy strokes onto a copy of it, in the painter's order the Scene u
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..animate import _ARM, _MOTOR, _PEND, _SHADOW, Scene, geometry
@@ -116,3 +118,51 @@ class FastScene:
             corner = self._px(self._bar_px, (np.array([0.0]), np.array([0.0])))[0]
             self._stroke(img, a, b, 2 * abs(corner[1] - a[1]), c["bar"], round_caps=False)
         return img
+
+
+class Renderer:
+    """Frames of an env's state (`rotpen.envs.render.FastScene`, the picture of
+    `rotpen.animate`), shown in a window for 'human'. The window opens at the first frame
+    shown; where none can open (no display), that is said once and showing does nothing."""
+
+    def __init__(self, params: Params, mode: str, title: str, dt: float) -> None:
+        self.mode = mode
+        self.window: Any = None
+        self.window_error: str | None = None
+        self.scene = FastScene(params, title=title)
+        self.dt = dt
+        self.last = 0.0
+
+    def frame(self, t: float, x: np.ndarray, u: float) -> np.ndarray:
+        """The picture of state `x` with voltage `u` at time `t`."""
+        return self.scene.frame(t, float(x[0]), float(x[1]), u)
+
+    def show(self, t: float, x: np.ndarray, u: float) -> None:
+        """Shows the frame in the window, no faster than real time."""
+        import time
+
+        import gymnasium as gym
+
+        if self.window is None and self.window_error is None:
+            from ..animate import Window
+
+            try:
+                self.window = Window(self.scene.scene.fig.texts[0].get_text() if self.scene.scene.fig.texts
+                                     else "rotpen")
+            except RuntimeError as e:
+                self.window_error = str(e)
+                gym.logger.warn(f"{e}; render_mode='human' shows nothing on this machine (nothing else changes)")
+        if self.window is None:
+            return
+        self.window.show(self.frame(t, x, u))
+        # No faster than real time.
+        wait = self.dt - (time.perf_counter() - self.last)
+        if wait > 0:
+            time.sleep(wait)
+        self.last = time.perf_counter()
+
+    def close(self) -> None:
+        """Closes the window."""
+        if self.window is not None:
+            self.window.close()
+            self.window = None

@@ -1,6 +1,6 @@
-"""How rotpen times its contenders (`rotpen bench`, `rotpen.envs.bench`): each call sized to
-a tenth to a twentieth of the time budget, contenders compared with each other called in
-alternation and each keeping its best call, and the cores they kept busy (cpu/wall)."""
+"""How `rotpen bench` times its contenders: each call sized to a tenth to a twentieth of the
+time budget, contenders compared with each other called in alternation and each keeping its
+best call, and the cores they kept busy (cpu/wall); the rows they fill and the printed table."""
 
 from __future__ import annotations
 
@@ -69,6 +69,29 @@ def measure(make: Callable[[int], Callable[[], Any]], work: Callable[[int], int]
     return measure_group({"x": (make, work, start, cap)}, seconds)["x"]
 
 
+class Results:
+    """The rows of one bench run: {name: row} (a row: size, work, seconds, rate, cpu_per_wall,
+    desc), the notes on what was skipped, and the log each row is printed to."""
+
+    def __init__(self, log: Callable[[str], None]) -> None:
+        self.rows: dict[str, dict[str, Any]] = {}
+        self.notes: dict[str, str] = {}
+        self.log = log
+
+    def record(self, name: str, desc: str, r: dict[str, Any], unit: str = "/s", width: int = 28) -> None:
+        """Keeps row `name` with its description and logs its rate."""
+        r["desc"] = desc
+        self.rows[name] = r
+        self.log(f"  {name:<{width}} {r['rate']:>14,.0f} {unit}" +
+                 (f"  ({r['work']:,} in {r['seconds']:.3f} s)" if unit == "/s" else ""))
+
+    def note(self, key: str, text: str, log: bool = False) -> None:
+        """Says why a contender is missing (logged too if `log`)."""
+        self.notes[key] = text
+        if log:
+            self.log("  " + text)
+
+
 def ratio_row(res: dict[str, dict[str, Any]], name: str, num: str, den: str, target: float) -> dict[str, Any]:
     """A target row: the rate of contender `num` over that of `den`, met when >= target
     (ratio and met are None when either was not measured)."""
@@ -76,6 +99,16 @@ def ratio_row(res: dict[str, dict[str, Any]], name: str, num: str, den: str, tar
         r = res[num]["rate"] / res[den]["rate"]
         return {"name": name, "num": num, "den": den, "ratio": r, "target": target, "met": r >= target}
     return {"name": name, "num": num, "den": den, "ratio": None, "target": target, "met": None}
+
+
+def cost_row(name: str, cost: float, target: float) -> dict:
+    """A target row for a cost found as the difference of two timings (at most `target`). A
+    difference at or below zero is the timings' noise (other work on the machine), not a cost:
+    it is marked, and neither met nor missed."""
+    if not cost > 0:
+        return {"name": f"{name} [noise]", "ratio": cost, "target": target, "met": None,
+                "noise": "the difference of two timings is not positive: below their noise, not measured"}
+    return {"name": name, "ratio": cost, "target": target, "met": cost <= target}
 
 
 def machine() -> dict[str, Any]:
@@ -89,7 +122,7 @@ def machine() -> dict[str, Any]:
 
 
 def table(out: dict[str, Any]) -> str:
-    """The printed report of `rotpen bench` and `rotpen.envs.bench`: rates, then target ratios."""
+    """The printed report of `rotpen bench`: rates, then target ratios."""
     lines = [f"{'contender':<28} {'per second':>16} {'ns each':>10} {'cpu/wall':>8}   description", "-" * 110]
     for name, r in out["results"].items():
         lines.append(f"{name:<28} {r['rate']:>16,.0f} {1e9 / r['rate']:>10.1f} {r['cpu_per_wall']:>8.2f}   {r['desc']}")

@@ -16,8 +16,8 @@ and autoresets):
   matplotlib `rotpen.animate.Scene` it replaced, and Pendulum-v1's (pygame; if installed).
 
 ``run(seconds)`` returns {"results": {name: row}, "ratios": [...], "notes": {...}} in the
-layout of `rotpen.bench` (`rotpen.timing`) (a row: size, work, seconds, rate, cpu_per_wall, desc), for
-``rotpen bench``; ``python -m rotpen.envs.benchmark`` prints the table.
+layout of `rotpen.bench.timing` (a row: size, work, seconds, rate, cpu_per_wall, desc), for
+``rotpen bench``; ``python -m rotpen.bench.envs`` prints the table.
 """
 
 from __future__ import annotations
@@ -29,14 +29,12 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-from ..timing import machine, measure, ratio_row, table
-from . import register
+from ..envs import register
+from .targets import ASYNC_N, ENV_TARGETS, SYNC_N, VECTOR_N, rows
+from .timing import Results, machine, measure, table
 
-VECTOR_N = 4096
 #: The sensor of the noisy vector-env row (the paper's noise level and the SRV02 encoders).
 NOISY = {"noise_std": [2e-3, 2e-3], "quantization": 2 * 3.141592653589793 / 4096}
-SYNC_N = 16
-ASYNC_N = 2
 
 
 def _vector(env_id: str, n: int, threads: int | None, mode: str, **kw: Any) -> gym.vector.VectorEnv:
@@ -83,7 +81,7 @@ def _single_case(env_id: str, **kw: Any) -> Callable[[int], Callable[[], None]]:
 
 
 def _sb3_case(env_id: str, n: int, threads: int) -> Callable[[int], Callable[[], None]]:
-    from .sb3 import sb3_vec_env
+    from ..envs.sb3 import sb3_vec_env
 
     venv = sb3_vec_env(env_id, num_envs=n, threads=threads)
     rng = np.random.default_rng(0)
@@ -131,15 +129,12 @@ def _scene_render() -> Callable[[int], Any]:
 def run(seconds: float = 1.0, log: Callable[[str], None] = print, asynchronous: bool = True) -> dict[str, Any]:
     """Measures every contender for about `seconds` each; see the module docs."""
     register()
-    res: dict[str, dict[str, Any]] = {}
-    notes: dict[str, str] = {}
+    out = Results(log)
+    notes = out.notes
 
     def record(name: str, desc: str, make: Callable[[int], Callable[[], None]], per_call: int,
                start: int = 10) -> None:
-        r = measure(make, lambda s: s * per_call, seconds, start)
-        r["desc"] = desc
-        res[name] = r
-        log(f"  {name:<34} {r['rate']:>14,.0f} env-steps/s")
+        out.record(name, desc, measure(make, lambda s: s * per_call, seconds, start), "env-steps/s", 34)
         env = getattr(make, "env", None)
         if env is not None:
             env.close()
@@ -189,43 +184,14 @@ def run(seconds: float = 1.0, log: Callable[[str], None] = print, asynchronous: 
                    _render_case(_env_render("Pendulum-v1")), 1, 5)
         except Exception as e:  # pragma: no cover - depends on pygame
             notes["pendulum_v1_render"] = f"Pendulum-v1's render skipped: {type(e).__name__}: {e}"
-    return {"results": res, "ratios": ratios(res), "notes": notes}
-
-
-def ratios(res: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """The target rows: (name, measured, target, met) in `rotpen.bench`'s layout."""
-    vec, vec1 = f"rotpen_vector_n{VECTOR_N}_t2", f"rotpen_vector_n{VECTOR_N}_t1"
-    rows: list[dict[str, Any]] = []
-
-    def add(name: str, num: str, den: str, target: float) -> None:
-        rows.append(ratio_row(res, name, num, den, target))
-
-    noisy = f"{vec}_noisy"
-    if noisy in res:
-        r = res[noisy]["rate"] / 1e6
-        rows.append({"name": f"vector env N={VECTOR_N}, 2 threads, with noise (M env-steps/s)", "ratio": r,
-                     "target": 20.0, "met": r >= 20.0})
-    add("vector env vs SyncVectorEnv of the single env", vec, f"rotpen_sync_n{SYNC_N}", 50.0)
-    add("vector env 2 threads vs 1 thread", vec, vec1, 1.5)
-    add("vector env vs Pendulum-v1 SyncVectorEnv", vec, f"pendulum_v1_sync_n{SYNC_N}", 50.0)
-    add("single env vs Pendulum-v1 single env", "rotpen_single", "pendulum_v1_single", 1.0)
-    add("SyncVectorEnv: rotpen vs Pendulum-v1", f"rotpen_sync_n{SYNC_N}", f"pendulum_v1_sync_n{SYNC_N}", 1.0)
-    if f"rotpen_sb3_n{VECTOR_N}_t2" in res:
-        add("SB3 adapter vs the native vector env", f"rotpen_sb3_n{VECTOR_N}_t2", vec, 0.8)
-    if "rotpen_render" in res:
-        add("render: env vs the matplotlib Scene it replaced", "rotpen_render", "rotpen_render_scene", 5.0)
-        if "pendulum_v1_render" in res:
-            # The Scene drew a frame in 23.7 ms and Pendulum-v1 in 3.0 ms (issue 22): 5x faster
-            # than the Scene is 0.63 of Pendulum-v1's rate.
-            add("render: env vs Pendulum-v1", "rotpen_render", "pendulum_v1_render", 0.63)
-    return rows
+    return {"results": out.rows, "ratios": rows(ENV_TARGETS, out.rows), "notes": notes}
 
 
 def main(argv: list[str] | None = None) -> int:
     """The environments' benchmark as a command; returns the exit code."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m rotpen.envs.benchmark", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m rotpen.bench.envs", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=1.0, help="target time per contender")
     ap.add_argument("--no-async", action="store_true", help="skip the AsyncVectorEnv contenders")
     args = ap.parse_args(argv)
