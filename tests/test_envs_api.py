@@ -310,3 +310,19 @@ def test_the_rl_guide_runs():
     r = subprocess.run([sys.executable, "-c", "import warnings; warnings.simplefilter('ignore')\n" + code],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
+
+
+def test_each_environment_documents_its_task_under_gymnasiums_headings():
+    for env_id, task in envs.IDS.items():
+        env = gym.make(env_id)
+        cls = type(env.unwrapped)
+        assert cls.TASK == task == env.unwrapped.task
+        doc = cls.__doc__
+        for heading in ("Action Space", "Observation Space", "Rewards", "Starting State", "Episode End", "Arguments"):
+            assert f"## {heading}" in doc, (cls.__name__, heading)
+        cfg = envs.env_config(task)
+        for name, weight in cfg["reward"].items():
+            assert f"w_{name} = {weight:g}" in doc, (cls.__name__, name)
+        if cfg["alpha_limit"] is not None:
+            assert f"alpha_limit = {cfg['alpha_limit']:g} rad" in doc
+        env.close()

@@ -3,8 +3,6 @@
 (`BalanceEnv`), each task documented in its class, for ``gymnasium.make`` and for
 ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``."""
 
-from __future__ import annotations
-
 try:
     import gymnasium as gym
 except ImportError as e:  # pragma: no cover - depends on the installation
@@ -20,17 +18,16 @@ from .vector import RotpenVectorEnv
 __all__ = ["IDS", "MAX_EPISODE_STEPS", "OPTIONS", "BalanceEnv", "BalanceVectorEnv", "Randomizer", "RotpenEnv",
            "RotpenVectorEnv", "SwingUpEnv", "SwingUpVectorEnv", "env_config", "register"]
 
-#: The entry points of each registered id: (single env, vector env).
-_CLASSES = {"swing_up": ("SwingUpEnv", "SwingUpVectorEnv"), "balance": ("BalanceEnv", "BalanceVectorEnv")}
-
 
 def register() -> None:
-    """Registers the environments with gymnasium (done on import; repeated calls are no-ops)."""
-    for env_id, task in IDS.items():
-        single, vector = _CLASSES[task]
+    """Registers the environments with gymnasium (done on import; repeated calls are no-ops):
+    ``rotpen/NAME-v0`` is class NAMEEnv, its vector entry point NAMEVectorEnv."""
+    for env_id in IDS:
+        name = env_id.split("/")[1].split("-")[0]
         if env_id not in gym.envs.registry:
-            gym.register(id=env_id, entry_point=f"rotpen.envs:{single}", vector_entry_point=f"rotpen.envs:{vector}",
-                         max_episode_steps=MAX_EPISODE_STEPS, disable_env_checker=False)
+            gym.register(id=env_id, entry_point=f"rotpen.envs:{name}Env",
+                         vector_entry_point=f"rotpen.envs:{name}VectorEnv", max_episode_steps=MAX_EPISODE_STEPS,
+                         disable_env_checker=False)
 
 
 register()
