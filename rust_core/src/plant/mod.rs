@@ -11,4 +11,4 @@ pub mod sensitivity;
 pub use integrate::MAX_SUBSTEPS;
 pub use model::{wrap_angle, Mat4, Pendulum, State, STATE_NAMES};
 pub use params::{Constraint, ParamError, ParamInfo, Params, NUM_PARAMS, PARAM_TABLE};
-pub use scalar::{Plant, StepError};
+pub use scalar::{Plant, StepError, DEFAULT_SUBSTEPS};
