@@ -11,7 +11,6 @@ import time
 import numpy as np
 import pytest
 import rotpen
-from rotpen import metrics
 from rotpen import sweeps as S
 
 pd = pytest.importorskip("pandas")
@@ -34,8 +33,27 @@ def _same(a, b) -> bool:
     return a == b
 
 
+def flatten(metrics: dict, prefix: str = "") -> dict:
+    """One flat row from a metrics dict, written here independently of the core's flattening
+    (which names a sweep's columns): nested keys joined by '.', list items as [i]."""
+    out: dict = {}
+    for key, value in metrics.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flatten(value, name + "."))
+        elif isinstance(value, list):
+            for i, item in enumerate(value):
+                if isinstance(item, dict):
+                    out.update(flatten(item, f"{name}[{i}]."))
+                else:
+                    out[f"{name}[{i}]"] = item
+        else:
+            out[name] = value
+    return out
+
+
 def _row_equals_metrics(row, m: dict) -> None:
-    for k, v in metrics.flatten(m).items():
+    for k, v in flatten(m).items():
         assert _same(v, row[k]), (k, v, row[k])
 
 

@@ -32,21 +32,3 @@ def compute(run: Run) -> dict[str, Any]:
     return score(run.scenario, run.rows(), reference_finished=bool(i.get("reference_finished")),
                  error=i.get("error"), estimator_warnings=int(i.get("estimator_warnings", 0)), basis=basis)
 
-
-def flatten(metrics: dict, prefix: str = "") -> dict[str, Any]:
-    """One flat row from a metrics dict: nested keys joined by '.', list items as [i]
-    (the columns of a sweep)."""
-    out: dict[str, Any] = {}
-    for key, value in metrics.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            out.update(flatten(value, name + "."))
-        elif isinstance(value, list):
-            for i, item in enumerate(value):
-                if isinstance(item, dict):
-                    out.update(flatten(item, f"{name}[{i}]."))
-                else:
-                    out[f"{name}[{i}]"] = item
-        else:
-            out[name] = value
-    return out
