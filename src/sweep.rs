@@ -11,9 +11,10 @@ use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyString, PyTuple};
 use rotpen_core::config::{set_path, validate};
+use rotpen_core::plant::batch::Kernel;
 use rotpen_core::sim::closed_loop::LoopConfig;
 use rotpen_core::sim::metrics::{Node, Summary};
-use rotpen_core::sim::sweep::{run_each, Case};
+use rotpen_core::sim::sweep::{run_each_on, Case, Engine};
 use rotpen_core::{Params, Pendulum, NUM_PARAMS};
 use std::sync::{Arc, Mutex, OnceLock};
 
@@ -168,6 +169,28 @@ fn in_pool<T: Send>(pool: &Option<Arc<rayon::ThreadPool>>, f: impl FnOnce() -> T
     }
 }
 
+/// The engine of `kernel=`: None (the lanes of the fastest kernel this CPU runs), "scalar"
+/// (one case at a time: the reference loop), or a lane kernel by name.
+fn engine_arg(kernel: Option<&str>) -> PyResult<Engine> {
+    let Some(name) = kernel else {
+        return Ok(Engine::default());
+    };
+    if name == "scalar" {
+        return Ok(Engine::Scalar);
+    }
+    let names: Vec<&str> = Kernel::ALL.iter().map(|k| k.name()).collect();
+    match Kernel::from_name(name) {
+        Some(k) if k.available() => Ok(Engine::Lanes(k)),
+        Some(k) => Err(value_error(format!(
+            "kernel: {name:?} needs {}, which this CPU lacks",
+            k.requires()
+        ))),
+        None => Err(value_error(format!(
+            "kernel must be None, \"scalar\" or one of {names:?}, got {name:?}"
+        ))),
+    }
+}
+
 /// A model from one row of 16 parameters (the reason why not, as a case's `invalid`).
 fn model_of(row: &[f64], what: &str) -> Result<Pendulum, String> {
     let arr: [f64; NUM_PARAMS] = row
@@ -209,9 +232,10 @@ fn params_rows<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyA
 /// `design_params`: None (each case designs on its own plant), one row (every case designs on
 /// it: the nominal design), or (N, 16); `overrides`: {field path: values}, values of shape
 /// (N,) or (N, k) for a vector field (paths as `set_path`: `swing_up.mu`, `plant.x0[1]`).
+/// `kernel`: the lanes the cases run in (see `engine_arg`; the metrics do not depend on it).
 /// Returns the metrics as columns.
 #[pyfunction]
-#[pyo3(signature = (base, params, design_params = None, overrides = None, threads = 0))]
+#[pyo3(signature = (base, params, design_params = None, overrides = None, threads = 0, kernel = None))]
 fn run_sweep<'py>(
     py: Python<'py>,
     base: &Bound<'py, PyAny>,
@@ -219,7 +243,9 @@ fn run_sweep<'py>(
     design_params: Option<&Bound<'py, PyAny>>,
     overrides: Option<&Bound<'py, PyDict>>,
     threads: usize,
+    kernel: Option<&str>,
 ) -> PyResult<Bound<'py, PyTuple>> {
+    let engine = engine_arg(kernel)?;
     let base: LoopConfig = from_dict(base)?;
     let p = params_rows(params, "params")?;
     let n = p.shape()[0];
@@ -272,7 +298,7 @@ fn run_sweep<'py>(
     let pool = pool(threads)?;
     let summaries: Vec<Summary> = py.detach(|| {
         in_pool(&pool, || {
-            run_each(n, |i| build_case(&base, prow, drows, &ov, i))
+            run_each_on(n, |i| build_case(&base, prow, drows, &ov, i), engine)
         })
     });
     columns(py, &summaries)
@@ -338,21 +364,24 @@ fn case_of(item: &Bound<'_, PyAny>) -> PyResult<Case> {
 /// Runs cases given one configuration each: a list of (params, design_params or None,
 /// config dict) tuples, or of strings (a case already known to be invalid, with its reason).
 /// A case whose parameters or configuration are refused has only its `invalid` reason; the
-/// others never fail the call. Returns the metrics as columns. `threads`: 0 = all cores.
+/// others never fail the call. Returns the metrics as columns. `threads`: 0 = all cores;
+/// `kernel`: as for `run_sweep`.
 #[pyfunction]
-#[pyo3(signature = (cases, threads = 0))]
+#[pyo3(signature = (cases, threads = 0, kernel = None))]
 fn run_cases<'py>(
     py: Python<'py>,
     cases: &Bound<'py, PyAny>,
     threads: usize,
+    kernel: Option<&str>,
 ) -> PyResult<Bound<'py, PyTuple>> {
+    let engine = engine_arg(kernel)?;
     let cases: Vec<Case> = cases
         .try_iter()?
         .map(|item| case_of(&item?))
         .collect::<PyResult<_>>()?;
     let pool = pool(threads)?;
     let summaries: Vec<Summary> =
-        py.detach(|| in_pool(&pool, || run_each(cases.len(), |i| &cases[i])));
+        py.detach(|| in_pool(&pool, || run_each_on(cases.len(), |i| &cases[i], engine)));
     columns(py, &summaries)
 }
 

@@ -72,6 +72,28 @@ def test_threads_and_chunks_do_not_change_rows():
         S.sweep("swing-up", vary=SWING, n=1, threads=100_000, progress=False)
 
 
+def test_lanes_and_the_scalar_loop_give_the_same_rows():
+    """The core runs packs of cases in SIMD lanes; every kernel and the scalar loop (one case at
+    a time, the reference) give the same rows bit for bit: in bulk, and per case with the
+    estimators and feedbacks mixed within a chunk (an invalid combination included)."""
+    kernels = [None, *rotpen._core.batch_kernels()]
+    ref = S.sweep("swing-up", vary=SWING, n=2, seed=3, kernel="scalar", progress=False)
+    for k in kernels:
+        got = S.sweep("swing-up", vary=SWING, n=2, seed=3, kernel=k, progress=False)
+        pd.testing.assert_frame_equal(ref, got, check_exact=True)
+    vary = {"swing_up.mu": [400.0, 1000.0], "sensor.noise_std": [0.0, 2e-3],
+            "sensor.seed": {"randint": [0, 2**31 - 1]}, "estimator.kind": ["none", "linear", "nonlinear", "ekf"],
+            "controller.feedback": ["measured", "estimate"], "duration": 4.0}
+    assert not S.Plan("swing-up", vary, n=1, seed=5).bulk
+    ref = S.sweep("swing-up", vary=vary, n=1, seed=5, kernel="scalar", progress=False)
+    assert ref["invalid"].notna().sum() == 4 and ref["caught"].eq(True).sum() >= 4
+    for k in kernels:
+        got = S.sweep("swing-up", vary=vary, n=1, seed=5, kernel=k, chunk_size=7, progress=False)
+        pd.testing.assert_frame_equal(ref, got, check_exact=True)
+    with pytest.raises(ValueError, match="kernel must be"):
+        S.sweep("swing-up", vary=SWING, n=1, kernel="avx9", progress=False)
+
+
 @pytest.fixture(scope="module")
 def dask_client():
     distributed = pytest.importorskip("distributed")

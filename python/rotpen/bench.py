@@ -327,6 +327,9 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
                f"{threads} thread(s), end to end: plan, chunks, core calls, DataFrame", timed["e2e"])
         record(f"sweep_batch_t{threads}", f"the same cases in one _core.run_sweep call, {threads} thread(s) (timed "
                "alternating with the row above)", timed["batch"])
+    from . import lanes_bench  # the closed loop in SIMD lanes vs the scalar loop
+    lane_res, lane_ratios = lanes_bench.run(seconds, sweep_cases, log)
+    res.update(lane_res)
     tiny = 10 * sweep_cases
     timed = measure_group(_sweep_specs(2, 0.001, tiny), seconds)
     record("sweep_e2e_1tick", f"rotpen.sweep of {tiny:,} 1-tick cases end to end, 2 threads (the Python side's share)",
@@ -439,7 +442,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
         # smoke budget.
         notes["identify"] = "identification fits skipped (--seconds below 0.5)"
         log("  " + notes["identify"])
-    ratios = _ratios(res)
+    ratios = _ratios(res) + lane_ratios
     if envs:
         try:
             from .envs import benchmark as env_bench

@@ -29,6 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .. import _core
 from . import backends
 from .plan import MAX_CASES, Field, Plan, fmi_field
 from .plots import label, plot_hist, plot_map, plot_study, plot_success
@@ -53,6 +54,7 @@ def sweep(
     progress: bool | Callable[[int, int], Any] = True,
     redesign: bool = False,
     threads: int | None = None,
+    kernel: str | None = None,
 ):
     """Runs every case of a sweep and returns one row per case (a pandas DataFrame): the case
     id, its varied inputs, and its metrics (those of `rotpen.run`, flattened:
@@ -68,6 +70,9 @@ def sweep(
     overwrite=True replaces them. progress: True (tqdm if installed, else a stderr bar), False, or a callback
     (done, total) called after each chunk. redesign: design the gains on each case's plant.
     threads: Rust threads per core call (default: all cores locally, 1 per Dask task).
+    kernel: the SIMD lanes the core runs packs of cases in (a name of
+    ``rotpen._core.batch_kernels()``), or "scalar" for one case at a time (the reference
+    loop); default: the fastest this CPU runs. The metrics do not depend on it.
     Every specification error raises ValueError before any case runs.
     """
     pandas()
@@ -75,6 +80,8 @@ def sweep(
     for name, v, lo in (("chunk_size", chunk_size, 1), ("threads", threads, 0)):
         if v is not None and (not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo):
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    if kernel is not None and kernel != "scalar" and kernel not in _core.batch_kernels():
+        raise ValueError(f"kernel must be None, 'scalar' or one of {_core.batch_kernels()}, got {kernel!r}")
     if resume and out is None:
         raise ValueError("resume=True needs out (the file the finished rows are in)")
     if not (backend == "local" or backends.is_client(backend) or (isinstance(backend, str) and "://" in backend)):
@@ -89,8 +96,8 @@ def sweep(
             client = backend if backends.is_client(backend) else backends.connect(backend)
             own = None if client is backend else client
         bar = backends.Progress(len(plan), len(done), progress, f"sweep {plan.base['name']}")
-        stream = (backends.local(plan, todo, chunk_size, threads) if client is None
-                  else backends.dask(client, plan, todo, chunk_size, threads))
+        stream = (backends.local(plan, todo, chunk_size, threads, kernel) if client is None
+                  else backends.dask(client, plan, todo, chunk_size, threads, kernel))
         for cols, chunk_kinds in stream:
             if store is not None:
                 store.add(frame(cols, chunk_kinds), chunk_kinds)

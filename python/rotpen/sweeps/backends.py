@@ -35,10 +35,11 @@ def connect(address: str, timeout: float = 10.0):
         raise ValueError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s ({e})") from None
 
 
-def run_chunk(plan_part: tuple, ids: np.ndarray, threads: int) -> tuple[dict[str, Any], dict[str, str]]:
+def run_chunk(plan_part: tuple, ids: np.ndarray, threads: int,
+              kernel: str | None = None) -> tuple[dict[str, Any], dict[str, str]]:
     """One task: a chunk's input columns and metrics columns, and their kinds."""
     (inputs, input_kinds), work = plan_part
-    cols, kinds = cases.run(work, threads)
+    cols, kinds = cases.run(work, threads, kernel)
     return {**inputs, **cols}, {**input_kinds, **kinds}
 
 
@@ -48,7 +49,8 @@ def chunks(todo: list[int], size: int) -> Iterator[np.ndarray]:
         yield np.asarray(todo[i : i + size], dtype=np.int64)
 
 
-def local(plan: Plan, todo: list[int], chunk_size: int | None, threads: int | None) -> Iterator[dict]:
+def local(plan: Plan, todo: list[int], chunk_size: int | None, threads: int | None,
+          kernel: str | None = None) -> Iterator[dict]:
     """Chunks through the core on this machine, two in flight: while one chunk's last cases
     leave a core idle, the next chunk's fill it (both calls share one rayon pool and release
     the GIL). Rows come back in chunk order."""
@@ -61,7 +63,7 @@ def local(plan: Plan, todo: list[int], chunk_size: int | None, threads: int | No
         ids = next(pending, None)
         if ids is None:
             return None
-        return pool.submit(run_chunk, (cases.inputs(plan, ids), cases.chunk(plan, ids)), ids, nthreads)
+        return pool.submit(run_chunk, (cases.inputs(plan, ids), cases.chunk(plan, ids)), ids, nthreads, kernel)
 
     pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="rotpen-sweep")
     try:
@@ -77,7 +79,8 @@ def local(plan: Plan, todo: list[int], chunk_size: int | None, threads: int | No
         pool.shutdown(wait=False, cancel_futures=True)
 
 
-def dask(client, plan: Plan, todo: list[int], chunk_size: int | None, threads: int | None) -> Iterator[dict]:
+def dask(client, plan: Plan, todo: list[int], chunk_size: int | None, threads: int | None,
+         kernel: str | None = None) -> Iterator[dict]:
     """Chunks as Dask tasks on `client`'s cluster, yielded as they finish (a lost worker's chunk is rerun by Dask)."""
     from distributed import as_completed
 
@@ -93,7 +96,7 @@ def dask(client, plan: Plan, todo: list[int], chunk_size: int | None, threads: i
         if ids is None:
             return False
         part = (cases.inputs(plan, ids), cases.chunk(plan, ids))
-        fut = client.submit(run_chunk, part, ids, task_threads, pure=False)
+        fut = client.submit(run_chunk, part, ids, task_threads, kernel, pure=False)
         futures.append(fut)
         if ac is not None:
             ac.add(fut)

@@ -56,9 +56,10 @@ def chunk(plan: Plan, ids: np.ndarray) -> tuple:
     return ("cases", cases)
 
 
-def run(work: tuple, threads: int = 0) -> tuple[dict[str, Any], dict[str, str]]:
-    """Runs a chunk in one core call (GIL released); its metrics as columns, and their kinds."""
+def run(work: tuple, threads: int = 0, kernel: str | None = None) -> tuple[dict[str, Any], dict[str, str]]:
+    """Runs a chunk in one core call (GIL released, the cases in packs of SIMD lanes on
+    `kernel`, see `rotpen.sweep`); its metrics as columns, and their kinds."""
     if work[0] == "bulk":
         _, base, params, design, overrides = work
-        return _core.run_sweep(base, params, design, overrides, int(threads))
-    return _core.run_cases(work[1], int(threads))
+        return _core.run_sweep(base, params, design, overrides, int(threads), kernel)
+    return _core.run_cases(work[1], int(threads), kernel)

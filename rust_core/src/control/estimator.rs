@@ -202,6 +202,16 @@ impl LinearObserver {
         self.x_hat
     }
 
+    /// The exact discretization at `dt` that `update` applies: (Phi, Gamma0, Gamma1), the
+    /// next estimate being Phi x_hat + Gamma0 w0 + Gamma1 dw with w0 = [u, y_{k-1}] and
+    /// dw = [0, y_k - y_{k-1}] (for a driver that runs the update elsewhere, `sim::lanes`).
+    pub(crate) fn transition(&mut self, dt: f64) -> (Mat4, SMatrix<f64, 4, 3>, SMatrix<f64, 4, 3>) {
+        if dt != self.dt {
+            self.discretize(dt);
+        }
+        (self.phi, self.gamma0, self.gamma1)
+    }
+
     pub fn reset(&mut self, x_hat0: State) {
         self.x_hat = x_hat0;
         self.held = Held::EMPTY;

@@ -291,10 +291,10 @@ fn sin_cos_libm<L: Lane>(x: L) -> (L, L) {
 
 /// The stage trig of the fast kernels: [`sin_cos_lanes`] where the scalar plant calls libm.
 #[derive(Clone, Copy)]
-struct FastTrig;
+pub(crate) struct FastTrig;
 /// The stage trig of the exact kernel: libm per lane where the scalar plant calls libm.
 #[derive(Clone, Copy)]
-struct ExactTrig;
+pub(crate) struct ExactTrig;
 
 macro_rules! lane_trig {
     ($t:ty, $full:ident) => {
@@ -1135,10 +1135,10 @@ const CONSTS_ALIGN: usize = 96;
 /// dependent operations per stage leaves the units idle; measured on a Sapphire Rapids core,
 /// three independent chains ran 3 % faster than four (which spill) and 1.5 times one.
 #[cfg(target_arch = "x86_64")]
-type Avx512Lanes = Tri<avx512::Avx8>;
+pub type Avx512Lanes = Tri<avx512::Avx8>;
 /// The lanes of the AVX2 kernel: two ymm vectors per pack (8 pendulums).
 #[cfg(target_arch = "x86_64")]
-type Avx2Lanes = Pair<avx2::Avx4>;
+pub type Avx2Lanes = Pair<avx2::Avx4>;
 
 /// Which lanes and sin/cos the kernel uses. All fast kernels give the same bits as each other
 /// (same operations lane by lane); they differ in speed only.

@@ -26,7 +26,7 @@ use crate::control::{
     SwingUp, SwingUpConfig,
 };
 use crate::plant::model::{Pendulum, State};
-use crate::plant::scalar::Plant;
+use crate::plant::scalar::{Plant, StepError};
 use crate::rng::Rng;
 
 crate::choice! {
@@ -570,31 +570,72 @@ impl<X: External> ClosedLoop<X> {
     /// On an error the loop does not advance; the row is returned when it was complete (the
     /// plant failed on its step) so that a recording keeps it.
     pub fn tick(&mut self) -> Result<[f64; NCOL], Box<TickError>> {
+        let y = self.measure();
+        let x_hat = self.estimate(&y)?;
+        let (row, u) = self.decide(&y, x_hat)?;
+        if self.replaced.plant {
+            let dt = self.config.dt;
+            match self.external.plant_step(u, dt) {
+                Ok(next) => {
+                    self.x = next;
+                    self.plant.t += dt;
+                }
+                Err(e) => {
+                    let msg = format!("plant at t = {}: {e}", row[col::T]);
+                    return Err(fail(Some(row), msg, true));
+                }
+            }
+            self.after_plant(row, u)
+        } else {
+            let next = self.plant.step(u, self.config.dt).copied();
+            self.finish_step(row, u, next)
+        }
+    }
+
+    /// Tick step 1: the plant's state now, measured.
+    pub(crate) fn measure(&mut self) -> [f64; 2] {
+        self.sensor.measure(&self.x)
+    }
+
+    /// Why the estimator stopped the run at this tick (the error of tick step 2).
+    pub(crate) fn estimator_failed(&self, e: &EstimatorError) -> Box<TickError> {
+        let t = self.k as f64 * self.config.dt;
+        fail(None, format!("estimator at t = {t}: {e}"), false)
+    }
+
+    /// Tick step 2: the estimate moved to this tick with `y` (None without an estimator).
+    pub(crate) fn estimate(&mut self, y: &[f64; 2]) -> Result<Option<State>, Box<TickError>> {
         let dt = self.config.dt;
-        let t = self.k as f64 * dt;
-        let fail = |row, message: String, external| {
-            Box::new(TickError {
-                row,
-                message,
-                external,
-            })
-        };
-        let x = self.x;
-        let y = self.sensor.measure(&x);
-        let mut x_hat = None;
         if let Some(est) = &mut self.estimator {
-            match est.update(&y, dt) {
+            match est.update(y, dt) {
                 Ok(()) => {}
                 Err(EstimatorError::Place(_)) => self.warnings += 1,
-                Err(e) => return Err(fail(None, format!("estimator at t = {t}: {e}"), false)),
+                Err(e) => return Err(self.estimator_failed(&e)),
             }
-            x_hat = Some(est.estimate());
+            Ok(Some(est.estimate()))
         } else if self.replaced.estimator {
-            match self.external.estimator_update(&y, dt) {
-                Ok(xh) => x_hat = Some(xh),
-                Err(e) => return Err(fail(None, format!("estimator at t = {t}: {e}"), true)),
+            match self.external.estimator_update(y, dt) {
+                Ok(xh) => Ok(Some(xh)),
+                Err(e) => {
+                    let t = self.k as f64 * dt;
+                    Err(fail(None, format!("estimator at t = {t}: {e}"), true))
+                }
             }
+        } else {
+            Ok(None)
         }
+    }
+
+    /// Tick steps 3 to 6 from the measurement `y` and the estimate `x_hat`: this tick's record
+    /// row and the input u to hold over the plant's step.
+    pub(crate) fn decide(
+        &mut self,
+        y: &[f64; 2],
+        x_hat: Option<State>,
+    ) -> Result<([f64; NCOL], f64), Box<TickError>> {
+        let dt = self.config.dt;
+        let t = self.k as f64 * dt;
+        let x = self.x;
         let seen = match self.config.controller.feedback {
             crate::sim::closed_loop::Feedback::TrueState => x,
             Feedback::Measured => State::new(y[0], y[1], x[2], x[3]),
@@ -673,30 +714,73 @@ impl<X: External> ClosedLoop<X> {
             waypoint,
             target,
         ];
-        if self.replaced.plant {
-            match self.external.plant_step(u, dt) {
-                Ok(next) => {
-                    self.x = next;
-                    self.plant.t += dt;
-                }
-                Err(e) => return Err(fail(Some(row), format!("plant at t = {t}: {e}"), true)),
-            }
-        } else {
-            match self.plant.step(u, dt) {
-                Ok(next) => self.x = *next,
-                Err(e) => return Err(fail(Some(row), format!("plant at t = {t}: {e}"), false)),
+        Ok((row, u))
+    }
+
+    /// Tick step 7 after the native plant's step: `next` is its new state (the plant already
+    /// holds it), or why it refused the step.
+    fn finish_step(
+        &mut self,
+        row: [f64; NCOL],
+        u: f64,
+        next: Result<State, StepError>,
+    ) -> Result<[f64; NCOL], Box<TickError>> {
+        match next {
+            Ok(next) => self.x = next,
+            Err(e) => {
+                let msg = format!("plant at t = {}: {e}", row[col::T]);
+                return Err(fail(Some(row), msg, false));
             }
         }
+        self.after_plant(row, u)
+    }
+
+    /// Tick step 7 with the plant stepped elsewhere (`sim::lanes` steps the plants of many
+    /// loops together): `next` is what [`Plant::step`] would have returned for u.
+    pub(crate) fn finish_lane_step(
+        &mut self,
+        row: [f64; NCOL],
+        u: f64,
+        next: Result<State, StepError>,
+    ) -> Result<[f64; NCOL], Box<TickError>> {
+        if let Ok(x) = next {
+            self.plant.state = x;
+            self.plant.t += self.config.dt;
+        }
+        self.finish_step(row, u, next)
+    }
+
+    /// The end of tick step 7: the input held for the estimator, and the tick counted.
+    fn after_plant(&mut self, row: [f64; NCOL], u: f64) -> Result<[f64; NCOL], Box<TickError>> {
         if let Some(est) = &mut self.estimator {
             est.set_input(u);
         } else if self.replaced.estimator {
             if let Err(e) = self.external.estimator_input(u) {
-                return Err(fail(Some(row), format!("estimator at t = {t}: {e}"), true));
+                let msg = format!("estimator at t = {}: {e}", row[col::T]);
+                return Err(fail(Some(row), msg, true));
             }
         }
         self.k += 1;
         Ok(row)
     }
+
+    /// The plant (its model and substeps, for a driver that steps it elsewhere).
+    pub(crate) fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    /// The estimator block, mutable (for a driver that runs its arithmetic elsewhere).
+    pub(crate) fn estimator_mut(&mut self) -> Option<&mut Estimator> {
+        self.estimator.as_mut()
+    }
+}
+
+fn fail(row: Option<[f64; NCOL]>, message: String, external: bool) -> Box<TickError> {
+    Box::new(TickError {
+        row,
+        message,
+        external,
+    })
 }
 
 /// The voltage the pulses add at the tick at time t: each pulse covers the ticks in

@@ -1,7 +1,8 @@
 //! The closed-loop simulation: the paper's diagrams stepped in Rust, the one score of a run,
-//! and the sweeps of many cases.
+//! the loop of a pack of cases in SIMD lanes, and the sweeps of many cases.
 
 pub mod closed_loop;
+pub mod lanes;
 pub mod metrics;
 pub mod sweep;
 

@@ -1,10 +1,13 @@
 //! The batch closed loop of sweeps: N independent cases (each its own plant, design model and
-//! [`LoopConfig`]) run in parallel with rayon, each scored by the [`Summarizer`] while its rows
-//! stream through [`ClosedLoop::run_with`] (nothing is recorded), so a case of a sweep and the
-//! single run of the same scenario give the same numbers, bit for bit.
+//! [`LoopConfig`]) run in parallel with rayon, in packs of the lane-wise loop
+//! ([`crate::sim::lanes`]), each scored by the [`Summarizer`] while its rows stream by (nothing
+//! is recorded), so a case of a sweep and the single run of the same scenario give the same
+//! numbers, bit for bit. [`run_case`], one case on the scalar loop, is the reference.
 
+use crate::plant::batch::Kernel;
 use crate::plant::model::Pendulum;
 use crate::sim::closed_loop::{ClosedLoop, LoopConfig, LoopResult};
+use crate::sim::lanes::{pack_width, run_pack, PackKind};
 use crate::sim::metrics::{Basis, Summarizer, Summary};
 use rayon::prelude::*;
 use std::borrow::Borrow;
@@ -12,7 +15,7 @@ use std::borrow::Borrow;
 /// One case: (plant, design model, loop configuration), or why it cannot run.
 pub type Case = Result<(Pendulum, Pendulum, LoopConfig), String>;
 
-/// Runs one case, streaming its rows into `summarizer` (reset here).
+/// Runs one case on the scalar loop, streaming its rows into `summarizer` (reset here).
 pub fn run_case(case: &Case, summarizer: &mut Summarizer) -> Summary {
     let (model, design, config) = match case {
         Ok(c) => c,
@@ -28,15 +31,94 @@ pub fn run_case(case: &Case, summarizer: &mut Summarizer) -> Summary {
     summarizer.finish(&out)
 }
 
-/// Runs cases 0..n in parallel on the current rayon pool (one case per task, one summarizer
-/// per thread) and returns their summaries in order; `case(i)` builds or lends case i.
-/// Identical for any thread count.
+/// How a batch of cases runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Engine {
+    /// One case at a time on the scalar loop (the reference).
+    Scalar,
+    /// Packs of cases on the lane-wise loop with this kernel's lanes (bit-identical).
+    Lanes(Kernel),
+}
+
+impl Default for Engine {
+    fn default() -> Self {
+        Self::Lanes(Kernel::best())
+    }
+}
+
+/// Builds and runs cases `range` in packs of uniform [`PackKind`] on `kernel`'s lanes (at most
+/// `summarizers.len()` a pack); invalid cases are summaries with their reason.
+fn run_chunk<C: Borrow<Case>>(
+    range: std::ops::Range<usize>,
+    case: &(impl Fn(usize) -> C + Sync),
+    summarizers: &mut [Summarizer],
+    kernel: Kernel,
+) -> Vec<Summary> {
+    let mut out: Vec<Option<Summary>> = vec![None; range.len()];
+    let mut groups: Vec<(PackKind, Vec<usize>, Vec<ClosedLoop>)> = Vec::new();
+    for (slot, i) in range.enumerate() {
+        let c = case(i);
+        let built = match c.borrow() {
+            Ok((m, d, cfg)) => ClosedLoop::new(*m, *d, cfg.clone()).map_err(|e| e.to_string()),
+            Err(reason) => Err(reason.clone()),
+        };
+        match built {
+            Ok(cl) => {
+                let kind = PackKind::of(&cl);
+                match groups.iter_mut().find(|g| g.0 == kind) {
+                    Some(g) => {
+                        g.1.push(slot);
+                        g.2.push(cl);
+                    }
+                    None => groups.push((kind, vec![slot], vec![cl])),
+                }
+            }
+            Err(reason) => out[slot] = Some(Summary::invalid(reason)),
+        }
+    }
+    for (_, slots, mut loops) in groups {
+        for (slot, s) in slots
+            .into_iter()
+            .zip(run_pack(&mut loops, summarizers, kernel))
+        {
+            out[slot] = Some(s);
+        }
+    }
+    out.into_iter().flatten().collect()
+}
+
+/// Runs cases 0..n in parallel on the current rayon pool and returns their summaries in
+/// order; `case(i)` builds or lends case i. The default engine: packs on the best kernel.
+/// Identical for any thread count and engine.
 pub fn run_each<C: Borrow<Case>>(n: usize, case: impl Fn(usize) -> C + Sync) -> Vec<Summary> {
-    (0..n)
-        .into_par_iter()
-        .with_max_len(1)
-        .map_init(Summarizer::default, |s, i| run_case(case(i).borrow(), s))
-        .collect()
+    run_each_on(n, case, Engine::default())
+}
+
+/// [`run_each`] on a given engine (a lane kernel must be available on this CPU).
+pub fn run_each_on<C: Borrow<Case>>(
+    n: usize,
+    case: impl Fn(usize) -> C + Sync,
+    engine: Engine,
+) -> Vec<Summary> {
+    match engine {
+        Engine::Scalar => (0..n)
+            .into_par_iter()
+            .with_max_len(1)
+            .map_init(Summarizer::default, |s, i| run_case(case(i).borrow(), s))
+            .collect(),
+        Engine::Lanes(kernel) => {
+            let w = pack_width(kernel);
+            let packs: Vec<Vec<Summary>> = (0..n.div_ceil(w))
+                .into_par_iter()
+                .with_max_len(1)
+                .map_init(
+                    || vec![Summarizer::default(); w],
+                    |sums, p| run_chunk(p * w..n.min((p + 1) * w), &case, sums, kernel),
+                )
+                .collect();
+            packs.into_iter().flatten().collect()
+        }
+    }
 }
 
 /// Runs every case in parallel (`threads` rayon threads; 0 = rayon's default, all cores) and
@@ -109,8 +191,21 @@ mod tests {
     #[test]
     fn batch_equals_single_runs_summarized_from_their_rows() {
         let cs = cases();
-        for threads in [1, 2, 3] {
-            let batch = run_cases(&cs, threads).unwrap();
+        let mut engines = vec![Engine::Scalar];
+        for k in [Kernel::X4, Kernel::X8, Kernel::Avx2, Kernel::Avx512] {
+            if k.available() {
+                engines.push(Engine::Lanes(k));
+            }
+        }
+        for (threads, engine) in [1, 2, 3]
+            .into_iter()
+            .flat_map(|t| engines.iter().map(move |e| (t, *e)))
+        {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let batch = pool.install(|| run_each_on(cs.len(), |i| &cs[i], engine));
             assert_eq!(batch.len(), cs.len());
             for (case, b) in cs.iter().zip(&batch) {
                 let single = match case {
@@ -120,7 +215,7 @@ mod tests {
                     },
                     Err(e) => Summary::invalid(e.clone()),
                 };
-                assert_eq!(bits(b), bits(&single), "threads = {threads}");
+                assert_eq!(bits(b), bits(&single), "threads = {threads}, {engine:?}");
             }
         }
     }
