@@ -145,14 +145,14 @@ class Progress:
         self.done += k
         if self.cb is not None:
             self.cb(self.done, self.total)
-        elif self.bar == "stderr":
+        elif isinstance(self.bar, str):  # not ==: a tqdm bar raises when compared with a str
             self._draw()
         elif self.bar is not None:
             self.bar.update(k)
 
     def close(self) -> None:
         """Ends the progress display."""
-        if self.bar == "stderr":
+        if isinstance(self.bar, str):  # not ==: a tqdm bar raises when compared with a str
             sys.stderr.write("\n")
         elif self.bar is not None:
             self.bar.close()
