@@ -291,7 +291,7 @@ fn sin_cos_libm<L: Lane>(x: L) -> (L, L) {
 
 /// The stage trig of the fast kernels: [`sin_cos_lanes`] where the scalar plant calls libm.
 #[derive(Clone, Copy)]
-pub(crate) struct FastTrig;
+struct FastTrig;
 /// The stage trig of the exact kernel: libm per lane where the scalar plant calls libm.
 #[derive(Clone, Copy)]
 pub(crate) struct ExactTrig;
