@@ -730,8 +730,21 @@ fn dr_alpha_minus(dr: Vector2<f64>, dh: Matrix2<f64>, qdd: Vector2<f64>) -> Vect
 /// Wraps an angle to (-pi, pi].
 #[inline]
 pub fn wrap_angle(a: f64) -> f64 {
-    use std::f64::consts::PI;
-    let w = (a + PI).rem_euclid(2.0 * PI) - PI;
+    use std::f64::consts::{PI, TAU};
+    let x = a + PI;
+    // rem_euclid(x, TAU) without its software fmod for x within one turn either side of
+    // [0, TAU) (every angle a loop wraps): fmod is exact, and so are x and x - TAU (Sterbenz),
+    // while x < 0 takes the same rounded x + TAU as rem_euclid; the bits are the same.
+    let r = if (0.0..TAU).contains(&x) {
+        x
+    } else if (TAU..2.0 * TAU).contains(&x) {
+        x - TAU
+    } else if (-TAU..0.0).contains(&x) {
+        x + TAU
+    } else {
+        x.rem_euclid(TAU)
+    };
+    let w = r - PI;
     if w == -PI {
         PI
     } else {
@@ -742,6 +755,32 @@ pub fn wrap_angle(a: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wrap_angle_is_rem_euclid_bit_for_bit() {
+        use std::f64::consts::{PI, TAU};
+        let reference = |a: f64| {
+            let w = (a + PI).rem_euclid(TAU) - PI;
+            if w == -PI {
+                PI
+            } else {
+                w
+            }
+        };
+        let mut rng = crate::rng::Rng::new(11);
+        let mut edges = vec![0.0, PI, -PI, TAU, -TAU, 3.0 * PI, -3.0 * PI, 1e-300, -1e-300];
+        for e in [PI, -PI, TAU - PI, -TAU - PI, 2.0 * TAU - PI, 3.0 * PI] {
+            edges.extend([e, e.next_up(), e.next_down()]);
+        }
+        for k in 0..200_000 {
+            let scale = [1.0, 10.0, 1e3, 1e9][k % 4];
+            edges.push((rng.uniform() * 2.0 - 1.0) * scale);
+        }
+        for a in edges {
+            assert_eq!(wrap_angle(a).to_bits(), reference(a).to_bits(), "a = {a:e}");
+        }
+        assert!(wrap_angle(f64::NAN).is_nan());
+    }
     use crate::rng::Rng;
 
     /// The stated bound of [`Pendulum::rk4`] against the all-libm RK4 step, per component:
