@@ -768,7 +768,17 @@ mod tests {
             }
         };
         let mut rng = crate::rng::Rng::new(11);
-        let mut edges = vec![0.0, PI, -PI, TAU, -TAU, 3.0 * PI, -3.0 * PI, 1e-300, -1e-300];
+        let mut edges = vec![
+            0.0,
+            PI,
+            -PI,
+            TAU,
+            -TAU,
+            3.0 * PI,
+            -3.0 * PI,
+            1e-300,
+            -1e-300,
+        ];
         for e in [PI, -PI, TAU - PI, -TAU - PI, 2.0 * TAU - PI, 3.0 * PI] {
             edges.extend([e, e.next_up(), e.next_down()]);
         }
