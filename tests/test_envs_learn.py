@@ -28,22 +28,36 @@ def test_cem_learns_to_balance_and_track():
     assert not np.allclose(res.k, [-13.98, 293.8, -8.33, 31.38], rtol=0.2)  # its own gains, not the paper's
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(not __import__("os").environ.get("RUN_RL_REFERENCE"),
-                    reason="the RL reference result trains for about half an hour: RUN_RL_REFERENCE=1 to run it")
-def test_reference_ppo_solves_the_swing_up():
-    """The documented reference result (docs/guide/rl.md): stable-baselines3 PPO with the
-    example's settings reaches >= 90 % caught and held from the hanging start within 3 M
-    env-steps."""
+def _example():
     import importlib.util
     from pathlib import Path
 
-    pytest.importorskip("stable_baselines3")
     path = Path(__file__).parents[1] / "examples" / "rl" / "sb3_train.py"
     spec = importlib.util.spec_from_file_location("sb3_train", path)
     example = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(example)
-    model, history = example.train(steps=3_000_000, seed=0, envs=32, eval_every=500_000, log=print)
-    final = example.evaluate(model, episodes=200, seed=424242)
+    return example
+
+
+#: The documented reference results (docs/guide/rl.md): task, algorithm, library, env-steps.
+REFERENCES = [("swing-up", "ppo", "sb3", 3_000_000), ("balance", "ppo", "sb3", 750_000),
+              ("balance", "sac", "sbx", 40_000)]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not __import__("os").environ.get("RUN_RL_REFERENCE"),
+                    reason="the RL reference results train for minutes to half an hour: RUN_RL_REFERENCE=1 to run them")
+@pytest.mark.parametrize("task, algo, lib, steps", REFERENCES)
+def test_reference_results(task, algo, lib, steps):
+    """The documented reference results (docs/guide/rl.md): with the example's settings, seed 0,
+    >= 90 % of fresh evaluation episodes succeed from the task's default start (for the
+    swing-up: caught and held from hanging) within the documented env-steps."""
+    pytest.importorskip("stable_baselines3")
+    if lib == "sbx":
+        pytest.importorskip("sbx")
+    example = _example()
+    model, history = example.train(steps=steps, seed=0, eval_every=steps // 6, log=print, task=task, algo=algo,
+                                   lib=lib)
+    final = example.evaluate(model, episodes=200, seed=424242, task=task)
     print(history, final)
     assert final["success_rate"] >= 0.9
