@@ -8,11 +8,11 @@
 //! of `f64` (the same sequence of IEEE operations, no FMA contraction), with integer
 //! substeps and a zero-order-held input as [`crate::Plant::step`]. The only difference is
 //! where each substep's first sin/cos comes from (and that of a later stage whose angle is
-//! more than [`crate::plant::model::SHIFT_MAX`] from it): the fast kernels use
+//! more than [`crate::simd::real::SHIFT_MAX`] from it): the fast kernels use
 //! [`crate::simd::sin_cos_lanes`] (error bound documented and tested there, [`FastTrig`]);
 //! `exact` batches call `f64::sin_cos` per lane ([`ExactTrig`]) and are
 //! bit-identical to N single plants. The other stages' sin/cos are shifted from the first by
-//! [`crate::plant::model::sin_cos_shifted`] in every kernel, as in the scalar plant.
+//! [`crate::simd::real::sin_cos_shifted`] in every kernel, as in the scalar plant.
 //!
 //! Layout: the state is stored as numpy would (`n x 4`, row-major), so it crosses into
 //! Python without reshuffling; the kernel transposes each pack of `W` pendulums into lanes,
@@ -21,10 +21,10 @@
 
 use crate::parallel::Threads;
 use crate::plant::model::{
-    out_of_range, rk4, ModelConstants, Pendulum, StageTrig, StepSizes, ANGLE_MAX, RATE_MAX,
-    STATE_BOUNDS,
+    out_of_range, rk4, ModelConstants, Pendulum, StepSizes, ANGLE_MAX, RATE_MAX, STATE_BOUNDS,
 };
 use crate::plant::scalar::{check_dt, StepError};
+use crate::simd::real::StageTrig;
 #[cfg(target_arch = "x86_64")]
 use crate::simd::{avx2::Avx2Lanes, avx512::Avx512Lanes};
 use crate::simd::{ExactTrig, FastTrig, Lane, PAD};

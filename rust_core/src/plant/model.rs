@@ -6,8 +6,8 @@
 //! C(1,2) carries alpha_dot, and the potential is (1/2) m_p g L_p cos(alpha).
 
 use crate::plant::params::{ParamError, Params, NUM_PARAMS};
+use crate::simd::real::{Libm, Real, StageTrig};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
-use std::ops::{Add, Div, Mul, Neg, Sub};
 
 /// State [theta, alpha, theta_dot, alpha_dot] in rad and rad/s.
 pub type State = SVector<f64, 4>;
@@ -100,26 +100,6 @@ impl Coulomb {
             -self.arm * (1.0 - sr * sr) / COULOMB_SMOOTHING,
             -self.pendulum * (1.0 - sp * sp) / COULOMB_SMOOTHING,
         ]
-    }
-}
-
-/// Arithmetic the model is written over: `f64` for one pendulum, SIMD lanes for a batch
-/// (`crate::simd::Lane`). Both run the same functions below, so the same bits per lane.
-pub trait Real:
-    Copy
-    + Add<Output = Self>
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + Div<Output = Self>
-    + Neg<Output = Self>
-{
-    fn splat(v: f64) -> Self;
-}
-
-impl Real for f64 {
-    #[inline(always)]
-    fn splat(v: f64) -> Self {
-        v
     }
 }
 
@@ -327,74 +307,6 @@ impl Dynamics<f64> for WithCoulomb<'_> {
 // ---------------------------------------------------------------------------------------------
 // RK4 with the stage sin/cos from the first stage's.
 // ---------------------------------------------------------------------------------------------
-
-/// Stage angles within this of the step's angle take their sin/cos from the first stage's by
-/// the angle-addition formulas; farther ones (|alpha_dot| h above ~1/16) call the full sin/cos.
-pub const SHIFT_MAX: f64 = 1.0 / 16.0;
-
-/// Error bound of [`sin_cos_shifted`] against libm's `sin_cos(alpha + d)`, tested in
-/// `shifted_sin_cos_is_within_its_bound`: |err| <= SHIFT_REL_BOUND (|f(alpha + d)| + |d|).
-/// The |d| term is the absolute error that s = sin(alpha) (within 0.5 ulp) carries into a
-/// result that nearly cancels (sin(alpha + d) ~ 0 with |alpha| ~ |d|).
-pub const SHIFT_REL_BOUND: f64 = 3.0 * f64::EPSILON;
-
-/// Taylor coefficients of sin d = d (1 + z (S1 + z (S2 + z (S3 + z S4)))) and
-/// cos d - 1 = z (C1 + z (C2 + z (C3 + z C4))), z = d^2: for |d| <= 1/16 the first omitted
-/// terms are below 2e-21 |d| and 3e-19 (a thousandth of an ulp).
-mod shift {
-    pub const S1: f64 = -1.0 / 6.0;
-    pub const S2: f64 = 1.0 / 120.0;
-    pub const S3: f64 = -1.0 / 5040.0;
-    pub const S4: f64 = 1.0 / 362_880.0;
-    pub const C1: f64 = -0.5;
-    pub const C2: f64 = 1.0 / 24.0;
-    pub const C3: f64 = -1.0 / 720.0;
-    pub const C4: f64 = 1.0 / 40_320.0;
-}
-
-/// sin and cos of alpha + d from s = sin(alpha), c = cos(alpha), for |d| <= [`SHIFT_MAX`]:
-/// s + (s (cos d - 1) + c sin d) and c + (c (cos d - 1) - s sin d), the corrections being
-/// small so that each result is rounded about once. Only +, - and *: one source of the bits
-/// for the scalar plant and every batch kernel.
-#[inline(always)]
-pub fn sin_cos_shifted<T: Real>(s: T, c: T, d: T) -> (T, T) {
-    use shift::*;
-    let sp = T::splat;
-    let z = d * d;
-    let sd = d + d * (z * (sp(S1) + z * (sp(S2) + z * (sp(S3) + z * sp(S4)))));
-    let cm = z * (sp(C1) + z * (sp(C2) + z * (sp(C3) + z * sp(C4))));
-    (s + (s * cm + c * sd), c + (c * cm - s * sd))
-}
-
-/// Where the sin/cos of each RK4 stage come from.
-pub trait StageTrig<T> {
-    /// sin and cos of a step's (or substep's) angle: the first stage.
-    fn sin_cos(&self, a: T) -> (T, T);
-    /// sin and cos of a later stage's angle `a`, given (s, c) of the step's angle `alpha`:
-    /// [`sin_cos_shifted`] with d = a - alpha (exact: a is alpha plus a smaller increment,
-    /// rounded), or [`Self::sin_cos`] of `a` where |d| > [`SHIFT_MAX`] or is NaN.
-    fn shifted(&self, a: T, alpha: T, s: T, c: T) -> (T, T);
-}
-
-/// The scalar plant's trig: libm's `f64::sin_cos` for the first stage (and far stages).
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Libm;
-
-impl StageTrig<f64> for Libm {
-    #[inline(always)]
-    fn sin_cos(&self, a: f64) -> (f64, f64) {
-        a.sin_cos()
-    }
-    #[inline(always)]
-    fn shifted(&self, a: f64, alpha: f64, s: f64, c: f64) -> (f64, f64) {
-        let d = a - alpha;
-        if d.abs() <= SHIFT_MAX {
-            sin_cos_shifted(s, c, d)
-        } else {
-            a.sin_cos()
-        }
-    }
-}
 
 /// The step sizes of [`rk4`]: h = dt / substeps, h / 2 and h / 6.
 #[derive(Debug, Clone, Copy)]
@@ -755,6 +667,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::simd::real::{sin_cos_shifted, SHIFT_MAX, SHIFT_REL_BOUND};
 
     #[test]
     fn wrap_angle_is_rem_euclid_bit_for_bit() {

@@ -1,8 +1,8 @@
 //! AVX2 lanes (`__m256d`), used only after `is_x86_feature_detected!("avx2")`: the portable
 //! build targets baseline x86-64 (SSE2), where `wide` can only use 128-bit registers.
 
-use crate::plant::model::Real;
 use crate::simd::lanes::{Lane, Pair};
+use crate::simd::real::Real;
 use core::arch::x86_64::*;
 use std::ops::{Add, Div, Mul, Neg, Sub};
 

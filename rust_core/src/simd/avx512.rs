@@ -1,7 +1,7 @@
 //! AVX-512 lanes (`__m512d`), used only after `is_x86_feature_detected!("avx512f")`.
 
-use crate::plant::model::Real;
 use crate::simd::lanes::{Lane, Tri};
+use crate::simd::real::Real;
 use core::arch::x86_64::*;
 use std::ops::{Add, Div, Mul, Neg, Sub};
 

@@ -3,7 +3,7 @@
 //! and `wide::f64x8`, and [`Pair`] / [`Tri`], two or three vectors side by side. The
 //! instruction-set lanes are in `simd::avx2` and `simd::avx512`.
 
-use crate::plant::model::Real;
+use crate::simd::real::Real;
 use std::ops::{Add, Div, Mul, Neg, Sub};
 use wide::{f64x4, f64x8};
 

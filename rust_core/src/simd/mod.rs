@@ -1,12 +1,14 @@
 //! Explicit SIMD over f64 lanes: the lane types ([`lanes`]: portable `wide` vectors and pairs
 //! or triples of any lane type), one file per instruction set (`avx2`, `avx512`: selected
-//! at run time by their users), and sin/cos on lanes with its error bound ([`trig`]).
+//! at run time by their users), sin/cos on lanes with its error bound ([`trig`]), and the
+//! arithmetic and stage sin/cos the model is written over, for f64 and lanes alike ([`real`]).
 
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx2;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx512;
 pub mod lanes;
+pub mod real;
 pub mod trig;
 
 pub use lanes::{Lane, Pair, Tri, PAD};

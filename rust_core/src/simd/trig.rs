@@ -4,8 +4,8 @@
 //! over a slice ([`sin_cos_slice`], for callers outside the kernel), and the two stage trigs
 //! of the batch kernels ([`FastTrig`], [`ExactTrig`]).
 
-use crate::plant::model::{sin_cos_shifted, StageTrig, SHIFT_MAX};
 use crate::simd::lanes::{Lane, PAD};
+use crate::simd::real::{sin_cos_shifted, StageTrig, SHIFT_MAX};
 use wide::f64x4;
 
 /// Arguments with |x| above this are handed to the scalar `f64::sin_cos` (so are NaN and inf):
@@ -135,7 +135,7 @@ macro_rules! lane_trig {
             }
             #[inline(always)]
             fn shifted(&self, a: L, alpha: L, s: L, c: L) -> (L, L) {
-                // The lane image of `model::Libm::shifted`: the series in every lane, the full
+                // The lane image of `real::Libm::shifted`: the series in every lane, the full
                 // sin/cos only in the lanes (if any) whose shift is too large.
                 let d = a - alpha;
                 let (ss, cs) = sin_cos_shifted(s, c, d);
