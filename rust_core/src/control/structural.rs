@@ -134,7 +134,7 @@ mod tests {
 
     #[test]
     fn structural_observer_places_the_poles_at_random_jacobians() {
-        use crate::{Params, Pendulum, State};
+        use crate::plant::{Params, Pendulum, State};
         let mut rng = TestRng::new(41);
         let mut worst = 0.0f64;
         for t in 0..2000 {

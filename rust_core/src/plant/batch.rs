@@ -1031,8 +1031,8 @@ fn check_states(x0: &[f64]) -> Result<(), BatchError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plant::{Params, Plant, State};
     use crate::rng::Rng;
-    use crate::{Params, Plant, State};
 
     fn models(n: usize, seed: &mut Rng) -> Vec<Pendulum> {
         (0..n)

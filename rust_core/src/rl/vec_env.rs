@@ -1049,7 +1049,7 @@ fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), EnvE
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{Params, Plant};
+    use crate::plant::{Params, Plant};
 
     /// Buffers for one step of n envs.
     struct Bufs {

@@ -149,9 +149,9 @@ mod tests {
     use super::*;
     use crate::control::estimator::EstimatorKind;
     use crate::plant::params::Params;
+    use crate::plant::State;
     use crate::sim::closed_loop::Feedback;
     use crate::sim::metrics::summarize_rows;
-    use crate::State;
     use std::f64::consts::PI;
 
     fn swing_case(mu: f64, u_max: f64, seconds: f64) -> (Pendulum, Pendulum, LoopConfig) {
