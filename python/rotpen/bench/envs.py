@@ -31,7 +31,7 @@ import numpy as np
 
 from ..envs import register
 from .targets import ASYNC_N, ENV_TARGETS, SYNC_N, VECTOR_N, rows
-from .timing import Results, machine, measure, table
+from .timing import Results, machine, measure, measure_group, table
 
 #: The sensor of the noisy vector-env row (the paper's noise level and the SRV02 encoders).
 NOISY = {"noise_std": [2e-3, 2e-3], "quantization": 2 * 3.141592653589793 / 4096}
@@ -172,8 +172,21 @@ def run(seconds: float = 1.0, log: Callable[[str], None] = print, asynchronous: 
         except ImportError:
             notes["sb3"] = "the stable-baselines3 adapter skipped: stable-baselines3 is not installed"
         else:
-            record(f"rotpen_sb3_n{VECTOR_N}_t2", f"{sw} through rotpen.envs.sb3 (SB3's VecEnv API), N = {VECTOR_N}, "
-                   "2 threads", _sb3_case(sw, VECTOR_N, 2), VECTOR_N)
+            # Timed alternating with the native env in the adapter's own autoreset mode, so the
+            # ratio is the adapter's cost alone, not that mode's or the load's.
+            native = _vector_case(sw, VECTOR_N, "vector_entry_point", 2, autoreset="same_step")
+            adapter = _sb3_case(sw, VECTOR_N, 2)
+            work = lambda s: s * VECTOR_N  # noqa: E731
+            pair = measure_group({"native": (native, work, 10, 1 << 40), "sb3": (adapter, work, 10, 1 << 40)},
+                                 seconds)
+            out.record(f"rotpen_vector_n{VECTOR_N}_t2_same_step",
+                       f"{sw} vector_entry_point, N = {VECTOR_N}, 2 threads, same-step autoreset (the adapter's "
+                       "mode; timed alternating with the row below)", pair["native"], "env-steps/s", 34)
+            out.record(f"rotpen_sb3_n{VECTOR_N}_t2",
+                       f"{sw} through rotpen.envs.sb3 (SB3's VecEnv API), N = {VECTOR_N}, 2 threads",
+                       pair["sb3"], "env-steps/s", 34)
+            for make in (native, adapter):
+                make.env.close()  # type: ignore[attr-defined]
         log("rendering (frames/s)")
         record("rotpen_render", f"{sw} render() in rgb_array mode (480 x 360; the strokes onto a drawn background)",
                _render_case(_env_render(sw)), 1, 5)

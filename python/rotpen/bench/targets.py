@@ -128,8 +128,8 @@ ENV_TARGETS: list[Target] = [
     _ratio("vector env vs Pendulum-v1 SyncVectorEnv", _VEC, f"pendulum_v1_sync_n{SYNC_N}", 50.0),
     _ratio("single env vs Pendulum-v1 single env", "rotpen_single", "pendulum_v1_single", 1.0),
     _ratio("SyncVectorEnv: rotpen vs Pendulum-v1", f"rotpen_sync_n{SYNC_N}", f"pendulum_v1_sync_n{SYNC_N}", 1.0),
-    _ratio("SB3 adapter vs the native vector env", f"rotpen_sb3_n{VECTOR_N}_t2", _VEC, 0.8,
-           (f"rotpen_sb3_n{VECTOR_N}_t2",)),
+    _ratio("SB3 adapter vs the native vector env (same-step autoreset)", f"rotpen_sb3_n{VECTOR_N}_t2",
+           f"rotpen_vector_n{VECTOR_N}_t2_same_step", 0.8, (f"rotpen_sb3_n{VECTOR_N}_t2",)),
     _ratio("render: env vs the matplotlib Scene it replaced", "rotpen_render", "rotpen_render_scene", 5.0,
            ("rotpen_render",)),
     # The Scene drew a frame in 23.7 ms and Pendulum-v1 in 3.0 ms (issue 22): 5x faster than
