@@ -57,8 +57,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
         else:
             out.record("fmu_fmpy_fmi2_cs", "RotpenPlant FMI 2.0 co-simulation FMU stepped through fmpy's FMU2Slave", r)
     loops.run(out, seconds, sweep_cases)
-    lane_rows, lane_ratios = lanes.run(seconds, sweep_cases, log)
-    out.rows.update(lane_rows)
+    lanes.run(out, seconds)
     if fmu:
         r = fmu_units.native_row(log)
         if isinstance(r, str):
@@ -76,7 +75,7 @@ def run_benchmarks(seconds: float = 1.0, fmu: bool = True, memory: bool = True, 
         # Each fit is one fixed workload (the finite-difference one takes minutes): not for a
         # smoke budget.
         out.note("identify", "identification fits skipped (--seconds below 0.5)", log=True)
-    ratios = rows(TARGETS, out.rows) + lane_ratios
+    ratios = rows(TARGETS, out.rows)
     if envs:
         try:
             from . import envs as env_bench

@@ -40,13 +40,17 @@ def run(out: Results, seconds: float, sweep_cases: int) -> None:
         out.record("composed_blocks_loop", "examples/compose.py: the loop written in Python over rotpen.blocks and "
                    "Plant", measure(composed, lambda s: s, seconds, 1000))
 
-    log(f"sweeps: {sweep_cases:,} swing-up cases of 5 s end to end against the batch alone (closed-loop ticks/s)")
+    log(f"sweeps: {sweep_cases:,} swing-up cases of 5 s end to end against the batch alone and the scalar path "
+        "(closed-loop ticks/s)")
     for threads in (1, 2):
-        timed = measure_group(_sweep_specs(threads, 5.0, sweep_cases), seconds)
+        timed = measure_group(_sweep_specs(threads, 5.0, sweep_cases, scalar=True), seconds)
         out.record(f"sweep_e2e_t{threads}", f"rotpen.sweep('swing-up', {sweep_cases:,} cases of 5 s, mu and m_p "
-                   f"drawn), {threads} thread(s), end to end: plan, chunks, core calls, DataFrame", timed["e2e"])
+                   f"drawn), {threads} thread(s), end to end: plan, chunks, core calls, DataFrame (the lane-wise "
+                   "loop)", timed["e2e"])
         out.record(f"sweep_batch_t{threads}", f"the same cases in one _core.run_sweep call, {threads} thread(s) "
-                   "(timed alternating with the row above)", timed["batch"])
+                   "(the three rows timed alternating)", timed["batch"])
+        out.record(f"sweep_e2e_scalar_t{threads}", "rotpen.sweep of the same cases, kernel='scalar' (the scalar "
+                   "loop, one case at a time)", timed["e2e_scalar"])
     tiny = 10 * sweep_cases
     timed = measure_group(_sweep_specs(2, 0.001, tiny), seconds)
     out.record("sweep_e2e_1tick", f"rotpen.sweep of {tiny:,} 1-tick cases end to end, 2 threads (the Python side's "
@@ -123,9 +127,10 @@ def _composed_loop_spec() -> Callable[[int], Callable[[], Any]] | str:
     return make
 
 
-def _sweep_specs(threads: int, duration: float, n: int) -> dict[str, Spec]:
-    """rotpen.sweep of `n` swing-up cases of `duration` s end to end, and the same cases
-    (built once) in one core call; the work is their ticks."""
+def _sweep_specs(threads: int, duration: float, n: int, scalar: bool = False) -> dict[str, Spec]:
+    """rotpen.sweep of `n` swing-up cases of `duration` s end to end, the same cases (built
+    once) in one core call, and with `scalar` the sweep end to end on the scalar loop
+    (kernel="scalar"); the work is their ticks."""
     from .. import scenario
     from ..sweeps import Plan, cases, sweep
 
@@ -134,11 +139,15 @@ def _sweep_specs(threads: int, duration: float, n: int) -> dict[str, Spec]:
     vary = {"swing_up.mu": {"uniform": [40, 80]}, "params.m_p": {"rel_pct": 10}}
     ticks = _core.control_steps(duration, sc["dt"])
 
-    def e2e(n: int) -> Callable[[], Any]:
-        return lambda: sweep(sc, vary=vary, n=n, seed=1, progress=False, threads=threads)
+    def e2e(kernel: str | None) -> Callable[[int], Callable[[], Any]]:
+        return lambda n: lambda: sweep(sc, vary=vary, n=n, seed=1, progress=False, threads=threads, kernel=kernel)
 
     def batch(n: int) -> Callable[[], Any]:
         plan = Plan(sc, vary, n, 1, False)
         work = cases.chunk(plan, np.arange(len(plan)))
         return lambda: cases.run(work, threads)
-    return {"e2e": (e2e, lambda n: n * ticks, n, n), "batch": (batch, lambda n: n * ticks, n, n)}
+    specs: dict[str, Spec] = {"e2e": (e2e(None), lambda n: n * ticks, n, n),
+                              "batch": (batch, lambda n: n * ticks, n, n)}
+    if scalar:
+        specs["e2e_scalar"] = (e2e("scalar"), lambda n: n * ticks, n, n)
+    return specs

@@ -102,6 +102,14 @@ TARGETS: list[Target] = [
            "closed_loop_nl_observer_knv", 1.0),
     *[_ratio(f"sweep end to end vs the batch alone, {t} thread(s)", f"sweep_e2e_t{t}", f"sweep_batch_t{t}", 0.9)
       for t in (1, 2)],
+    # The closed loop in SIMD lanes (issue 24): per core, and sweeps end to end against the scalar path.
+    *[_ratio(f"closed loop '{key}' in lanes{kind} vs scalar, 1 thread", f"lanes_{key}{suffix}", f"scalar_{key}",
+             target, (f"lanes_{key}{suffix}",))
+      for key, target in (("observer", 8.0), ("swing_up", 8.0), ("nl_observer", 5.0))
+      for kind, suffix in (("", ""), (" (avx2)", "_avx2"))],
+    *[_ratio(f"sweep end to end, lanes vs scalar path, {t} thread(s)", f"sweep_e2e_t{t}", f"sweep_e2e_scalar_t{t}",
+             5.0, (f"sweep_e2e_scalar_t{t}",)) for t in (1, 2)],
+    _ratio("sweep end to end, 2 threads vs 1", "sweep_e2e_t2", "sweep_e2e_t1", 1.7),
     # Ticks per case are 1 here, so 1 / rate is seconds per case.
     Target("sweep: Python's cost per case (us, target <= 20)", "cost", "sweep_e2e_1tick", 20.0,
            ("sweep_batch_1tick",), 1e6),
