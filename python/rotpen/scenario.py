@@ -155,9 +155,10 @@ def load(scenario: str | Path | dict) -> dict:
     return _load(scenario)[0]
 
 
-def _load(scenario: str | Path | dict) -> tuple[dict, Any]:
-    """`load`'s scenario dict, and its loop configuration as the core parsed and checked it
-    (`_core.LoopConfig`: what `run` passes on, so the loop is read once)."""
+def _load(scenario: str | Path | dict) -> tuple[dict, Any, tuple[Params, Params | None]]:
+    """`load`'s scenario dict, its loop configuration as the core parsed and checked it
+    (`_core.LoopConfig`), and its parameters as read (`_read_models`): what `run` passes on,
+    so each is read once."""
     if isinstance(scenario, dict):
         data = copy.deepcopy(scenario)
     elif isinstance(scenario, (str, Path)) and str(scenario).strip():
@@ -185,13 +186,11 @@ def _load(scenario: str | Path | dict) -> tuple[dict, Any]:
         raise ValueError(f"figures: must be a list of figure names, got {sc['figures']!r}")
     if not isinstance(sc["compare_linear"], bool):
         raise ValueError(f"compare_linear: must be true or false, got {sc['compare_linear']!r}")
-    params_of(sc["params"], "params")
-    if sc["design_params"] is not None:
-        params_of(sc["design_params"], "design_params")
+    read = _read_models(sc)
     # The core completes the loop with its defaults and checks every field, once.
     parsed = _core.parse_loop(loop)
     sc.update(parsed.to_dict())
-    return sc, parsed
+    return sc, parsed, read
 
 
 def params_of(table: Any, where: str = "params") -> Params:
@@ -201,14 +200,24 @@ def params_of(table: Any, where: str = "params") -> Params:
     return resolve(table, where)
 
 
+def _read_models(sc: dict) -> tuple[Params, Params | None]:
+    """A scenario's own plant parameters and design parameters (None: it designs on its plant)."""
+    design = sc["design_params"]
+    return params_of(sc["params"], "params"), None if design is None else params_of(design, "design_params")
+
+
 def models(sc: dict, params: Params | None = None, design_params: Params | None = None) -> tuple[Params, Params]:
     """(plant parameters, design parameters) of a complete scenario."""
-    plant = params if params is not None else params_of(sc["params"])
-    if design_params is not None:
-        return plant, design_params
-    if sc["design_params"] is not None:
-        return plant, params_of(sc["design_params"], "design_params")
-    return plant, plant
+    return _models(_read_models(sc), params, design_params)
+
+
+def _models(read: tuple[Params, Params | None], params: Params | None,
+            design_params: Params | None) -> tuple[Params, Params]:
+    """`models` from a scenario's parameters as read (`_read_models`) and the caller's overrides:
+    the plant's, then the design's (given, else the scenario's own, else the plant's)."""
+    plant = params if params is not None else read[0]
+    design = design_params if design_params is not None else read[1]
+    return plant, design if design is not None else plant
 
 
 def balance_law(sc: dict, plant: Params) -> dict[str, Any]:
@@ -297,8 +306,8 @@ def run(
     rad/s), else a ValueError naming it and the tick. An exception raised by any of them is
     raised again as itself, with the tick it happened at in its notes.
     """
-    sc, loop = _load(scenario)
-    plant_params, design = models(sc, params, design_params)
+    sc, loop, read = _load(scenario)
+    plant_params, design = _models(read, params, design_params)
     ctl = _controller(controller, sc["dt"])
     rows, info, metrics = _core.run_loop(plant_params, loop, design, ctl, estimator, plant)
     data = {name: rows[:, i].copy() for i, name in enumerate(COLUMNS)}
