@@ -116,45 +116,48 @@ fn models<'py>(obj: &Bound<'py, PyAny>, n: usize) -> PyResult<Models<'py>> {
     Ok(Models::List(list))
 }
 
-/// The kernel from `kernel=` (a name) and `exact=`.
-fn kernel_arg(kernel: Option<&Bound<'_, PyAny>>, exact: bool) -> PyResult<Kernel> {
-    let names = || {
-        Kernel::ALL
-            .iter()
-            .map(|k| format!("{:?}", k.name()))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
-    let k = match kernel.filter(|k| !k.is_none()) {
-        None => {
-            return Ok(if exact { Kernel::Exact } else { Kernel::best() });
-        }
-        Some(k) => {
-            let name = k.cast::<PyString>().map_err(|_| {
-                value_error(format!(
-                    "kernel must be None or one of {}, got {k}",
-                    names()
-                ))
-            })?;
-            let name = name.to_cow()?;
-            Kernel::from_name(&name).ok_or_else(|| {
-                value_error(format!(
-                    "kernel must be None or one of {}, got {name:?}",
-                    names()
-                ))
-            })?
-        }
-    };
-    if exact && k != Kernel::Exact {
-        return Err(value_error(format!(
-            "kernel = {:?} contradicts exact=True (which is kernel=\"exact\")",
-            k.name()
-        )));
-    }
+/// The names of every kernel, quoted, for messages.
+fn kernel_names() -> String {
+    Kernel::ALL
+        .iter()
+        .map(|k| format!("{:?}", k.name()))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The kernel named `name`, which this CPU must run; else a ValueError that lists
+/// `choices` (what else the argument takes, e.g. `None`) and every kernel name.
+pub(crate) fn available_kernel(name: &str, choices: &str) -> PyResult<Kernel> {
+    let k = Kernel::from_name(name).ok_or_else(|| {
+        value_error(format!(
+            "kernel must be {choices} or one of {}, got {name:?}",
+            kernel_names()
+        ))
+    })?;
     if !k.available() {
         return Err(batch_error(BatchError::UnsupportedKernel(k), 0, false));
     }
     Ok(k)
+}
+
+/// The kernel from `kernel=` (a name) and `exact=`.
+fn kernel_arg(kernel: Option<&Bound<'_, PyAny>>, exact: bool) -> PyResult<Kernel> {
+    let Some(k) = kernel.filter(|k| !k.is_none()) else {
+        return Ok(if exact { Kernel::Exact } else { Kernel::best() });
+    };
+    let name = k.cast::<PyString>().map_err(|_| {
+        value_error(format!(
+            "kernel must be None or one of {}, got {k}",
+            kernel_names()
+        ))
+    })?;
+    let name = name.to_cow()?;
+    if exact && Kernel::from_name(&name).is_some_and(|k| k != Kernel::Exact) {
+        return Err(value_error(format!(
+            "kernel = {name:?} contradicts exact=True (which is kernel=\"exact\")"
+        )));
+    }
+    available_kernel(&name, "None")
 }
 
 /// An `out=` argument: a writable C-contiguous float64 array of the given shape.

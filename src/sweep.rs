@@ -4,6 +4,7 @@
 //! nothing per case crosses from Python) or one configuration dict each. The result is
 //! columnar: one list per metric, the metric names flattened (`waypoints[0].overshoot`).
 
+use crate::batch::available_kernel;
 use crate::config::{config_error, from_dict};
 use crate::MAX_THREADS;
 use crate::{pendulum, value_error};
@@ -12,7 +13,6 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyString, PyTuple};
 use rotpen_core::config::{set_path, validate};
 use rotpen_core::parallel::Threads;
-use rotpen_core::plant::batch::Kernel;
 use rotpen_core::sim::closed_loop::LoopConfig;
 use rotpen_core::sim::metrics::{Leaf, Summary};
 use rotpen_core::sim::sweep::{run_each, Case, Engine};
@@ -104,17 +104,7 @@ fn engine_arg(kernel: Option<&str>) -> PyResult<Engine> {
     if name == "scalar" {
         return Ok(Engine::Scalar);
     }
-    let names: Vec<&str> = Kernel::ALL.iter().map(|k| k.name()).collect();
-    match Kernel::from_name(name) {
-        Some(k) if k.available() => Ok(Engine::Lanes(k)),
-        Some(k) => Err(value_error(format!(
-            "kernel: {name:?} needs {}, which this CPU lacks",
-            k.requires()
-        ))),
-        None => Err(value_error(format!(
-            "kernel must be None, \"scalar\" or one of {names:?}, got {name:?}"
-        ))),
-    }
+    Ok(Engine::Lanes(available_kernel(name, "None, \"scalar\"")?))
 }
 
 /// A model from one row of NUM_PARAMS parameters (the reason why not, as a case's `invalid`).
