@@ -183,7 +183,8 @@ fn out_arg<'py>(out: &Bound<'py, PyAny>, shape: &[usize]) -> PyResult<Bound<'py,
 
 /// N rotary pendulums, each with its own parameters, state and input, integrated exactly as
 /// `Plant` does (RK4, integer substeps, input held over each step), vectorized across
-/// pendulums (SIMD lanes, a vectorized sin/cos) and across cores (`threads`).
+/// pendulums (SIMD lanes, with the plant's own sin/cos) and across cores (`threads`): every
+/// kernel is bit-identical to N `Plant`s.
 ///
 /// Arguments:
 ///     params: one rotpen.Params for all, a list of N, or an (N, NUM_PARAMS) array in table order.
@@ -191,10 +192,10 @@ fn out_arg<'py>(out: &Bound<'py, PyAny>, shape: &[usize]) -> PyResult<Bound<'py,
 ///     substeps: RK4 steps per step, 1..=10000.
 ///     threads: worker threads (None: one per core; 1: the calling thread only). Results do
 ///         not depend on it.
-///     exact: libm sin/cos, bit-identical to N `Plant`s (the same as kernel="exact").
-///     kernel: force a kernel: "avx512", "avx2", "x8", "x4" (vectorized sin/cos within
-///         2 eps of libm; all four give the same bits) or "exact"; None picks the fastest
-///         this CPU runs. A kernel the CPU lacks is a ValueError.
+///     exact: the same as kernel="exact" (kept: every kernel is now bit-identical to N `Plant`s).
+///     kernel: force a kernel: "avx512", "avx2", "x8", "x4" (all give the same bits) or
+///         "exact" (the fastest this CPU runs); None picks the fastest. A kernel the CPU lacks
+///         is a ValueError.
 ///
 /// Inputs are volts, applied as given (not clamped to V_max). Bad input (a ValueError naming
 /// the argument), a substep beyond a model's RK4 stability limit, or a divergence (a state
@@ -412,8 +413,8 @@ impl BatchPlant {
         self.inner.h_max()
     }
 
-    /// The kernel in use: "avx512", "avx2", "x8", "x4" (vectorized sin/cos) or "exact" (libm
-    /// sin/cos, bit-identical to Plant).
+    /// The kernel in use: "avx512", "avx2", "x8", "x4" or "exact" (the fastest this CPU runs;
+    /// all are bit-identical to Plant).
     #[getter]
     fn kernel(&self) -> &'static str {
         self.inner.kernel().name()

@@ -7,7 +7,7 @@ use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criteri
 use nalgebra::{Complex, SMatrix};
 use rotpen_core::control::structural::{place_observer_with, Placement};
 use rotpen_core::plant::batch::{BatchPlant, Kernel};
-use rotpen_core::simd::sin_cos;
+use rotpen_core::simd::sin_cos_lanes;
 use rotpen_core::{Pendulum, Plant, State};
 use wide::f64x4;
 
@@ -46,7 +46,7 @@ fn trig(c: &mut Criterion) {
         b.iter(|| {
             let mut acc = f64x4::splat(0.0);
             for ch in xs.chunks_exact(4) {
-                let (s, c) = sin_cos(black_box(f64x4::new([ch[0], ch[1], ch[2], ch[3]])));
+                let (s, c) = sin_cos_lanes(black_box(f64x4::new([ch[0], ch[1], ch[2], ch[3]])));
                 acc += s + c;
             }
             acc.reduce_add()

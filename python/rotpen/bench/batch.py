@@ -55,7 +55,7 @@ def run(out: Results, seconds: float, nb: dict[str, Any] | None) -> None:
 
     out.record("batchplant_t2_record", "rotpen.BatchPlant, 2 threads, record=True (steps, N, 4)",
                measure(recorded, lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
-    out.record("batchplant_t1_exact", "rotpen.BatchPlant exact=True (libm sin/cos), 1 thread",
+    out.record("batchplant_t1_exact", "rotpen.BatchPlant exact=True (the fastest kernel), 1 thread",
                measure(bp(1, True), lambda s: s * BATCH_N, seconds, 10, cap=BATCH_STEPS))
 
     # One step per call from a Python loop, against run over many steps (the same pendulums),

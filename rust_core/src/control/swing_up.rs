@@ -19,6 +19,7 @@
 
 use crate::config::{validate, ConfigError};
 use crate::plant::model::{wrap_angle, Pendulum, State};
+use crate::simd::trig::sin_cos;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -144,12 +145,12 @@ impl SwingUp {
 
     /// Pendulum energy in the pivot frame (Eq. 39), J.
     pub fn energy(&self, x: &State) -> f64 {
-        0.5 * self.j_pivot * x[3] * x[3] + self.e_ref * x[1].cos()
+        0.5 * self.j_pivot * x[3] * x[3] + self.e_ref * sin_cos(x[1]).1
     }
 
     /// Pivot acceleration of the energy law, m/s^2.
     pub fn acceleration(&self, x: &State) -> f64 {
-        let s = x[3] * x[1].cos();
+        let s = x[3] * sin_cos(x[1]).1;
         let sign = if s > 0.0 {
             1.0
         } else if s < 0.0 {

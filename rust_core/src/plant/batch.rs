@@ -7,12 +7,9 @@
 //! [`crate::plant::model::rk4`] over [`ModelConstants::derivatives_sc`], evaluated on lanes instead
 //! of `f64` (the same sequence of IEEE operations, no FMA contraction), with integer
 //! substeps and a zero-order-held input as [`crate::Plant::step`]. The only difference is
-//! where each substep's first sin/cos comes from (and that of a later stage whose angle is
-//! more than [`crate::simd::real::SHIFT_MAX`] from it): the fast kernels use
-//! [`crate::simd::sin_cos_lanes`] (error bound documented and tested there, [`FastTrig`]);
-//! `exact` batches call `f64::sin_cos` per lane ([`ExactTrig`]) and are
-//! bit-identical to N single plants. The other stages' sin/cos are shifted from the first by
-//! [`crate::simd::real::sin_cos_shifted`] in every kernel, as in the scalar plant.
+//! and the sin/cos too: the scalar plant's trig is [`crate::simd::sin_cos_lanes`] on `f64`
+//! ([`Trig`]), so every kernel is bit-identical to N single plants (tested on every kernel
+//! this CPU runs). The kernels differ in speed only.
 //!
 //! Layout: the state is stored as numpy would (`n x 4`, row-major), so it crosses into
 //! Python without reshuffling; the kernel transposes each pack of `W` pendulums into lanes,
@@ -27,7 +24,7 @@ use crate::plant::scalar::{check_dt, StepError};
 use crate::simd::real::StageTrig;
 #[cfg(target_arch = "x86_64")]
 use crate::simd::{avx2::Avx2Lanes, avx512::Avx512Lanes};
-use crate::simd::{ExactTrig, FastTrig, Lane, PAD};
+use crate::simd::{Lane, Trig, PAD};
 use std::fmt;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use wide::{f64x4, f64x8};
@@ -188,20 +185,21 @@ const NC: usize = 8;
 /// divides it, so a pack never reads past the rows.
 const CONSTS_ALIGN: usize = 96;
 
-/// Which lanes and sin/cos the kernel uses. All fast kernels give the same bits as each other
-/// (same operations lane by lane); they differ in speed only.
+/// Which lanes the kernel runs on. All give the same bits as the scalar plant (the same
+/// operations lane by lane); they differ in speed only.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernel {
-    /// Portable `wide::f64x4` lanes (SSE2 on baseline x86-64) with the vectorized sin/cos.
+    /// Portable `wide::f64x4` lanes (SSE2 on baseline x86-64).
     X4,
-    /// Portable `wide::f64x8` lanes with the vectorized sin/cos.
+    /// Portable `wide::f64x8` lanes.
     X8,
     /// AVX2, two ymm vectors per pack (8 pendulums), selected at runtime.
     Avx2,
     /// AVX-512F, three zmm vectors per pack (24 pendulums), selected at runtime.
     Avx512,
-    /// libm `f64::sin_cos` per lane where the scalar plant calls it: bit-identical to
-    /// [`crate::Plant`] (on the widest lanes available for the rest of the arithmetic).
+    /// Bit-identical to [`crate::Plant`]: the widest kernel this CPU runs ([`Self::best`]).
+    /// Once the kernel that called libm's sin/cos per lane; every kernel now gives the scalar
+    /// plant's bits, so the name stays for the callers that ask for that promise.
     Exact,
 }
 
@@ -215,12 +213,21 @@ impl Kernel {
         Kernel::Exact,
     ];
 
-    /// The fastest fast kernel this CPU runs.
+    /// The fastest kernel this CPU runs.
     pub fn best() -> Self {
         Self::ALL
             .into_iter()
             .find(|k| k.available())
             .unwrap_or(Self::X8)
+    }
+
+    /// The lanes the kernel runs on here: [`Self::Exact`] is [`Self::best`], others themselves.
+    pub fn lanes(self) -> Self {
+        if self == Self::Exact {
+            Self::best()
+        } else {
+            self
+        }
     }
 
     /// The kernel's name as users pass and see it: "avx512", "avx2", "x8", "x4", "exact".
@@ -658,38 +665,20 @@ impl BatchPlant {
             stop: &stop,
         };
         let work = self.n * steps * self.substeps as usize;
-        let result = match self.kernel {
-            Kernel::X4 => self.run_tiles(4, work, |p| self.tile::<f64x4, _>(p, &job, &FastTrig)),
-            Kernel::X8 => self.run_tiles(8, work, |p| self.tile::<f64x8, _>(p, &job, &FastTrig)),
+        let result = match self.kernel.lanes() {
+            Kernel::X4 => self.run_tiles(4, work, |p| self.tile::<f64x4, _>(p, &job, &Trig)),
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `new` refused Avx2 unless the CPU has AVX2.
             Kernel::Avx2 => self.run_tiles(Avx2Lanes::W, work, |p| unsafe {
-                self.tile_avx2(p, &job, &FastTrig)
+                self.tile_avx2(p, &job, &Trig)
             }),
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `new` refused Avx512 unless the CPU has AVX-512F.
             Kernel::Avx512 => self.run_tiles(Avx512Lanes::W, work, |p| unsafe {
-                self.tile_avx512(p, &job, &FastTrig)
+                self.tile_avx512(p, &job, &Trig)
             }),
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Exact if Kernel::Avx512.available() => {
-                // SAFETY: AVX-512F detected on the line above.
-                self.run_tiles(Avx512Lanes::W, work, |p| unsafe {
-                    self.tile_avx512(p, &job, &ExactTrig)
-                })
-            }
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Exact if Kernel::Avx2.available() => {
-                // SAFETY: AVX2 detected on the line above.
-                self.run_tiles(Avx2Lanes::W, work, |p| unsafe {
-                    self.tile_avx2(p, &job, &ExactTrig)
-                })
-            }
-            Kernel::Exact => {
-                self.run_tiles(4, work, |p| self.tile::<f64x4, _>(p, &job, &ExactTrig))
-            }
-            #[cfg(not(target_arch = "x86_64"))]
-            Kernel::Avx2 | Kernel::Avx512 => unreachable!("refused by new"),
+            // X8, and the kernels `lanes` never returns.
+            _ => self.run_tiles(8, work, |p| self.tile::<f64x8, _>(p, &job, &Trig)),
         };
         match result {
             None => Ok(steps),
@@ -1070,7 +1059,8 @@ mod tests {
 
     #[test]
     fn consts_match_pendulum_derivatives() {
-        // Same constants and the same operations: the exact kernel is bit-identical to Plant.
+        // Same constants and the same operations (the trig included): every kernel is
+        // bit-identical to Plant.
         let mut seed = Rng::new(5);
         let n = 37; // not a multiple of any lane width
         let ms = models(n, &mut seed);
@@ -1078,13 +1068,17 @@ mod tests {
         let u: Vec<f64> = (0..50 * n).map(|_| 6.0 * seed.uniform() - 3.0).collect();
         for substeps in [1, 3] {
             let want = singles(&ms, &x0, &u, 2e-3, substeps);
-            let mut b = BatchPlant::new(&ms, x0.clone(), substeps, Some(1), Kernel::Exact).unwrap();
-            let got = b.run(&u, 2e-3).unwrap();
-            assert!(got
-                .iter()
-                .zip(&want)
-                .all(|(a, b)| a.to_bits() == b.to_bits()));
-            assert_eq!(b.state, want[want.len() - 4 * n..]);
+            for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
+                let mut b = BatchPlant::new(&ms, x0.clone(), substeps, Some(1), kernel).unwrap();
+                let got = b.run(&u, 2e-3).unwrap();
+                assert!(
+                    got.iter()
+                        .zip(&want)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "{kernel:?}"
+                );
+                assert_eq!(b.state, want[want.len() - 4 * n..]);
+            }
         }
     }
 
@@ -1133,14 +1127,13 @@ mod tests {
     #[test]
     fn every_kernel_at_pack_and_tile_edges() {
         // Sizes around each lane width (4, 8, 24) and tile (8 packs), per-pendulum models:
-        // the exact kernel equals single plants bit for bit, the fast ones each other.
+        // every kernel equals single plants bit for bit.
         let mut seed = Rng::new(13);
         for n in [1, 3, 7, 9, 23, 24, 25, 95, 97, 193, 400] {
             let ms = models(n, &mut seed);
             let x0 = states(n, &mut seed);
             let u: Vec<f64> = (0..7 * n).map(|_| 6.0 * seed.uniform() - 3.0).collect();
             let want = singles(&ms, &x0, &u, 1e-3, 1);
-            let mut first: Option<Vec<f64>> = None;
             for kernel in Kernel::ALL.into_iter().filter(|k| k.available()) {
                 for threads in [1, 2] {
                     let mut b = BatchPlant::new(&ms, x0.clone(), 1, Some(threads), kernel).unwrap();
@@ -1153,13 +1146,7 @@ mod tests {
                         assert_eq!(out, got[s * 4 * n..(s + 1) * 4 * n], "{kernel:?} n {n}");
                     }
                     assert_eq!(c.state, b.state);
-                    if kernel == Kernel::Exact {
-                        assert_eq!(got, want, "exact n {n}");
-                    } else if let Some(f) = &first {
-                        assert_eq!(&got, f, "{kernel:?} n {n}");
-                    } else {
-                        first = Some(got);
-                    }
+                    assert_eq!(got, want, "{kernel:?} n {n}");
                 }
             }
         }

@@ -6,7 +6,8 @@
 //! C(1,2) carries alpha_dot, and the potential is (1/2) m_p g L_p cos(alpha).
 
 use crate::plant::params::{ParamError, Params, NUM_PARAMS};
-use crate::simd::real::{Libm, Real, StageTrig};
+use crate::simd::real::{Real, StageTrig};
+use crate::simd::trig::{sin_cos, Trig};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 
 /// State [theta, alpha, theta_dot, alpha_dot] in rad and rad/s.
@@ -488,14 +489,14 @@ impl Pendulum {
     /// Inertia matrix H(q).
     pub fn mass_matrix(&self, alpha: f64) -> Matrix2<f64> {
         let k = &self.k;
-        let (s, c) = alpha.sin_cos();
+        let (s, c) = sin_cos(alpha);
         Matrix2::new(k.a1 + k.c1 * s * s, -k.h12 * c, -k.h12 * c, k.h22)
     }
 
     /// C(q, q_d) as the paper writes it: Coriolis/centrifugal terms plus damping and back-EMF.
     pub fn coriolis_matrix(&self, x: &State) -> Matrix2<f64> {
         let k = &self.k;
-        let (s, c) = x[1].sin_cos();
+        let (s, c) = sin_cos(x[1]);
         let s2 = 2.0 * s * c;
         Matrix2::new(
             k.c1 * s2 * x[3] + k.br_eff,
@@ -507,7 +508,7 @@ impl Pendulum {
 
     /// G(q).
     pub fn gravity_vector(&self, alpha: f64) -> Vector2<f64> {
-        Vector2::new(0.0, -self.k.gt * alpha.sin())
+        Vector2::new(0.0, -self.k.gt * sin_cos(alpha).0)
     }
 
     /// F(q_d): the Coulomb friction of the manipulator form (zero without friction).
@@ -526,7 +527,7 @@ impl Pendulum {
     /// x_dot = f(x, u) (libm sin/cos of alpha).
     #[inline]
     pub fn derivatives(&self, x: &State, u: f64) -> State {
-        let (s, c) = x[1].sin_cos();
+        let (s, c) = sin_cos(x[1]);
         let xs = [x[0], x[1], x[2], x[3]];
         State::from(match self.coulomb {
             None => self.k.derivatives_sc(&xs, u, s, c),
@@ -543,13 +544,13 @@ impl Pendulum {
         let h = StepSizes::new(dt, substeps);
         let xs = [x[0], x[1], x[2], x[3]];
         State::from(match self.coulomb {
-            None => rk4(&self.k, xs, u, &h, substeps, &Libm),
+            None => rk4(&self.k, xs, u, &h, substeps, &Trig),
             Some(friction) => {
                 let with = WithCoulomb {
                     k: &self.k,
                     friction,
                 };
-                rk4(&with, xs, u, &h, substeps, &Libm)
+                rk4(&with, xs, u, &h, substeps, &Trig)
             }
         })
     }
@@ -578,7 +579,7 @@ impl Pendulum {
     /// d q_dd / dz = H^-1 (dr/dz - dH/dz q_dd).
     pub fn jacobians(&self, x: &State, u: f64) -> (Mat4, State) {
         let k = &self.k;
-        let (s, c) = x[1].sin_cos();
+        let (s, c) = sin_cos(x[1]);
         let (td, ad) = (x[2], x[3]);
         let s2 = 2.0 * s * c;
         let c2 = c * c - s * s;
@@ -615,7 +616,7 @@ impl Pendulum {
     /// Total mechanical energy (1/2) q_d^T H q_d + (1/2) m_p g L_p cos(alpha), in J.
     pub fn energy(&self, x: &State) -> f64 {
         let qd = Vector2::new(x[2], x[3]);
-        0.5 * qd.dot(&(self.mass_matrix(x[1]) * qd)) + self.k.gt * x[1].cos()
+        0.5 * qd.dot(&(self.mass_matrix(x[1]) * qd)) + self.k.gt * sin_cos(x[1]).1
     }
 
     /// dE/dt: the power the input delivers minus what back-EMF, damping and friction

@@ -145,7 +145,7 @@ impl Pendulum {
     /// Analytic df/dp at (x, u): one column per table parameter (zero for m_r and V_max, which
     /// the dynamics do not read).
     pub fn param_jacobian(&self, x: &State, u: f64) -> ParamJacobian {
-        let (s, c) = x[1].sin_cos();
+        let (s, c) = crate::simd::trig::sin_cos(x[1]);
         let xs = [x[0], x[1], x[2], x[3]];
         constants_sensitivity(self, &xs, u, s, c) * constants_jacobian(self.params())
     }
@@ -153,7 +153,7 @@ impl Pendulum {
     /// df/dk at (x, u): the derivatives by the model constants themselves (the identifiable
     /// combinations of the parameters).
     pub fn constants_sensitivity(&self, x: &State, u: f64) -> ConstantsSensitivity {
-        let (s, c) = x[1].sin_cos();
+        let (s, c) = crate::simd::trig::sin_cos(x[1]);
         constants_sensitivity(self, &[x[0], x[1], x[2], x[3]], u, s, c)
     }
 }
@@ -214,7 +214,7 @@ fn stage(
     let x = State::new(y[0], y[1], y[2], y[3]);
     let f = m.derivatives(&x, u);
     let (a, _) = m.jacobians(&x, u);
-    let (s, c) = y[1].sin_cos();
+    let (s, c) = crate::simd::trig::sin_cos(y[1]);
     let fk = constants_sensitivity(m, y, u, s, c);
     let mut k = [[0.0; MAX_COLUMNS]; 4];
     // Rows 0, 1: d(theta_dot, alpha_dot) = rows 2, 3 of S.

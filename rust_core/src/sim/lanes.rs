@@ -36,7 +36,7 @@ use crate::plant::batch::Kernel;
 use crate::simd::avx2::Avx2Lanes;
 #[cfg(target_arch = "x86_64")]
 use crate::simd::avx512::Avx512Lanes;
-use crate::simd::{ExactTrig, Lane, PAD};
+use crate::simd::{Lane, Trig, PAD};
 use wide::{f64x4, f64x8};
 
 /// What the lanes of one pack share.
@@ -58,25 +58,15 @@ impl PackKind {
     }
 }
 
-/// Cases per pack on `kernel`: the lane width of the batch kernel of that name (`exact`,
-/// whose trig the lane loop always uses, runs on the widest lanes available).
+/// Cases per pack on `kernel`: the lane width of the batch kernel of that name.
 pub fn pack_width(kernel: Kernel) -> usize {
-    match resolve(kernel) {
+    match kernel.lanes() {
         Kernel::X4 => f64x4::W,
         #[cfg(target_arch = "x86_64")]
         Kernel::Avx2 => Avx2Lanes::W,
         #[cfg(target_arch = "x86_64")]
         Kernel::Avx512 => Avx512Lanes::W,
         _ => f64x8::W,
-    }
-}
-
-/// The lanes a kernel name stands for here: `exact` is the widest this CPU runs.
-fn resolve(kernel: Kernel) -> Kernel {
-    if kernel == Kernel::Exact {
-        Kernel::best()
-    } else {
-        kernel
     }
 }
 
@@ -92,7 +82,7 @@ pub fn run_pack(
     let n = loops.len();
     assert!(n <= pack_width(kernel) && summarizers.len() >= n);
     assert!(
-        resolve(kernel).available(),
+        kernel.lanes().available(),
         "kernel {} unavailable",
         kernel.name()
     );
@@ -109,7 +99,7 @@ pub fn run_pack(
         s.reset(&cl.config, Basis::TrueState);
     }
     let sums = &mut summarizers[..n];
-    match resolve(kernel) {
+    match kernel.lanes() {
         Kernel::X4 => run_lanes::<f64x4>(loops, sums, &mut outs, kind),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the kernel is available (asserted above): the CPU has AVX2.
@@ -374,7 +364,7 @@ fn run_lanes<L: Lane>(
             L::load(&x[2]),
             L::load(&x[3]),
         ];
-        let next = rk4(&k, xl, L::load(&u), &hs, kind.substeps, &ExactTrig);
+        let next = rk4(&k, xl, L::load(&u), &hs, kind.substeps, &Trig);
         for (c, v) in x.iter_mut().zip(next) {
             v.store(c);
         }

@@ -106,6 +106,43 @@ macro_rules! impl_wide_lane {
 impl_wide_lane!(f64x4, wide::u64x4, 4);
 impl_wide_lane!(f64x8, wide::u64x8, 8);
 
+/// One lane: the scalar plant runs the lane code (its trig above all) on plain `f64`, so a
+/// pendulum alone and a pendulum in any batch take the same bits.
+impl Lane for f64 {
+    const W: usize = 1;
+    #[inline(always)]
+    fn load(s: &[f64]) -> Self {
+        s[0]
+    }
+    #[inline(always)]
+    fn store(self, s: &mut [f64]) {
+        s[0] = self;
+    }
+    #[inline(always)]
+    fn quadrant(t: Self, s: Self, c: Self) -> (Self, Self) {
+        let q = t.to_bits();
+        let (sin, cos) = if q & 1 == 1 { (c, s) } else { (s, c) };
+        let sin_sign = (q & 2) << 62;
+        let cos_sign = (q.wrapping_add(1) & 2) << 62;
+        (
+            f64::from_bits(sin.to_bits() ^ sin_sign),
+            f64::from_bits(cos.to_bits() ^ cos_sign),
+        )
+    }
+    #[inline(always)]
+    fn out_of_range(self, bound: f64) -> u32 {
+        u32::from(!(self.abs() <= bound))
+    }
+    #[inline(always)]
+    fn blend(self, other: Self, mask: u32) -> Self {
+        if mask & 1 != 0 {
+            other
+        } else {
+            self
+        }
+    }
+}
+
 /// Two lane vectors side by side: twice the independent work per instruction stream.
 #[derive(Clone, Copy)]
 pub struct Pair<L>(L, L);

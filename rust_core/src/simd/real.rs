@@ -1,7 +1,7 @@
 //! The arithmetic the model is written over (`f64` or lanes: [`Real`]) and where the sin/cos of
 //! each RK4 stage comes from ([`StageTrig`]: the first stage's, shifted to the later stages by
 //! [`sin_cos_shifted`]), shared by the scalar plant and every batch kernel so that both give the
-//! same bits. It sits below the plant: the model imports it, it imports nothing of the model.
+//! same bits (the plant's own, `simd::trig::Trig`, is written over lanes). It sits below the plant: the model imports it, it imports nothing of the model.
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -71,24 +71,4 @@ pub trait StageTrig<T> {
     /// [`sin_cos_shifted`] with d = a - alpha (exact: a is alpha plus a smaller increment,
     /// rounded), or [`Self::sin_cos`] of `a` where |d| > [`SHIFT_MAX`] or is NaN.
     fn shifted(&self, a: T, alpha: T, s: T, c: T) -> (T, T);
-}
-
-/// The scalar plant's trig: libm's `f64::sin_cos` for the first stage (and far stages).
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Libm;
-
-impl StageTrig<f64> for Libm {
-    #[inline(always)]
-    fn sin_cos(&self, a: f64) -> (f64, f64) {
-        a.sin_cos()
-    }
-    #[inline(always)]
-    fn shifted(&self, a: f64, alpha: f64, s: f64, c: f64) -> (f64, f64) {
-        let d = a - alpha;
-        if d.abs() <= SHIFT_MAX {
-            sin_cos_shifted(s, c, d)
-        } else {
-            a.sin_cos()
-        }
-    }
 }

@@ -1,8 +1,11 @@
-//! sin and cos on lanes: [`sin_cos_lanes`] (fdlibm's kernels after a Cody-Waite reduction,
-//! only +, -, *, / and bit operations, so every lane type gives the same bits) with its error
-//! bound against libm ([`TRIG_REL_BOUND`], [`TRIG_ABS_BOUND`]; checked in the tests), the same
-//! over a slice ([`sin_cos_slice`], for callers outside the kernel), and the two stage trigs
-//! of the batch kernels ([`FastTrig`], [`ExactTrig`]).
+//! sin and cos of the plant, on lanes and on `f64` alike: [`sin_cos_lanes`] (fdlibm's kernels
+//! after a Cody-Waite reduction, only +, -, *, / and bit operations, so every lane type, `f64`
+//! included, gives the same bits) with its error bound against the correctly rounded values
+//! ([`TRIG_REL_BOUND`], [`TRIG_ABS_BOUND`]; checked in the tests), [`sin_cos`] on one value,
+//! the same over a slice ([`sin_cos_slice`], for callers outside the kernel), and the stage
+//! trig of the RK4 ([`Trig`]) that the scalar plant, every batch kernel and the closed loop in
+//! lanes share. The platform's libm is not used for the plant: its bits differ between systems
+//! and a per-lane call would keep the lanes scalar.
 
 use crate::simd::lanes::{Lane, PAD};
 use crate::simd::real::{sin_cos_shifted, StageTrig, SHIFT_MAX};
@@ -103,55 +106,36 @@ pub fn sin_cos_lanes<L: Lane>(x: L) -> (L, L) {
     (sin, cos)
 }
 
-/// [`sin_cos_lanes`] on `wide::f64x4`.
-pub fn sin_cos(x: f64x4) -> (f64x4, f64x4) {
+/// sin and cos of one value: [`sin_cos_lanes`] on `f64`, the same bits as in any lane.
+#[inline]
+pub fn sin_cos(x: f64) -> (f64, f64) {
     sin_cos_lanes(x)
 }
 
-/// `f64::sin_cos` lane by lane: bit-identical to the scalar plant.
-#[inline(always)]
-fn sin_cos_libm<L: Lane>(x: L) -> (L, L) {
-    let (mut xa, mut s, mut c) = ([0.0; PAD], [0.0; PAD], [0.0; PAD]);
-    x.store(&mut xa);
-    for j in 0..L::W {
-        (s[j], c[j]) = xa[j].sin_cos();
+/// The stage trig of the plant's RK4, on `f64` and on every lane type: [`sin_cos_lanes`] for
+/// a substep's first stage, and the later stages shifted from it by [`sin_cos_shifted`] (the
+/// full sin/cos only in the lanes, if any, whose shift exceeds [`SHIFT_MAX`] or is NaN).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Trig;
+
+impl<L: Lane> StageTrig<L> for Trig {
+    #[inline(always)]
+    fn sin_cos(&self, a: L) -> (L, L) {
+        sin_cos_lanes(a)
     }
-    (L::load(&s), L::load(&c))
-}
-
-/// The stage trig of the fast kernels: [`sin_cos_lanes`] where the scalar plant calls libm.
-#[derive(Clone, Copy)]
-pub struct FastTrig;
-/// The stage trig of the exact kernel: libm per lane where the scalar plant calls libm.
-#[derive(Clone, Copy)]
-pub struct ExactTrig;
-
-macro_rules! lane_trig {
-    ($t:ty, $full:ident) => {
-        impl<L: Lane> StageTrig<L> for $t {
-            #[inline(always)]
-            fn sin_cos(&self, a: L) -> (L, L) {
-                $full(a)
-            }
-            #[inline(always)]
-            fn shifted(&self, a: L, alpha: L, s: L, c: L) -> (L, L) {
-                // The lane image of `real::Libm::shifted`: the series in every lane, the full
-                // sin/cos only in the lanes (if any) whose shift is too large.
-                let d = a - alpha;
-                let (ss, cs) = sin_cos_shifted(s, c, d);
-                let far = d.out_of_range(SHIFT_MAX);
-                if far == 0 {
-                    (ss, cs)
-                } else {
-                    let (fs, fc) = $full(a);
-                    (ss.blend(fs, far), cs.blend(fc, far))
-                }
-            }
+    #[inline(always)]
+    fn shifted(&self, a: L, alpha: L, s: L, c: L) -> (L, L) {
+        let d = a - alpha;
+        let (ss, cs) = sin_cos_shifted(s, c, d);
+        let far = d.out_of_range(SHIFT_MAX);
+        if far == 0 {
+            (ss, cs)
+        } else {
+            let (fs, fc) = sin_cos_lanes(a);
+            (ss.blend(fs, far), cs.blend(fc, far))
         }
-    };
+    }
 }
-lane_trig!(FastTrig, sin_cos_lanes);
-lane_trig!(ExactTrig, sin_cos_libm);
 
 /// sin and cos of every value of `x` into `sin` and `cos` (the shortest length of the three)
 /// by [`sin_cos_lanes`] on AVX2 lanes where the CPU has them, else on portable ones: the same
@@ -203,8 +187,13 @@ mod tests {
     use wide::f64x8;
 
     fn check_trig(x: f64, worst: &mut f64) {
-        let (s, c) = sin_cos(f64x4::splat(x));
+        let (s, c) = sin_cos_lanes(f64x4::splat(x));
         let (s8, c8) = sin_cos_lanes(f64x8::splat(x));
+        let (s1, c1) = sin_cos(x);
+        assert_eq!(
+            (s1.to_bits(), c1.to_bits()),
+            (s8.to_array()[3].to_bits(), c8.to_array()[3].to_bits())
+        );
         for (got, want) in [(s.to_array()[0], x.sin()), (c.to_array()[0], x.cos())] {
             let err = (got - want).abs();
             let bound = TRIG_REL_BOUND * want.abs() + TRIG_ABS_BOUND;
@@ -253,7 +242,7 @@ mod tests {
             check_trig(x, &mut worst);
         }
         eprintln!("worst sin/cos error over the sweep: {worst:.3} ulp (relative to |f(x)|)");
-        let (s, c) = sin_cos(f64x4::new([
+        let (s, c) = sin_cos_lanes(f64x4::new([
             f64::NAN,
             f64::INFINITY,
             f64::NEG_INFINITY,
