@@ -108,14 +108,28 @@ impl StateFeedback {
     /// Unsaturated voltage for reference r = [theta_ref, 0, 0, 0].
     #[inline]
     pub fn raw(&self, theta_ref: f64, x: &State) -> f64 {
-        let e = [theta_ref - x[0], wrap_angle(-x[1]), -x[2], -x[3]];
+        self.raw_wrapped(theta_ref, x[0], wrap_angle(-x[1]), x[2], x[3])
+    }
+
+    /// [`Self::raw`] from the state's parts, the pendulum's error `wrap_angle(-alpha)` given
+    /// (the closed loop in lanes wraps a pack's angles together).
+    #[inline(always)]
+    pub fn raw_wrapped(
+        &self,
+        theta_ref: f64,
+        theta: f64,
+        alpha_error: f64,
+        theta_dot: f64,
+        alpha_dot: f64,
+    ) -> f64 {
+        let e = [theta_ref - theta, alpha_error, -theta_dot, -alpha_dot];
         self.k[0] * e[0] + self.k[1] * e[1] + self.k[2] * e[2] + self.k[3] * e[3]
     }
 
     /// `v` clamped to the saturation.
     #[inline]
     pub fn saturate(&self, v: f64) -> f64 {
-        v.clamp(-self.v_max, self.v_max)
+        crate::control::swing_up::clamp(v, -self.v_max, self.v_max)
     }
 
     #[inline]

@@ -53,6 +53,8 @@ pub struct ReferenceGenerator {
     /// Added to every waypoint: a whole number of turns, so that after a swing-up that left the
     /// arm several turns away the waypoints are the nearest equivalent angles.
     offset: f64,
+    /// (dt, exp(-filter_bandwidth dt)) of the last step: the same step size every tick.
+    decay: (f64, f64),
 }
 
 impl ReferenceGenerator {
@@ -65,6 +67,7 @@ impl ReferenceGenerator {
             filtered: 0.0,
             finished: false,
             offset: 0.0,
+            decay: (0.0, 1.0),
         })
     }
 
@@ -169,27 +172,73 @@ impl ReferenceGenerator {
     pub fn step(&mut self, x: &State, dt: f64) -> ReferenceOutput {
         let out = self.output();
         let c = &self.config;
-        let arrived = (x[0] - out.waypoint).abs() < c.position_tol
-            && wrap_angle(x[1]).abs() < c.alpha_tol
-            && x[2].abs() < c.speed_tol
-            && x[3].abs() < c.speed_tol;
-        self.held = if arrived { self.held + dt } else { 0.0 };
-        // Whole ticks: the hold is complete at the first tick whose held time reaches
-        // hold_time to within a fraction of this tick, so a sum of step sizes that rounds a
-        // little low (a master's accumulated time) completes on the same tick as exact steps.
-        if self.held >= c.hold_time - HOLD_TOLERANCE_TICKS * dt {
-            if self.index + 1 < c.waypoints.len() {
-                self.index += 1;
-                self.held = 0.0;
-            } else {
-                self.finished = true;
-            }
+        let at = arrived(
+            x,
+            wrap_angle(x[1]),
+            out.waypoint,
+            [c.position_tol, c.alpha_tol, c.speed_tol],
+        );
+        self.held = held_next(self.held, at, dt);
+        if self.held >= hold_limit(c.hold_time, dt) {
+            self.advance();
         }
-        // Exact discretization of a / (s + a) with the waypoint held over the step.
-        let decay = (-c.filter_bandwidth * dt).exp();
-        self.filtered = out.waypoint + (self.filtered - out.waypoint) * decay;
+        self.filtered = filtered_next(self.filtered, out.waypoint, self.decay(dt));
         out
     }
+
+    /// The hold is complete: on to the next waypoint, or finished at the last.
+    pub(crate) fn advance(&mut self) {
+        if self.index + 1 < self.config.waypoints.len() {
+            self.index += 1;
+            self.held = 0.0;
+        } else {
+            self.finished = true;
+        }
+    }
+
+    /// The filter's decay over a step of `dt`, exp(-a dt), computed once per step size.
+    pub(crate) fn decay(&mut self, dt: f64) -> f64 {
+        if dt != self.decay.0 {
+            self.decay = (dt, (-self.config.filter_bandwidth * dt).exp());
+        }
+        self.decay.1
+    }
+}
+
+/// Whether the seen state `x` (its pendulum angle wrapped: `alpha`) is at `waypoint` (the
+/// hold rule's test), with `tol` = [position_tol, alpha_tol, speed_tol].
+#[inline(always)]
+pub(crate) fn arrived(x: &State, alpha: f64, waypoint: f64, tol: [f64; 3]) -> bool {
+    ((x[0] - waypoint).abs() < tol[0])
+        & (alpha.abs() < tol[1])
+        & (x[2].abs() < tol[2])
+        & (x[3].abs() < tol[2])
+}
+
+/// The held time after a tick of `dt`: it grows while arrived and restarts otherwise.
+#[inline(always)]
+pub(crate) fn held_next(held: f64, arrived: bool, dt: f64) -> f64 {
+    if arrived {
+        held + dt
+    } else {
+        0.0
+    }
+}
+
+/// The held time at which the hold completes. Whole ticks: the hold is complete at the first
+/// tick whose held time reaches hold_time to within a fraction of this tick, so a sum of step
+/// sizes that rounds a little low (a master's accumulated time) completes on the same tick as
+/// exact steps.
+#[inline(always)]
+pub(crate) fn hold_limit(hold_time: f64, dt: f64) -> f64 {
+    hold_time - HOLD_TOLERANCE_TICKS * dt
+}
+
+/// The filter's output after a step with the waypoint held: the exact discretization of
+/// a / (s + a), `decay` = exp(-a dt).
+#[inline(always)]
+pub(crate) fn filtered_next(filtered: f64, waypoint: f64, decay: f64) -> f64 {
+    waypoint + (filtered - waypoint) * decay
 }
 
 #[cfg(test)]

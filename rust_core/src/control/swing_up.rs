@@ -66,23 +66,155 @@ crate::config! {
     }
 }
 
+/// `x` clamped to [lo, hi] as `f64::clamp` does it (NaN stays NaN), without its assertion on
+/// the bounds (valid by construction here), so that a loop over lanes vectorizes.
+#[inline(always)]
+pub(crate) fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
+    if x < lo {
+        lo
+    } else if x > hi {
+        hi
+    } else {
+        x
+    }
+}
+
+/// The law's numbers, fixed once the law is built: every method is a pure function of them
+/// and the state the law sees, so the scalar [`SwingUp`] and the closed loop in lanes (one
+/// `SwingLaw` per lane) run the same statements. `cos_alpha` is cos(x[1]) of that state.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SwingLaw {
+    /// The voltage limit in use (the config's, or the balance controller's).
+    pub v_max: f64,
+    /// The switch's thresholds with the paper's switch applied.
+    pub catch_angle: f64,
+    pub energy_tol: f64,
+    pub arm_speed: f64,
+    pub release: f64,
+    /// Gain mu and acceleration limit u_max of the energy law.
+    pub mu: f64,
+    pub u_max: f64,
+    /// Pendulum inertia about its pivot (Eq. 38's J_p, which must be the pivot inertia).
+    pub j_pivot: f64,
+    /// E_r = (1/2) m_p g L_p.
+    pub e_ref: f64,
+    /// R_m J_r / (eta_g eta_m K_g k_t L_r): volts per m/s^2 of pivot acceleration.
+    pub volts_per_accel: f64,
+    /// K_g k_m: back-EMF compensation, V per rad/s.
+    pub back_emf: f64,
+}
+
+impl SwingLaw {
+    /// Numbers in [`Self::to_array`].
+    pub const N: usize = 11;
+
+    /// The numbers in field order.
+    pub fn to_array(&self) -> [f64; Self::N] {
+        [
+            self.v_max,
+            self.catch_angle,
+            self.energy_tol,
+            self.arm_speed,
+            self.release,
+            self.mu,
+            self.u_max,
+            self.j_pivot,
+            self.e_ref,
+            self.volts_per_accel,
+            self.back_emf,
+        ]
+    }
+
+    /// The inverse of [`Self::to_array`].
+    #[inline(always)]
+    pub fn from_array(v: &[f64; Self::N]) -> Self {
+        Self {
+            v_max: v[0],
+            catch_angle: v[1],
+            energy_tol: v[2],
+            arm_speed: v[3],
+            release: v[4],
+            mu: v[5],
+            u_max: v[6],
+            j_pivot: v[7],
+            e_ref: v[8],
+            volts_per_accel: v[9],
+            back_emf: v[10],
+        }
+    }
+
+    /// Pendulum energy in the pivot frame (Eq. 39), J.
+    #[inline(always)]
+    pub fn energy(&self, alpha_dot: f64, cos_alpha: f64) -> f64 {
+        0.5 * self.j_pivot * alpha_dot * alpha_dot + self.e_ref * cos_alpha
+    }
+
+    /// Pivot acceleration of the energy law, m/s^2.
+    #[inline(always)]
+    pub fn acceleration(&self, alpha_dot: f64, cos_alpha: f64) -> f64 {
+        let s = alpha_dot * cos_alpha;
+        let sign = if s > 0.0 {
+            1.0
+        } else if s < 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
+        let a = self.mu * (self.e_ref - self.energy(alpha_dot, cos_alpha)) * sign;
+        clamp(a, -self.u_max, self.u_max)
+    }
+
+    /// Eq. 43 voltage of the energy law, saturated.
+    #[inline(always)]
+    pub fn swing_voltage(&self, theta_dot: f64, alpha_dot: f64, cos_alpha: f64) -> f64 {
+        let v = self.volts_per_accel * self.acceleration(alpha_dot, cos_alpha)
+            + self.back_emf * theta_dot;
+        clamp(v, -self.v_max, self.v_max)
+    }
+
+    /// The switch of Eq. 44 with the energy gate and hysteresis: balancing after this tick,
+    /// from balancing before it, |wrap(alpha)| and the rest of the seen state.
+    #[inline(always)]
+    pub fn balancing_next(
+        &self,
+        balancing: bool,
+        alpha_abs: f64,
+        theta_dot: f64,
+        alpha_dot: f64,
+        cos_alpha: f64,
+    ) -> bool {
+        if balancing {
+            !(alpha_abs > self.release)
+        } else {
+            let energy_ok = ((self.energy(alpha_dot, cos_alpha) - self.e_ref) / self.e_ref).abs()
+                < self.energy_tol;
+            alpha_abs < self.catch_angle && energy_ok && theta_dot.abs() < self.arm_speed
+        }
+    }
+
+    /// The voltage of the mode: the energy law, or `balance_voltage` (saturated).
+    #[inline(always)]
+    pub fn output(
+        &self,
+        balancing: bool,
+        theta_dot: f64,
+        alpha_dot: f64,
+        cos_alpha: f64,
+        balance_voltage: f64,
+    ) -> f64 {
+        if balancing {
+            clamp(balance_voltage, -self.v_max, self.v_max)
+        } else {
+            self.swing_voltage(theta_dot, alpha_dot, cos_alpha)
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct SwingUp {
     pub config: SwingUpConfig,
-    /// The voltage limit in use (the config's, or the balance controller's).
-    v_max: f64,
-    /// The switch's thresholds with the paper's switch applied.
-    energy_tol: f64,
-    arm_speed: f64,
-    release: f64,
-    /// Pendulum inertia about its pivot (Eq. 38's J_p, which must be the pivot inertia).
-    j_pivot: f64,
-    /// E_r = (1/2) m_p g L_p.
-    e_ref: f64,
-    /// R_m J_r / (eta_g eta_m K_g k_t L_r): volts per m/s^2 of pivot acceleration.
-    volts_per_accel: f64,
-    /// K_g k_m: back-EMF compensation, V per rad/s.
-    back_emf: f64,
+    /// The law's numbers.
+    pub law: SwingLaw,
     mode: Mode,
 }
 
@@ -104,8 +236,9 @@ impl SwingUp {
         }
         let p = model.params();
         let paper = config.paper_switch;
-        Ok(Self {
+        let law = SwingLaw {
             v_max,
+            catch_angle: config.catch_angle,
             energy_tol: if paper {
                 f64::INFINITY
             } else {
@@ -121,11 +254,16 @@ impl SwingUp {
             } else {
                 config.release_angle
             },
-            config,
+            mu: config.mu,
+            u_max: config.u_max,
             j_pivot: model.pendulum_pivot_inertia(),
             e_ref: model.gravity_torque(),
             volts_per_accel: p.R_m * p.J_r / (p.eta_g * p.eta_m * p.K_g * p.k_t * p.L_r),
             back_emf: p.K_g * p.k_m,
+        };
+        Ok(Self {
+            config,
+            law,
             mode: Mode::SwingUp,
         })
     }
@@ -145,54 +283,46 @@ impl SwingUp {
 
     /// Pendulum energy in the pivot frame (Eq. 39), J.
     pub fn energy(&self, x: &State) -> f64 {
-        0.5 * self.j_pivot * x[3] * x[3] + self.e_ref * sin_cos(x[1]).1
+        self.law.energy(x[3], sin_cos(x[1]).1)
     }
 
     /// Pivot acceleration of the energy law, m/s^2.
     pub fn acceleration(&self, x: &State) -> f64 {
-        let s = x[3] * sin_cos(x[1]).1;
-        let sign = if s > 0.0 {
-            1.0
-        } else if s < 0.0 {
-            -1.0
-        } else {
-            0.0
-        };
-        (self.config.mu * (self.e_ref - self.energy(x)) * sign)
-            .clamp(-self.config.u_max, self.config.u_max)
+        self.law.acceleration(x[3], sin_cos(x[1]).1)
     }
 
     /// Eq. 43 voltage of the energy law, saturated.
     pub fn swing_voltage(&self, x: &State) -> f64 {
-        (self.volts_per_accel * self.acceleration(x) + self.back_emf * x[2])
-            .clamp(-self.v_max, self.v_max)
+        self.law.swing_voltage(x[2], x[3], sin_cos(x[1]).1)
     }
 
     /// Updates the mode (the switch of Eq. 44 with the energy gate and hysteresis).
     pub fn update_mode(&mut self, x: &State) -> Mode {
         let alpha = wrap_angle(x[1]).abs();
-        self.mode = match self.mode {
-            Mode::SwingUp => {
-                let energy_ok =
-                    ((self.energy(x) - self.e_ref) / self.e_ref).abs() < self.energy_tol;
-                if alpha < self.config.catch_angle && energy_ok && x[2].abs() < self.arm_speed {
-                    Mode::Balance
-                } else {
-                    Mode::SwingUp
-                }
-            }
-            Mode::Balance if alpha > self.release => Mode::SwingUp,
-            Mode::Balance => Mode::Balance,
+        let balancing = self.law.balancing_next(
+            self.mode == Mode::Balance,
+            alpha,
+            x[2],
+            x[3],
+            sin_cos(x[1]).1,
+        );
+        self.mode = if balancing {
+            Mode::Balance
+        } else {
+            Mode::SwingUp
         };
         self.mode
     }
 
     /// The voltage of the current mode: the energy law, or `balance_voltage` (saturated).
     pub fn output(&self, x: &State, balance_voltage: f64) -> f64 {
-        match self.mode {
-            Mode::SwingUp => self.swing_voltage(x),
-            Mode::Balance => balance_voltage.clamp(-self.v_max, self.v_max),
-        }
+        self.law.output(
+            self.mode == Mode::Balance,
+            x[2],
+            x[3],
+            sin_cos(x[1]).1,
+            balance_voltage,
+        )
     }
 
     /// `update_mode` then `output`.
@@ -225,7 +355,7 @@ mod tests {
             let e0 = s.energy(&plant.state);
             for _ in 0..1500 {
                 let x = plant.state;
-                let v = s.volts_per_accel * flip * s.acceleration(&x) + s.back_emf * x[2];
+                let v = s.law.volts_per_accel * flip * s.acceleration(&x) + s.law.back_emf * x[2];
                 plant.step(v.clamp(-6.0, 6.0), dt).unwrap();
             }
             s.energy(&plant.state) - e0

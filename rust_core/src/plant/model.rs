@@ -643,23 +643,42 @@ fn dr_alpha_minus(dr: Vector2<f64>, dh: Matrix2<f64>, qdd: Vector2<f64>) -> Vect
 /// Wraps an angle to (-pi, pi].
 #[inline]
 pub fn wrap_angle(a: f64) -> f64 {
+    if a.abs() <= WRAP_NEAR {
+        wrap_near(a)
+    } else {
+        let r = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU);
+        half_turn_down(r)
+    }
+}
+
+/// |a| up to which [`wrap_near`] gives [`wrap_angle`]'s bits: a + pi is then well inside
+/// [-2 pi, 4 pi), where its formulas are exact (every angle a loop wraps, nearly).
+pub const WRAP_NEAR: f64 = 2.5 * std::f64::consts::PI;
+
+/// [`wrap_angle`] for |a| <= [`WRAP_NEAR`], without branches (a loop over lanes vectorizes):
+/// x = a + pi, then rem_euclid(x, 2 pi) without its software fmod: for x in [-2 pi, 4 pi) fmod
+/// is exact, and so are x and x - 2 pi (Sterbenz), while x < 0 takes the same rounded x + 2 pi
+/// as rem_euclid; the bits are the same.
+#[inline(always)]
+pub fn wrap_near(a: f64) -> f64 {
     use std::f64::consts::{PI, TAU};
     let x = a + PI;
-    // rem_euclid(x, TAU) without its software fmod for x within one turn either side of
-    // [0, TAU) (every angle a loop wraps): fmod is exact, and so are x and x - TAU (Sterbenz),
-    // while x < 0 takes the same rounded x + TAU as rem_euclid; the bits are the same.
-    let r = if (0.0..TAU).contains(&x) {
-        x
-    } else if (TAU..2.0 * TAU).contains(&x) {
-        x - TAU
-    } else if (-TAU..0.0).contains(&x) {
+    let r = if x < 0.0 {
         x + TAU
+    } else if x >= TAU {
+        x - TAU
     } else {
-        x.rem_euclid(TAU)
+        x
     };
-    let w = r - PI;
-    if w == -PI {
-        PI
+    half_turn_down(r)
+}
+
+/// r - pi, with -pi mapped to pi (the wrapped range is (-pi, pi]).
+#[inline(always)]
+fn half_turn_down(r: f64) -> f64 {
+    let w = r - std::f64::consts::PI;
+    if w == -std::f64::consts::PI {
+        std::f64::consts::PI
     } else {
         w
     }

@@ -635,7 +635,7 @@ impl<X: External> ClosedLoop<X> {
     /// Why the estimator stopped the run at this tick (the error of tick step 2).
     pub(crate) fn estimator_failed(&self, e: &EstimatorError) -> Box<TickError> {
         let t = self.k as f64 * self.config.dt;
-        fail(None, format!("estimator at t = {t}: {e}"), false)
+        fail(None, estimator_message(t, e), false)
     }
 
     /// Tick step 2: the estimate moved to this tick with `y` (None without an estimator).
@@ -653,7 +653,7 @@ impl<X: External> ClosedLoop<X> {
                 Ok(xh) => Ok(Some(xh)),
                 Err(e) => {
                     let t = self.k as f64 * dt;
-                    Err(fail(None, format!("estimator at t = {t}: {e}"), true))
+                    Err(fail(None, estimator_message(t, &e), true))
                 }
             }
         } else {
@@ -677,11 +677,7 @@ impl<X: External> ClosedLoop<X> {
             Feedback::Estimate => x_hat.unwrap_or(x),
         };
         if !seen.iter().all(|v| v.is_finite()) {
-            let msg = format!(
-                "the state the controller sees is not finite at t = {t} ({seen:?}); feedback = \
-                 '{}' needs the plant's full state",
-                crate::config::Choice::name(self.config.controller.feedback)
-            );
+            let msg = unseen_message(t, &seen, self.config.controller.feedback);
             return Err(fail(None, msg, false));
         }
         let mut mode = Mode::Balance;
@@ -762,27 +758,9 @@ impl<X: External> ClosedLoop<X> {
     ) -> Result<[f64; NCOL], Box<TickError>> {
         match next {
             Ok(next) => self.x = next,
-            Err(e) => {
-                let msg = format!("plant at t = {}: {e}", row[col::T]);
-                return Err(fail(Some(row), msg, false));
-            }
+            Err(e) => return Err(fail(Some(row), plant_message(row[col::T], &e), false)),
         }
         self.after_plant(row, u)
-    }
-
-    /// Tick step 7 with the plant stepped elsewhere (`sim::lanes` steps the plants of many
-    /// loops together): `next` is what [`Plant::step`] would have returned for u.
-    pub(crate) fn finish_lane_step(
-        &mut self,
-        row: [f64; NCOL],
-        u: f64,
-        next: Result<State, StepError>,
-    ) -> Result<[f64; NCOL], Box<TickError>> {
-        if let Ok(x) = next {
-            self.plant.state = x;
-            self.plant.t += self.config.dt;
-        }
-        self.finish_step(row, u, next)
     }
 
     /// The end of tick step 7: the input held for the estimator, and the tick counted.
@@ -808,6 +786,43 @@ impl<X: External> ClosedLoop<X> {
     pub(crate) fn estimator_mut(&mut self) -> Option<&mut Estimator> {
         self.estimator.as_mut()
     }
+
+    /// The blocks a driver that runs the tick elsewhere (`sim::lanes`) reads its numbers from
+    /// and hands rare events to: sensor, state feedback, swing-up, reference generator.
+    pub(crate) fn blocks_mut(
+        &mut self,
+    ) -> (
+        &mut Sensor,
+        Option<StateFeedback>,
+        Option<&SwingUp>,
+        &mut ReferenceGenerator,
+    ) {
+        (
+            &mut self.sensor,
+            self.controller,
+            self.swing_up.as_ref(),
+            &mut self.reference,
+        )
+    }
+}
+
+/// Why the estimator stopped the run at time `t`.
+pub(crate) fn estimator_message(t: f64, e: &impl std::fmt::Display) -> String {
+    format!("estimator at t = {t}: {e}")
+}
+
+/// Why the controller could not act at time `t`: the state it sees is not finite.
+pub(crate) fn unseen_message(t: f64, seen: &State, feedback: Feedback) -> String {
+    format!(
+        "the state the controller sees is not finite at t = {t} ({seen:?}); feedback = '{}' \
+         needs the plant's full state",
+        crate::config::Choice::name(feedback)
+    )
+}
+
+/// Why the plant refused the step of the tick at time `t`.
+pub(crate) fn plant_message(t: f64, e: &StepError) -> String {
+    format!("plant at t = {t}: {e}")
 }
 
 fn fail(row: Option<[f64; NCOL]>, message: String, external: bool) -> Box<TickError> {

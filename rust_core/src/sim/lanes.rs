@@ -24,10 +24,21 @@
 //! uniform in [`PackKind`] (the lane-wise linear observer or not, and the plant's RK4
 //! substeps, which the lanes share); [`crate::sim::sweep`] groups cases by it.
 
+// The lane loops index several columns by the same lane j.
+#![allow(clippy::needless_range_loop)]
 use crate::control::estimator::{Estimator, EstimatorError, EstimatorKind};
-use crate::plant::model::{out_of_range, rk4, ModelConstants, State, StepSizes};
+use crate::control::reference::{arrived, filtered_next, held_next, hold_limit};
+use crate::control::swing_up::{clamp, SwingLaw};
+use crate::control::{ReferenceGenerator, StateFeedback};
+use crate::plant::model::{
+    out_of_range, rk4, wrap_angle, wrap_near, ModelConstants, State, StepSizes, STATE_BOUNDS,
+    WRAP_NEAR,
+};
 use crate::plant::scalar::{check_step, StepError};
-use crate::sim::closed_loop::{ClosedLoop, LoopResult, NCOL};
+use crate::sim::closed_loop::{
+    col, estimator_message, plant_message, pulse_voltage, unseen_message, ClosedLoop, Feedback,
+    LoopResult, NCOL,
+};
 use crate::sim::metrics::{Basis, Summarizer, Summary};
 
 // The SIMD items of this module, all imported here (the batch's lane types and trig).
@@ -36,14 +47,21 @@ use crate::plant::batch::Kernel;
 use crate::simd::avx2::Avx2Lanes;
 #[cfg(target_arch = "x86_64")]
 use crate::simd::avx512::Avx512Lanes;
-use crate::simd::{Lane, Trig, PAD};
+use crate::simd::{sin_cos_lanes, Lane, Trig, PAD};
 use wide::{f64x4, f64x8};
 
-/// What the lanes of one pack share.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+/// What the lanes of one pack share: the blocks in the loop and their kinds (so that the lane
+/// code branches per pack, not per lane) and the plant's RK4 substeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PackKind {
-    /// The linear observer, stepped in lanes (every other estimator runs per lane).
-    pub linear_observer: bool,
+    /// The estimator (the linear observer runs in lanes, the others per lane).
+    pub estimator: EstimatorKind,
+    /// What the controller sees.
+    pub feedback: Feedback,
+    /// The balance controller on.
+    pub controller: bool,
+    /// The swing-up in front of it.
+    pub swing_up: bool,
     /// RK4 substeps of the plant per tick.
     pub substeps: u32,
 }
@@ -51,8 +69,12 @@ pub struct PackKind {
 impl PackKind {
     /// The kind of a loop.
     pub fn of(cl: &ClosedLoop) -> Self {
+        let c = &cl.config;
         Self {
-            linear_observer: cl.config.estimator.kind == EstimatorKind::Linear,
+            estimator: c.estimator.kind,
+            feedback: c.controller.feedback,
+            controller: c.controller.enabled,
+            swing_up: c.swing_up.enabled,
             substeps: cl.plant().substeps,
         }
     }
@@ -187,7 +209,8 @@ impl LinearLanes {
     }
 
     /// `LinearObserver::update` in every lane from tick 1 on (tick 0 only holds y): returns
-    /// the lanes whose new estimate is not finite (their estimate is left as it was).
+    /// the lanes whose new estimate is not finite (their run ends there; every lane's estimate
+    /// and y are replaced, a lane out of the run is never read again).
     #[inline(always)]
     fn update<L: Lane>(&mut self, y: &[Col; 2], first: bool, lanes: u32) -> u32 {
         if first {
@@ -205,9 +228,8 @@ impl LinearLanes {
         let w0 = [L::load(&self.u), y0, y1];
         let dw = [L::splat(0.0), L::load(&y[0]) - y0, L::load(&y[1]) - y1];
         // nalgebra's matrix-vector product: column by column, from the first.
-        let mut next = [L::splat(0.0); 4];
         let mut bad = 0;
-        for (r, nr) in next.iter_mut().enumerate() {
+        for r in 0..4 {
             let mut p = L::load(&self.phi[r][0]) * x[0];
             for (m, xc) in self.phi[r].iter().zip(&x).skip(1) {
                 p = L::load(m) * *xc + p;
@@ -218,33 +240,12 @@ impl LinearLanes {
                 q = L::load(&self.gamma0[r][c]) * w0[c] + q;
                 s = L::load(&self.gamma1[r][c]) * dw[c] + s;
             }
-            *nr = (p + q) + s;
-            bad |= nr.out_of_range(f64::MAX);
+            let next = (p + q) + s;
+            bad |= next.out_of_range(f64::MAX);
+            next.store(&mut self.x_hat[r]);
         }
-        bad &= lanes;
-        let mut out = [[0.0; PAD]; 4];
-        for (o, v) in out.iter_mut().zip(next) {
-            v.store(o);
-        }
-        for (r, o) in out.iter().enumerate() {
-            for j in set_bits(lanes & !bad) {
-                self.x_hat[r][j] = o[j];
-            }
-        }
-        for j in set_bits(lanes & !bad) {
-            self.y_prev[0][j] = y[0][j];
-            self.y_prev[1][j] = y[1][j];
-        }
-        bad
-    }
-
-    fn estimate(&self, j: usize) -> State {
-        State::new(
-            self.x_hat[0][j],
-            self.x_hat[1][j],
-            self.x_hat[2][j],
-            self.x_hat[3][j],
-        )
+        self.y_prev = *y;
+        bad & lanes
     }
 }
 
@@ -260,6 +261,126 @@ fn set_bits(mut mask: u32) -> impl Iterator<Item = usize> {
     })
 }
 
+/// What the blocks of a pack hold per lane, structure of arrays: their numbers (read once from
+/// the loops) and their hot state. The rare events (a catch, a completed hold) are handed to
+/// the loop's own block, whose state is kept in step for them.
+struct Blocks {
+    dt: Col,
+    steps: [usize; PAD],
+    /// The state-feedback gain, and its saturation.
+    gain: [Col; 4],
+    gain_v_max: Col,
+    /// The swing-up law (its numbers in `SwingLaw::to_array` order) and whether it balances.
+    law: [Col; SwingLaw::N],
+    balancing: [bool; PAD],
+    /// The reference generator: running, its current waypoint (turn offset included) and
+    /// index, held time, filter output, decay, hold limit and tolerances.
+    running: [bool; PAD],
+    waypoint: Col,
+    index: Col,
+    held: Col,
+    filtered: Col,
+    decay: Col,
+    hold_limit: Col,
+    tol: [Col; 3],
+    /// The motor's saturation (+-V_max with `plant.saturate`, else +-inf: the same bits).
+    u_lim: Col,
+    /// The lanes whose reference finished.
+    finished: u32,
+    /// Any pulses in the pack.
+    pulses: bool,
+    /// Estimator steps with a recoverable problem.
+    warnings: [u64; PAD],
+}
+
+impl Blocks {
+    fn new(loops: &mut [ClosedLoop]) -> Self {
+        let z = [0.0; PAD];
+        let mut b = Self {
+            dt: z,
+            steps: [0; PAD],
+            gain: [z; 4],
+            gain_v_max: z,
+            law: [z; SwingLaw::N],
+            balancing: [false; PAD],
+            running: [false; PAD],
+            waypoint: z,
+            index: z,
+            held: z,
+            filtered: z,
+            decay: z,
+            hold_limit: z,
+            tol: [z; 3],
+            u_lim: [f64::INFINITY; PAD],
+            finished: 0,
+            pulses: false,
+            warnings: [0; PAD],
+        };
+        for (j, cl) in loops.iter_mut().enumerate() {
+            let c = &cl.config;
+            let dt = c.dt;
+            b.dt[j] = dt;
+            b.steps[j] = c.steps();
+            b.pulses |= !c.pulses.is_empty();
+            if c.plant.saturate {
+                b.u_lim[j] = cl.plant().model.params().V_max;
+            }
+            let rc = &c.reference;
+            b.hold_limit[j] = hold_limit(rc.hold_time, dt);
+            b.tol[0][j] = rc.position_tol;
+            b.tol[1][j] = rc.alpha_tol;
+            b.tol[2][j] = rc.speed_tol;
+            let swing = c.swing_up.enabled;
+            let (_, fb, sw, reference) = cl.blocks_mut();
+            if let Some(fb) = fb {
+                for (g, k) in b.gain.iter_mut().zip(fb.k) {
+                    g[j] = k;
+                }
+                b.gain_v_max[j] = fb.v_max;
+            }
+            if let Some(sw) = sw {
+                for (c, v) in b.law.iter_mut().zip(sw.law.to_array()) {
+                    c[j] = v;
+                }
+            }
+            b.decay[j] = reference.decay(dt);
+            b.running[j] = !swing;
+            b.pull(j, reference);
+        }
+        b
+    }
+
+    /// Lane j's swing-up law.
+    #[inline(always)]
+    fn law(&self, j: usize) -> SwingLaw {
+        let mut v = [0.0; SwingLaw::N];
+        for (x, c) in v.iter_mut().zip(&self.law) {
+            *x = c[j];
+        }
+        SwingLaw::from_array(&v)
+    }
+
+    /// Lane j's reference state from its generator (after a reset or a rare event).
+    fn pull(&mut self, j: usize, g: &ReferenceGenerator) {
+        let [index, held, filtered, _, _] = g.save();
+        self.index[j] = index;
+        self.held[j] = held;
+        self.filtered[j] = filtered;
+        self.waypoint[j] = g.output().waypoint;
+    }
+
+    /// Lane j's hot reference state into its generator (before a rare event).
+    fn push(&self, j: usize, g: &mut ReferenceGenerator) {
+        let mut s = g.save();
+        s[1] = self.held[j];
+        s[2] = self.filtered[j];
+        g.load(&s);
+    }
+}
+
+/// The record columns of a tick, one value per lane each.
+type Rows = [Col; NCOL];
+
 /// The whole run of a pack on lanes `L` (see the module docs). Allocates nothing per tick.
 #[inline(always)]
 fn run_lanes<L: Lane>(
@@ -269,13 +390,13 @@ fn run_lanes<L: Lane>(
     kind: PackKind,
 ) {
     let n = loops.len();
+    let w = L::W;
     let z = [0.0; PAD];
     // Padding lanes repeat lane 0's constants and state (finite arithmetic, never read).
     let (mut kc, mut h, mut x) = ([z; 8], [z; 3], [z; 4]);
-    let mut steps = [0usize; PAD];
     let mut refused: [Option<StepError>; PAD] = std::array::from_fn(|_| None);
     let mut alive = 0u32;
-    for j in 0..L::W {
+    for j in 0..w {
         let cl = &mut loops[if j < n { j } else { 0 }];
         let p = cl.plant();
         let (dt, x0) = (cl.config.dt, cl.config.plant.x0);
@@ -290,14 +411,14 @@ fn run_lanes<L: Lane>(
         }
         if j < n {
             refused[j] = check_step(&p.model, dt, p.substeps).err();
-            steps[j] = cl.config.steps();
             if let Err(e) = cl.reset() {
                 outs[j].error = Some(format!("plant reset: {e}"));
-            } else if steps[j] > 0 {
+            } else if cl.config.steps() > 0 {
                 alive |= 1 << j;
             }
         }
     }
+    let mut b = Blocks::new(&mut loops[..n]);
     let k = ModelConstants {
         a1: L::load(&kc[0]),
         c1: L::load(&kc[1]),
@@ -313,104 +434,261 @@ fn run_lanes<L: Lane>(
         half: L::load(&h[1]),
         sixth: L::load(&h[2]),
     };
-    let mut linear = kind.linear_observer.then(|| LinearLanes::new(loops));
-    let mut rows = [[0.0; NCOL]; PAD];
-    let (mut y, mut u) = ([z; 2], z);
-    let mut x_hat: [Option<State>; PAD] = [None; PAD];
-    let mut first = true;
+    let mut linear = (kind.estimator == EstimatorKind::Linear).then(|| LinearLanes::new(loops));
+    let per_lane_estimator = !matches!(kind.estimator, EstimatorKind::None | EstimatorKind::Linear);
+    let mut r: Rows = [[f64::NAN; PAD]; NCOL];
+    let (mut y, mut seen, mut u) = ([z; 2], [z; 4], z);
+    let mut refused_mask = 0u32;
+    for (j, e) in refused.iter().enumerate() {
+        refused_mask |= u32::from(e.is_some()) << j;
+    }
+    let mut tick = 0usize;
     while alive != 0 {
-        // Steps 1 and 2: measure, estimate.
+        for j in 0..w {
+            r[col::T][j] = tick as f64 * b.dt[j];
+        }
+        // Step 1: measure.
         for j in set_bits(alive) {
-            let cl = &mut loops[j];
-            let yj = cl.measure();
+            let xj = State::new(x[0][j], x[1][j], x[2][j], x[3][j]);
+            let yj = loops[j].blocks_mut().0.measure(&xj);
             (y[0][j], y[1][j]) = (yj[0], yj[1]);
-            if linear.is_none() {
-                match cl.estimate(&yj) {
-                    Ok(e) => x_hat[j] = e,
+        }
+        // Step 2: estimate.
+        if let Some(lin) = &mut linear {
+            let bad = lin.update::<L>(&y, tick == 0, alive);
+            for j in set_bits(bad) {
+                outs[j].error = Some(estimator_message(r[col::T][j], &EstimatorError::Diverged));
+                alive &= !(1 << j);
+            }
+            for (c, xh) in r[col::X_HAT..col::X_HAT + 4].iter_mut().zip(&lin.x_hat) {
+                *c = *xh;
+            }
+        } else if per_lane_estimator {
+            for j in set_bits(alive) {
+                let Some(est) = loops[j].estimator_mut() else {
+                    continue;
+                };
+                match est.update(&[y[0][j], y[1][j]], b.dt[j]) {
+                    Ok(()) => {}
+                    Err(EstimatorError::Place(_)) => b.warnings[j] += 1,
                     Err(e) => {
-                        outs[j].error = Some(e.message);
+                        outs[j].error = Some(estimator_message(r[col::T][j], &e));
                         alive &= !(1 << j);
+                        continue;
                     }
                 }
+                let e = est.estimate();
+                for (i, c) in r[col::X_HAT..col::X_HAT + 4].iter_mut().enumerate() {
+                    c[j] = e[i];
+                }
             }
         }
-        if let Some(lin) = &mut linear {
-            let bad = lin.update::<L>(&y, first, alive);
+        // Step 3: what the controller sees.
+        match kind.feedback {
+            Feedback::TrueState => seen = x,
+            Feedback::Measured => seen = [y[0], y[1], x[2], x[3]],
+            Feedback::Estimate => {
+                for (i, s) in seen.iter_mut().enumerate() {
+                    *s = r[col::X_HAT + i];
+                }
+            }
+        }
+        let mut unseen = 0u32;
+        for c in &seen {
+            unseen |= L::load(c).out_of_range(f64::MAX);
+        }
+        for j in set_bits(unseen & alive) {
+            let s = State::new(seen[0][j], seen[1][j], seen[2][j], seen[3][j]);
+            outs[j].error = Some(unseen_message(r[col::T][j], &s, kind.feedback));
+            alive &= !(1 << j);
+        }
+        // Steps 4 to 6: the switch, the reference, the feedback, the input.
+        if kind.controller {
+            decide::<L>(&mut b, loops, &seen, &mut r, &mut u, kind.swing_up, alive);
+        } else {
+            for j in 0..w {
+                u[j] = 0.0;
+                r[col::MODE][j] = 1.0;
+            }
+        }
+        if b.pulses {
             for j in set_bits(alive) {
-                if bad & (1 << j) != 0 {
-                    let e = loops[j].estimator_failed(&EstimatorError::Diverged);
-                    outs[j].error = Some(e.message);
-                    alive &= !(1 << j);
-                } else {
-                    x_hat[j] = Some(lin.estimate(j));
-                }
+                let c = &loops[j].config;
+                u[j] += pulse_voltage(&c.pulses, r[col::T][j], c.dt);
             }
         }
-        first = false;
-        // Steps 3 to 6: feedback, switch, reference, input.
-        for j in set_bits(alive) {
-            match loops[j].decide(&[y[0][j], y[1][j]], x_hat[j]) {
-                Ok((row, uj)) => (rows[j], u[j]) = (row, uj),
-                Err(e) => {
-                    outs[j].error = Some(e.message);
-                    alive &= !(1 << j);
-                }
-            }
+        for j in 0..w {
+            u[j] = clamp(u[j], -b.u_lim[j], b.u_lim[j]);
+            r[col::U][j] = u[j];
         }
-        // Step 7: every plant's step in lanes, then each loop finishes its tick.
+        r[col::X..col::X + 4].copy_from_slice(&x);
+        r[col::Y] = y[0];
+        r[col::Y + 1] = y[1];
+        // Step 7: every plant's step in lanes; each lane's row is scored.
         let xl = [
             L::load(&x[0]),
             L::load(&x[1]),
             L::load(&x[2]),
             L::load(&x[3]),
         ];
-        let next = rk4(&k, xl, L::load(&u), &hs, kind.substeps, &Trig);
-        for (c, v) in x.iter_mut().zip(next) {
+        let ul = L::load(&u);
+        let next = rk4(&k, xl, ul, &hs, kind.substeps, &Trig);
+        let mut nx = [z; 4];
+        let mut failed = ul.out_of_range(f64::MAX) | refused_mask;
+        for ((c, v), bound) in nx.iter_mut().zip(next).zip(STATE_BOUNDS) {
+            failed |= v.out_of_range(bound);
             v.store(c);
         }
         for j in set_bits(alive) {
-            let nj = [x[0][j], x[1][j], x[2][j], x[3][j]];
-            let result = if !u[j].is_finite() {
-                Err(StepError::BadInput(u[j]))
+            let mut row = [0.0; NCOL];
+            for (v, c) in row.iter_mut().zip(&r) {
+                *v = c[j];
+            }
+            sums[j].push(&row);
+            outs[j].steps = tick + 1;
+        }
+        for j in set_bits(alive & failed) {
+            let nj = [nx[0][j], nx[1][j], nx[2][j], nx[3][j]];
+            let e = if !u[j].is_finite() {
+                StepError::BadInput(u[j])
             } else if let Some(e) = &refused[j] {
-                Err(e.clone())
-            } else if out_of_range(&nj).is_some() {
-                Err(StepError::Diverged)
+                e.clone()
             } else {
-                Ok(State::from(nj))
+                debug_assert!(out_of_range(&nj).is_some());
+                StepError::Diverged
             };
-            let cl = &mut loops[j];
-            match cl.finish_lane_step(rows[j], u[j], result) {
-                Ok(row) => {
-                    sums[j].push(&row);
-                    outs[j].steps = cl.ticks();
-                    if let Some(lin) = &mut linear {
-                        lin.u[j] = u[j];
-                    }
-                    if cl.ticks() == steps[j] {
-                        alive &= !(1 << j);
-                    }
-                }
-                Err(e) => {
-                    if let Some(row) = e.row {
-                        sums[j].push(&row);
-                        outs[j].steps = cl.ticks() + 1;
-                    }
-                    outs[j].error = Some(e.message);
-                    alive &= !(1 << j);
+            outs[j].error = Some(plant_message(r[col::T][j], &e));
+        }
+        alive &= !failed;
+        if per_lane_estimator {
+            for j in set_bits(alive) {
+                if let Some(est) = loops[j].estimator_mut() {
+                    est.set_input(u[j]);
                 }
             }
         }
-        // Lanes out of the run restart from a benign state (no libm on huge or NaN angles).
-        for j in (0..L::W).filter(|j| alive & (1 << j) == 0) {
-            for c in x.iter_mut() {
-                c[j] = 0.0;
+        for j in set_bits(alive) {
+            if tick + 1 == b.steps[j] {
+                alive &= !(1 << j);
             }
         }
+        if let Some(lin) = &mut linear {
+            lin.u = u;
+        }
+        // The lanes go on from the new states; lanes out of the run restart from a benign
+        // state (no fallback trig on huge or NaN angles).
+        for (c, v) in x.iter_mut().zip(&nx) {
+            for j in 0..w {
+                c[j] = if alive & (1 << j) != 0 { v[j] } else { 0.0 };
+            }
+        }
+        tick += 1;
     }
-    for (cl, out) in loops.iter().zip(outs.iter_mut()) {
-        out.estimator_warnings = cl.estimator_warnings();
-        out.reference_finished = cl.reference_finished();
+    for (j, (cl, out)) in loops.iter_mut().zip(outs.iter_mut()).enumerate() {
+        out.estimator_warnings = b.warnings[j];
+        out.reference_finished = cl.blocks_mut().3.output().finished;
+    }
+}
+
+/// `wrap_angle` of every lane of `a` (of `-a` with `negate`): the branch-free near path in
+/// every lane, the full function only in the lanes (if any) beyond it.
+#[inline(always)]
+fn wrap_lanes<L: Lane>(a: &Col, negate: bool) -> Col {
+    let mut out = [0.0; PAD];
+    for j in 0..L::W {
+        out[j] = wrap_near(if negate { -a[j] } else { a[j] });
+    }
+    for j in set_bits(L::load(a).out_of_range(WRAP_NEAR)) {
+        out[j] = wrap_angle(if negate { -a[j] } else { a[j] });
+    }
+    out
+}
+
+/// The lanes whose flag is set, as a bit mask.
+#[inline(always)]
+fn mask_of(flags: &[bool; PAD], w: usize) -> u32 {
+    let mut m = 0u32;
+    for (j, f) in flags.iter().enumerate().take(w) {
+        m |= u32::from(*f) << j;
+    }
+    m
+}
+
+/// Tick steps 4 to 6 of the alive lanes (`ClosedLoop::decide`'s, lane by lane): the swing-up
+/// switch (a first catch starts the reference near the arm angle), the reference, the state
+/// feedback and the swing-up law; writes u (before the pulses and the motor's saturation)
+/// and the record's reference and mode columns.
+#[inline(always)]
+fn decide<L: Lane>(
+    b: &mut Blocks,
+    loops: &mut [ClosedLoop],
+    seen: &[Col; 4],
+    r: &mut Rows,
+    u: &mut Col,
+    swing: bool,
+    alive: u32,
+) {
+    let w = L::W;
+    let alpha = wrap_lanes::<L>(&seen[1], false);
+    let alpha_error = wrap_lanes::<L>(&seen[1], true);
+    let mut cos = [0.0; PAD];
+    let mut flag = [false; PAD];
+    if swing {
+        let (_, c) = sin_cos_lanes(L::load(&seen[1]));
+        c.store(&mut cos);
+        for j in 0..w {
+            let law = b.law(j);
+            let (was, a) = (b.balancing[j], alpha[j].abs());
+            let now = law.balancing_next(was, a, seen[2][j], seen[3][j], cos[j]);
+            b.balancing[j] = now;
+            flag[j] = now & !b.running[j];
+            r[col::MODE][j] = if now { 1.0 } else { 0.0 };
+        }
+        // The first catch: the reference starts from the arm angle of that moment.
+        for j in set_bits(mask_of(&flag, w) & alive) {
+            b.running[j] = true;
+            let g = loops[j].blocks_mut().3;
+            g.reset_near(seen[0][j]);
+            b.pull(j, g);
+        }
+    } else {
+        r[col::MODE] = [1.0; PAD];
+    }
+    for j in 0..w {
+        let s = State::new(seen[0][j], seen[1][j], seen[2][j], seen[3][j]);
+        let (wp, running) = (b.waypoint[j], b.running[j]);
+        let tol = [b.tol[0][j], b.tol[1][j], b.tol[2][j]];
+        let at = arrived(&s, alpha[j], wp, tol);
+        let theta_ref = if running { b.filtered[j] } else { s[0] };
+        r[col::THETA_REF][j] = theta_ref;
+        r[col::WAYPOINT][j] = if running { b.index[j] } else { f64::NAN };
+        r[col::WAYPOINT_THETA][j] = if running { wp } else { f64::NAN };
+        let held = held_next(b.held[j], at, b.dt[j]);
+        let filtered = filtered_next(b.filtered[j], wp, b.decay[j]);
+        b.held[j] = if running { held } else { b.held[j] };
+        b.filtered[j] = if running { filtered } else { b.filtered[j] };
+        flag[j] = running & (held >= b.hold_limit[j]);
+        let fb = StateFeedback {
+            k: [b.gain[0][j], b.gain[1][j], b.gain[2][j], b.gain[3][j]],
+            v_max: b.gain_v_max[j],
+        };
+        let v = fb.saturate(fb.raw_wrapped(theta_ref, s[0], alpha_error[j], s[2], s[3]));
+        u[j] = if swing {
+            b.law(j).output(b.balancing[j], s[2], s[3], cos[j], v)
+        } else {
+            v
+        };
+    }
+    // A completed hold: the generator moves on (or finishes); its filter output stays ours.
+    for j in set_bits(mask_of(&flag, w) & alive & !b.finished) {
+        let g = loops[j].blocks_mut().3;
+        b.push(j, g);
+        g.advance();
+        let filtered = b.filtered[j];
+        b.pull(j, g);
+        b.filtered[j] = filtered;
+        // Finished at the last waypoint, a completed hold changes nothing more.
+        b.finished |= u32::from(g.output().finished) << j;
     }
 }
 
@@ -589,7 +867,26 @@ mod tests {
         short.estimator.L = Some([[-2000.0, 0.0], [0.0, -2000.0], [0.0, 0.0], [0.0, 0.0]]);
         short.estimator.x0 = State::new(0.1, 0.1, 0.0, 0.0);
         cases.push((m, m, short));
+        // Tracking with short holds: every waypoint is reached and the reference finishes
+        // (held on after the last), with noise and a swing-up's catch near another turn.
+        let mut track = LoopConfig {
+            duration: 9.0,
+            ..LoopConfig::default()
+        };
+        track.reference.hold_time = 0.2;
+        track.reference.position_tol = 8f64.to_radians();
+        track.reference.speed_tol = 1.0;
+        track.sensor.noise_std = [1e-3, 1e-3];
+        cases.push((m, m, track.clone()));
+        track.swing_up.enabled = true;
+        track.duration = 12.0;
+        track.plant.x0 = State::new(4.0 * PI, PI - 0.4, 0.0, 0.0);
+        cases.push((m, m, track));
         let want = scalar(&cases);
+        assert!(want[5].reference_finished, "{:?}", want[5]);
+        assert_eq!(want[5].waypoints_reached, Some(4), "{:?}", want[5]);
+        assert_eq!(want[6].caught, Some(true), "{:?}", want[6]);
+        assert!(want[6].waypoints_reached >= Some(1), "{:?}", want[6]);
         assert_eq!(want[0].lost_after_catch, Some(true), "{:?}", want[0]);
         assert!(want[1].error.is_some(), "{:?}", want[1]);
         assert!(want[2].error.is_some(), "{:?}", want[2]);
