@@ -2,10 +2,14 @@
 //! noisy runs are reproducible bit for bit in every layer.
 //!
 //! Gaussian samples come from a 256-layer ziggurat (Marsaglia and Tsang, 2000, in the form of
-//! Doornik, 2005): one 64-bit draw, a table lookup and a compare for 99 % of samples, about ten
-//! times cheaper than Box-Muller's log, sqrt and sin/cos, which dominated a noisy sensor's
+//! Doornik, 2005): one 64-bit draw, a table lookup and a compare for 98.5 % of samples, about
+//! ten times cheaper than Box-Muller's log, sqrt and sin/cos, which dominated a noisy sensor's
 //! cost in the vector environments.
+//!
+//! [`RngLanes`] holds the generators of a pack of closed loops side by side and draws in all
+//! of them at once in SIMD lanes, each lane exactly its own generator's sequence.
 
+use crate::simd::PAD;
 use std::sync::OnceLock;
 
 #[derive(Debug, Clone, PartialEq)]
@@ -50,15 +54,8 @@ impl Rng {
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        let s = &mut self.s;
-        let result = (s[0].wrapping_add(s[3])).rotate_left(23).wrapping_add(s[0]);
-        let t = s[1] << 17;
-        s[2] ^= s[0];
-        s[3] ^= s[1];
-        s[1] ^= s[2];
-        s[0] ^= s[3];
-        s[2] ^= t;
-        s[3] = s[3].rotate_left(45);
+        let (result, next) = xoshiro_step(self.s);
+        self.s = next;
         result
     }
 
@@ -70,13 +67,26 @@ impl Rng {
     /// Standard normal (ziggurat; see the module docs).
     pub fn normal(&mut self) -> f64 {
         let z = ziggurat();
+        let bits = self.next_u64();
+        let (i, u) = layer(bits);
+        if u.abs() < z.ratio[i] {
+            return u * z.x[i]; // inside layer i's rectangle
+        }
+        self.normal_rejected(bits)
+    }
+
+    /// The rest of a [`Rng::normal`] draw whose first `bits` fell outside their layer's
+    /// rectangle (1.5 % of draws; the loop's head tests them again and fails): the tail or the
+    /// wedge, then fresh draws until one is accepted. [`RngLanes::normal`] finishes its lanes'
+    /// rejected draws here too.
+    #[cold]
+    #[inline(never)]
+    fn normal_rejected(&mut self, mut bits: u64) -> f64 {
+        let z = ziggurat();
         loop {
-            let bits = self.next_u64();
-            // The low 8 bits pick the layer; the top 53 (independent of them) make u in [-1, 1).
-            let i = (bits & 0xff) as usize;
-            let u = 2.0 * unit(bits) - 1.0;
+            let (i, u) = layer(bits);
             if u.abs() < z.ratio[i] {
-                return u * z.x[i]; // inside layer i's rectangle
+                return u * z.x[i];
             }
             if i == 0 {
                 return self.tail(u < 0.0);
@@ -88,6 +98,7 @@ impl Rng {
             if f1 + self.uniform() * (f0 - f1) < 1.0 {
                 return x;
             }
+            bits = self.next_u64();
         }
     }
 
@@ -105,10 +116,115 @@ impl Rng {
     }
 }
 
+/// The generators of up to [`PAD`] lanes (e.g. the sensors of a pack of closed loops), their
+/// states structure-of-arrays so that a draw in every lane runs in SIMD lanes: lane j draws
+/// exactly what its own [`Rng`] would, and is left in exactly that generator's state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RngLanes {
+    /// `s[k][j]`: state word k of lane j's generator.
+    s: [[u64; PAD]; 4],
+}
+
+impl RngLanes {
+    /// Lane j holds the j-th generator (at most [`PAD`]); the lanes after them hold xoshiro's
+    /// dead all-zero state (they are never meant to draw).
+    pub fn new<'a>(rngs: impl IntoIterator<Item = &'a Rng>) -> Self {
+        let mut s = [[0; PAD]; 4];
+        for (j, rng) in rngs.into_iter().enumerate() {
+            assert!(j < PAD, "more than {PAD} generators");
+            for (k, w) in rng.s.iter().enumerate() {
+                s[k][j] = *w;
+            }
+        }
+        Self { s }
+    }
+
+    /// Lane j's generator, as it now is.
+    pub fn get(&self, j: usize) -> Rng {
+        Rng {
+            s: std::array::from_fn(|k| self.s[k][j]),
+        }
+    }
+
+    /// Puts `rng` in lane j.
+    pub fn set(&mut self, j: usize, rng: &Rng) {
+        for (k, w) in rng.s.iter().enumerate() {
+            self.s[k][j] = *w;
+        }
+    }
+
+    /// [`Rng::normal`] in every lane j < W whose bit is set in `lanes`, into `out[j]` (the
+    /// other lanes and their generators are left as they are). The first draw and its
+    /// rectangle test (98.5 % of draws accept there) run over all W lanes branch-free; a lane
+    /// whose draw was rejected finishes it with the scalar code.
+    #[inline(always)]
+    pub fn normal<const W: usize>(&mut self, lanes: u32, out: &mut [f64; PAD]) {
+        const { assert!(W <= PAD) };
+        let z = ziggurat();
+        let mut bits = [0u64; W];
+        let mut slow = 0u32; // the lanes whose draw was rejected
+                             // No closures: they would not inherit the caller's target features.
+        for j in 0..W {
+            let on = (lanes >> j) & 1 == 1;
+            let old = [self.s[0][j], self.s[1][j], self.s[2][j], self.s[3][j]];
+            let (b, next) = xoshiro_step(old);
+            for k in 0..4 {
+                self.s[k][j] = if on { next[k] } else { old[k] };
+            }
+            let (i, u) = layer(b);
+            let (ratio, x) = (z.ratio[i], z.x[i]);
+            let v = u * x;
+            let inside = u.abs() < ratio;
+            out[j] = if on & inside { v } else { out[j] };
+            bits[j] = b;
+            slow |= u32::from(on & !inside) << j;
+        }
+        while slow != 0 {
+            let j = slow.trailing_zeros() as usize;
+            slow &= slow - 1;
+            let mut rng = self.get(j);
+            out[j] = rng.normal_rejected(bits[j]);
+            self.set(j, &rng);
+        }
+    }
+}
+
+/// One xoshiro256++ step: the output of state `s` and the state after it.
+#[inline(always)]
+fn xoshiro_step(s: [u64; 4]) -> (u64, [u64; 4]) {
+    let [mut s0, mut s1, mut s2, mut s3] = s;
+    let result = (s0.wrapping_add(s3)).rotate_left(23).wrapping_add(s0);
+    let t = s1 << 17;
+    s2 ^= s0;
+    s3 ^= s1;
+    s1 ^= s2;
+    s0 ^= s3;
+    s2 ^= t;
+    s3 = s3.rotate_left(45);
+    (result, [s0, s1, s2, s3])
+}
+
 /// The top 53 bits of a draw as a number in [0, 1).
-#[inline]
+#[inline(always)]
 fn unit(bits: u64) -> f64 {
-    (bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    // `(bits >> 11) as f64`, exactly (as LLVM converts an unsigned integer): without AVX-512
+    // an integer-to-double conversion does not vectorize, these bit operations and two exact
+    // subtractions do. With m = bits >> 11 = hi 2^32 + lo: 2^84 + hi 2^32 less 2^84 + 2^52 is
+    // hi 2^32 - 2^52, an integer below 2^53 in magnitude; adding 2^52 + lo gives m < 2^53.
+    const TWO_52: u64 = 0x4330_0000_0000_0000; // 2^52 as a double
+    const TWO_84: u64 = 0x4530_0000_0000_0000; // 2^84
+    const TWO_84_52: u64 = 0x4530_0000_0010_0000; // 2^84 + 2^52
+    let m = bits >> 11;
+    let hi = f64::from_bits(TWO_84 | (m >> 32)) - f64::from_bits(TWO_84_52);
+    let lo = f64::from_bits(TWO_52 | (m & 0xffff_ffff));
+    (hi + lo) * (1.0 / (1u64 << 53) as f64)
+}
+
+/// A normal draw's layer and abscissa: the low 8 bits pick the layer, the top 53
+/// (independent of them) make u in [-1, 1).
+#[inline(always)]
+fn layer(bits: u64) -> (usize, f64) {
+    ((bits & 0xff) as usize, 2.0 * unit(bits) - 1.0)
 }
 
 /// Layers of the ziggurat.
@@ -222,5 +338,143 @@ mod tests {
             assert_eq!(a.normal().to_bits(), b.normal().to_bits());
         }
         assert_ne!(Rng::new(1).next_u64(), Rng::new(2).next_u64());
+    }
+
+    #[test]
+    fn unit_is_the_plain_conversion() {
+        let mut a = Rng::new(8);
+        let edges = [
+            0,
+            1,
+            (1 << 11) - 1,
+            1 << 11,
+            1 << 43,
+            (1 << 43) - 1,
+            u64::MAX,
+            1 << 63,
+        ];
+        for b in edges
+            .into_iter()
+            .chain((0..1_000_000).map(|_| a.next_u64()))
+        {
+            let plain = (b >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+            assert_eq!(unit(b).to_bits(), plain.to_bits(), "{b:#x}");
+        }
+    }
+
+    /// How lane j's next [`Rng::normal`] leaves the fast path: 0 inside the rectangle, 1 in the
+    /// tail (layer 0), 2 in a wedge.
+    fn path(rng: &Rng) -> usize {
+        let (i, u) = layer(rng.clone().next_u64());
+        if u.abs() < ziggurat().ratio[i] {
+            0
+        } else if i == 0 {
+            1
+        } else {
+            2
+        }
+    }
+
+    /// `steps` draws of [`RngLanes::normal::<W>`] over `n` lanes with random masks, each lane
+    /// checked bit for bit against its own [`Rng`]; returns how many draws took each path.
+    fn check_lanes<const W: usize>(
+        n: usize,
+        steps: usize,
+        draw: fn(&mut RngLanes, u32, &mut [f64; PAD]),
+    ) -> [usize; 3] {
+        let mut masks = Rng::new(1000 + n as u64);
+        let mut scalar: Vec<Rng> = (0..n)
+            .map(|j| Rng::new(((W * PAD + n) * PAD + j) as u64))
+            .collect();
+        let mut lanes = RngLanes::new(&scalar);
+        let all = if n == 32 { u32::MAX } else { (1 << n) - 1 };
+        let mut paths = [0; 3];
+        for step in 0..steps {
+            let lanes_on = match step % 64 {
+                0 => all,
+                1 => 0,
+                // each lane on with probability 3/4
+                _ => all & (masks.next_u64() as u32 | (masks.next_u64() >> 32) as u32),
+            };
+            let sentinel = f64::from_bits(0x7ff8_dead_0000_0000 | step as u64);
+            let mut out = [sentinel; PAD];
+            draw(&mut lanes, lanes_on, &mut out);
+            for (j, rng) in scalar.iter_mut().enumerate() {
+                if (lanes_on >> j) & 1 == 1 {
+                    paths[path(rng)] += 1;
+                    let want = rng.normal();
+                    assert_eq!(
+                        out[j].to_bits(),
+                        want.to_bits(),
+                        "n {n} lane {j} step {step}"
+                    );
+                } else {
+                    assert_eq!(out[j].to_bits(), sentinel.to_bits(), "lane {j} drew");
+                }
+            }
+            assert!(out[n..].iter().all(|v| v.to_bits() == sentinel.to_bits()));
+        }
+        for (j, rng) in scalar.iter().enumerate() {
+            assert_eq!(&lanes.get(j), rng, "n {n} lane {j}");
+        }
+        assert!(
+            (n..PAD).all(|j| lanes.get(j).s == [0; 4]),
+            "a spare lane moved"
+        );
+        paths
+    }
+
+    #[test]
+    fn lanes_draw_what_their_generators_draw() {
+        // Every lane count on every pack width it fits (the portable, AVX2, AVX-512 and widest).
+        for n in 1..=PAD {
+            if n <= 4 {
+                check_lanes::<4>(n, 3_000, |l, m, o| l.normal::<4>(m, o));
+            }
+            if n <= 8 {
+                check_lanes::<8>(n, 3_000, |l, m, o| l.normal::<8>(m, o));
+            }
+            if n <= 24 {
+                check_lanes::<24>(n, 3_000, |l, m, o| l.normal::<24>(m, o));
+            }
+            check_lanes::<PAD>(n, 3_000, |l, m, o| l.normal::<PAD>(m, o));
+        }
+        // Long sequences (about 200 000 draws a lane), with the rejected draws counted: the
+        // tail and the wedges both occur (about 0.03 % and 1.5 % of draws).
+        let [fast, tail, wedge] = check_lanes::<PAD>(PAD, 270_000, |l, m, o| l.normal::<PAD>(m, o));
+        assert!(tail > 500 && wedge > 30_000, "{fast} {tail} {wedge}");
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn lanes_draw_the_same_compiled_for_avx2() {
+        #[target_feature(enable = "avx2")]
+        unsafe fn draw8(l: &mut RngLanes, lanes: u32, out: &mut [f64; PAD]) {
+            l.normal::<8>(lanes, out)
+        }
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        for n in 1..=8 {
+            // SAFETY: the CPU has AVX2 (checked above).
+            check_lanes::<8>(n, 20_000, |l, m, o| unsafe { draw8(l, m, o) });
+        }
+    }
+
+    #[test]
+    fn lanes_read_back_and_set() {
+        let rngs = [Rng::new(3), Rng::new(4)];
+        let mut lanes = RngLanes::new(&rngs);
+        assert_eq!(
+            (lanes.get(0), lanes.get(1)),
+            (rngs[0].clone(), rngs[1].clone())
+        );
+        let mut b = Rng::new(5);
+        b.normal();
+        lanes.set(1, &b);
+        let mut out = [0.0; PAD];
+        lanes.normal::<4>(0b10, &mut out);
+        assert_eq!(out[1].to_bits(), b.normal().to_bits());
+        assert_eq!((lanes.get(0), lanes.get(1)), (rngs[0].clone(), b));
     }
 }
