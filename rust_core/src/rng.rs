@@ -140,6 +140,7 @@ impl RngLanes {
     }
 
     /// Lane j's generator, as it now is.
+    #[inline]
     pub fn get(&self, j: usize) -> Rng {
         Rng {
             s: std::array::from_fn(|k| self.s[k][j]),
@@ -147,6 +148,7 @@ impl RngLanes {
     }
 
     /// Puts `rng` in lane j.
+    #[inline]
     pub fn set(&mut self, j: usize, rng: &Rng) {
         for (k, w) in rng.s.iter().enumerate() {
             self.s[k][j] = *w;

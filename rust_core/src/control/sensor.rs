@@ -74,7 +74,11 @@ impl Sensor {
     /// The angles as the encoder reports them (quantized), before the noise.
     pub fn quantize(&self, x: &State) -> [f64; 2] {
         let q = self.config.quantization;
-        [quantized(x[0], q), quantized(x[1], q)]
+        if q > 0.0 {
+            [quantized(x[0], q), quantized(x[1], q)]
+        } else {
+            [x[0], x[1]] // what `quantized` gives, without its division
+        }
     }
 
     /// The next noise samples on [theta, alpha] (a level of 0 draws nothing).
@@ -102,6 +106,8 @@ impl Sensor {
 #[derive(Debug, Clone, PartialEq)]
 pub struct SensorLanes {
     quantization: [f64; PAD],
+    /// The lanes that quantize (when none of a measurement's do, it skips the divisions).
+    quantizing: u32,
     noise_std: [[f64; PAD]; 2],
     /// The lanes whose channel c (theta, alpha) is noisy (a level of 0 draws nothing).
     noisy: [u32; 2],
@@ -117,6 +123,7 @@ impl SensorLanes {
         assert!(sensors.len() <= PAD, "more than {PAD} sensors");
         let mut o = Self {
             quantization: [0.0; PAD],
+            quantizing: 0,
             noise_std: [[0.0; PAD]; 2],
             noisy: [0; 2],
             seeds: [0; PAD],
@@ -125,6 +132,9 @@ impl SensorLanes {
         };
         for (j, s) in sensors.iter().enumerate() {
             o.quantization[j] = s.config.quantization;
+            if s.config.quantization > 0.0 {
+                o.quantizing |= 1 << j;
+            }
             o.seeds[j] = s.config.seed;
             for c in 0..2 {
                 o.noise_std[c][j] = s.config.noise_std[c];
@@ -175,6 +185,13 @@ impl SensorLanes {
         lanes: u32,
         y: &mut [f64; PAD],
     ) {
+        let mut q = [0.0; W];
+        q.copy_from_slice(&angle[..W]);
+        if lanes & self.quantizing != 0 {
+            for (qj, step) in q.iter_mut().zip(&self.quantization) {
+                *qj = quantized(*qj, *step);
+            }
+        }
         let noisy = lanes & self.noisy[c];
         if noisy != 0 {
             self.rng.normal::<W>(noisy, y);
@@ -185,8 +202,11 @@ impl SensorLanes {
             } else {
                 0.0
             };
-            let q = quantized(angle[j], self.quantization[j]);
-            y[j] = if (lanes >> j) & 1 == 1 { q + n } else { y[j] };
+            y[j] = if (lanes >> j) & 1 == 1 {
+                q[j] + n
+            } else {
+                y[j]
+            };
         }
     }
 }
