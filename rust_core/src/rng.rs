@@ -155,19 +155,33 @@ impl RngLanes {
         }
     }
 
-    /// [`Rng::normal`] in every lane j < W whose bit is set in `lanes`, into `out[j]` (the
-    /// other lanes and their generators are left as they are). The first draw and its
-    /// rectangle test (98.5 % of draws accept there) run over all W lanes branch-free; a lane
-    /// whose draw was rejected finishes it with the scalar code.
+    /// [`Rng::normal`] in every lane j < W whose bit is set in `lanes`, into `out[j]`; the
+    /// generators of the other lanes are left as they are, their `out[j]` overwritten with a
+    /// value of no meaning. The first draw and its rectangle test (98.5 % of draws accept
+    /// there) run over all W lanes branch-free; a lane whose draw was rejected finishes it
+    /// with the scalar code.
     #[inline(always)]
     pub fn normal<const W: usize>(&mut self, lanes: u32, out: &mut [f64; PAD]) {
-        const { assert!(W <= PAD) };
+        // Every lane on, the common case, has its own copy of the loop, without the selects
+        // that keep the off lanes' states: LLVM makes them masked stores, slow on AMD's CPUs.
+        if lanes == u32::MAX >> (32 - W) {
+            self.normal_in::<W, true>(lanes, out)
+        } else {
+            self.normal_in::<W, false>(lanes, out)
+        }
+    }
+
+    /// [`RngLanes::normal`], every lane on if `ALL`.
+    #[inline(always)]
+    fn normal_in<const W: usize, const ALL: bool>(&mut self, lanes: u32, out: &mut [f64; PAD]) {
+        const { assert!(W >= 1 && W <= PAD) };
         let z = ziggurat();
         let mut bits = [0u64; W];
-        let mut slow = 0u32; // the lanes whose draw was rejected
-                             // No closures: they would not inherit the caller's target features.
+        // The lanes whose draw was rejected.
+        let mut slow = 0u32;
+        // No closures: they would not inherit the caller's target features.
         for j in 0..W {
-            let on = (lanes >> j) & 1 == 1;
+            let on = ALL || (lanes >> j) & 1 == 1;
             let old = [self.s[0][j], self.s[1][j], self.s[2][j], self.s[3][j]];
             let (b, next) = xoshiro_step(old);
             for k in 0..4 {
@@ -175,11 +189,9 @@ impl RngLanes {
             }
             let (i, u) = layer(b);
             let (ratio, x) = (z.ratio[i], z.x[i]);
-            let v = u * x;
-            let inside = u.abs() < ratio;
-            out[j] = if on & inside { v } else { out[j] };
+            out[j] = u * x; // a rejected draw's is replaced below
             bits[j] = b;
-            slow |= u32::from(on & !inside) << j;
+            slow |= u32::from(on & !(u.abs() < ratio)) << j;
         }
         while slow != 0 {
             let j = slow.trailing_zeros() as usize;
@@ -410,11 +422,16 @@ mod tests {
                         want.to_bits(),
                         "n {n} lane {j} step {step}"
                     );
-                } else {
-                    assert_eq!(out[j].to_bits(), sentinel.to_bits(), "lane {j} drew");
                 }
             }
-            assert!(out[n..].iter().all(|v| v.to_bits() == sentinel.to_bits()));
+            assert!(out[W..].iter().all(|v| v.to_bits() == sentinel.to_bits()));
+            if step % 97 == 0 {
+                // The lanes that did not draw did not move.
+                assert!(
+                    (0..n).all(|j| lanes.get(j) == scalar[j]),
+                    "n {n} step {step}"
+                );
+            }
         }
         for (j, rng) in scalar.iter().enumerate() {
             assert_eq!(&lanes.get(j), rng, "n {n} lane {j}");

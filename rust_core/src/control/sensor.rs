@@ -106,7 +106,7 @@ impl Sensor {
 #[derive(Debug, Clone, PartialEq)]
 pub struct SensorLanes {
     quantization: [f64; PAD],
-    /// The lanes that quantize (when none of a measurement's do, it skips the divisions).
+    /// The lanes that quantize (when none does, a measurement skips the divisions).
     quantizing: u32,
     noise_std: [[f64; PAD]; 2],
     /// The lanes whose channel c (theta, alpha) is noisy (a level of 0 draws nothing).
@@ -159,8 +159,10 @@ impl SensorLanes {
     }
 
     /// [`Sensor::measure`] in every lane j < W whose bit is set in `lanes` (lanes in use:
-    /// those [`SensorLanes::new`] was given): `y[0][j]`, `y[1][j]` from `theta[j]`, `alpha[j]`
-    /// (the other lanes are left as they are).
+    /// those [`SensorLanes::new`] was given): `y[0][j]`, `y[1][j]` from `theta[j]`, `alpha[j]`.
+    /// The other lanes draw nothing and get their sensor's noiseless measurement (as if its
+    /// noise levels were 0; an unused lane measures exactly): writing every lane, with no
+    /// select on `lanes`, keeps LLVM from making the stores masked ones (slow on AMD's CPUs).
     #[inline(always)]
     pub fn measure<const W: usize>(
         &mut self,
@@ -187,7 +189,7 @@ impl SensorLanes {
     ) {
         let mut q = [0.0; W];
         q.copy_from_slice(&angle[..W]);
-        if lanes & self.quantizing != 0 {
+        if self.quantizing != 0 {
             for (qj, step) in q.iter_mut().zip(&self.quantization) {
                 *qj = quantized(*qj, *step);
             }
@@ -202,11 +204,7 @@ impl SensorLanes {
             } else {
                 0.0
             };
-            y[j] = if (lanes >> j) & 1 == 1 {
-                q[j] + n
-            } else {
-                y[j]
-            };
+            y[j] = q[j] + n;
         }
     }
 }
@@ -379,12 +377,19 @@ mod tests {
             measure(&mut lanes, &theta, &alpha, lanes_on, &mut y);
             for j in 0..PAD {
                 let got = [y[0][j].to_bits(), y[1][j].to_bits()];
-                if j < n && (lanes_on >> j) & 1 == 1 {
-                    let want = scalar[j].measure(&State::new(theta[j], alpha[j], 0.0, 0.0));
-                    assert_eq!(got, want.map(f64::to_bits), "n {n} lane {j} step {step}");
+                let x = State::new(theta[j], alpha[j], 0.0, 0.0);
+                let want = if j >= W {
+                    [sentinel; 2]
+                } else if j >= n {
+                    [theta[j] + 0.0, alpha[j] + 0.0]
+                } else if (lanes_on >> j) & 1 == 1 {
+                    scalar[j].measure(&x)
                 } else {
-                    assert_eq!(got, [sentinel.to_bits(); 2], "lane {j} measured");
-                }
+                    let mut noiseless = scalar[j].clone();
+                    noiseless.config.noise_std = [0.0; 2];
+                    noiseless.measure(&x)
+                };
+                assert_eq!(got, want.map(f64::to_bits), "n {n} lane {j} step {step}");
             }
         }
         for (j, s) in scalar.iter_mut().enumerate() {
