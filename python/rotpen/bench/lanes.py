@@ -1,7 +1,8 @@
 """`rotpen bench` rows of the closed loop in SIMD lanes (packs of cases ticked together in the
 core) against the scalar loop (one case at a time), per core, for the 'observer' and
 'swing-up' scenarios and the nonlinear observer: on the default kernel, and on AVX2 too where
-the default is wider. The sweep end to end on the lanes and on the scalar path is in `loops`;
+the default is wider; and the same cases' plants alone in a BatchPlant, the floor of a tick in
+lanes. The sweep end to end on the lanes and on the scalar path is in `loops`;
 the targets of both are in `targets`. Each ratio compares contenders timed alternating."""
 
 from __future__ import annotations
@@ -44,7 +45,17 @@ def _loop_specs(scenario_name: str, estimator: str | None, kernels: list[str | N
             return lambda: _core.run_sweep(base, rows, drow, seeds, 1, kernel)
         return sized
 
-    return {str(k): (make(k), lambda n: n * ticks, LOOP_CASES, 1 << 20) for k in kernels}
+    def plant(n: int) -> Callable[[], Any]:
+        # The same plants and ticks with the input held at 0: what the loop in lanes costs at
+        # least (its plant step), the ceiling of its ratio to the scalar loop.
+        b = _core.BatchPlant(np.tile(prow, (n, 1)), np.tile(np.asarray(sc["plant"]["x0"], float), (n, 1)),
+                             substeps=sc["plant"]["substeps"], threads=1)
+        u = np.zeros((ticks, n))
+        return lambda: (b.reset(), b.run(u, sc["dt"], record=False))
+
+    specs = {str(k): (make(k), lambda n: n * ticks, LOOP_CASES, 1 << 20) for k in kernels}
+    specs["plant"] = (plant, lambda n: n * ticks, LOOP_CASES, 1 << 20)
+    return specs
 
 
 def run(out: Results, seconds: float) -> None:
@@ -60,5 +71,7 @@ def run(out: Results, seconds: float) -> None:
         out.record(f"lanes_{key}", f"{what}, cases of {LOOP_SECONDS:g} s (own noise seeds) in lanes, one "
                    "_core.run_sweep call, 1 thread", timed["None"])
         out.record(f"scalar_{key}", "the same cases on the scalar loop (timed alternating)", timed["scalar"])
+        out.record(f"lanes_plant_{key}", "their plants alone in a BatchPlant, the same ticks and substeps, "
+                   "1 thread (the lanes' floor)", timed["plant"])
         for k in alt:
             out.record(f"lanes_{key}_{k}", f"the same cases in lanes, kernel '{k}'", timed[k])

@@ -107,6 +107,10 @@ TARGETS: list[Target] = [
              target, (f"lanes_{key}{suffix}",))
       for key, target in (("observer", 8.0), ("swing_up", 8.0), ("nl_observer", 5.0))
       for kind, suffix in (("", ""), (" (avx2)", "_avx2"))],
+    # What no loop in lanes can beat: its plants' step alone (the BatchPlant) against the scalar loop.
+    *[_ratio(f"ceiling: the plants of '{key}' alone in lanes vs the scalar loop", f"lanes_plant_{key}",
+             f"scalar_{key}", target, (f"lanes_plant_{key}",))
+      for key, target in (("observer", 8.0), ("swing_up", 8.0), ("nl_observer", 5.0))],
     *[_ratio(f"sweep end to end, lanes vs scalar path, {t} thread(s)", f"sweep_e2e_t{t}", f"sweep_e2e_scalar_t{t}",
              5.0, (f"sweep_e2e_scalar_t{t}",)) for t in (1, 2)],
     _ratio("sweep end to end, 2 threads vs 1", "sweep_e2e_t2", "sweep_e2e_t1", 1.7),

@@ -787,6 +787,11 @@ impl<X: External> ClosedLoop<X> {
         self.estimator.as_mut()
     }
 
+    /// The sensor (for a driver that measures elsewhere).
+    pub(crate) fn sensor(&self) -> &Sensor {
+        &self.sensor
+    }
+
     /// The blocks a driver that runs the tick elsewhere (`sim::lanes`) reads its numbers from
     /// and hands rare events to: sensor, state feedback, swing-up, reference generator.
     pub(crate) fn blocks_mut(

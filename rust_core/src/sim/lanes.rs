@@ -28,6 +28,7 @@
 #![allow(clippy::needless_range_loop)]
 use crate::control::estimator::{Estimator, EstimatorError, EstimatorKind};
 use crate::control::reference::{arrived, filtered_next, held_next, hold_limit};
+use crate::control::sensor::{Sensor, SensorLanes};
 use crate::control::swing_up::{clamp, SwingLaw};
 use crate::control::{ReferenceGenerator, StateFeedback};
 use crate::plant::model::{
@@ -166,6 +167,20 @@ unsafe fn run_avx512(
 
 /// One value per lane.
 type Col = [f64; PAD];
+
+/// `$obj.$method::<W>(args)` with W the lane width `$w` of a lane type (a constant per
+/// monomorphization, so the match folds away): the lane blocks take their width as a const
+/// generic, which a lane type's associated constant cannot be given as directly.
+macro_rules! by_width {
+    ($w:expr, $obj:ident.$method:ident($($arg:expr),*)) => {
+        match $w {
+            4 => $obj.$method::<4>($($arg),*),
+            8 => $obj.$method::<8>($($arg),*),
+            24 => $obj.$method::<24>($($arg),*),
+            _ => $obj.$method::<PAD>($($arg),*),
+        }
+    };
+}
 
 /// The linear observers of a pack, in lanes: x_hat = Phi x_hat + Gamma0 w0 + Gamma1 dw per
 /// lane, with each lane's own discretization.
@@ -419,6 +434,10 @@ fn run_lanes<L: Lane>(
         }
     }
     let mut b = Blocks::new(&mut loops[..n]);
+    let mut sensors = {
+        let refs: Vec<&Sensor> = loops.iter().map(|cl| cl.sensor()).collect();
+        SensorLanes::new(&refs)
+    };
     let k = ModelConstants {
         a1: L::load(&kc[0]),
         c1: L::load(&kc[1]),
@@ -448,11 +467,7 @@ fn run_lanes<L: Lane>(
             r[col::T][j] = tick as f64 * b.dt[j];
         }
         // Step 1: measure.
-        for j in set_bits(alive) {
-            let xj = State::new(x[0][j], x[1][j], x[2][j], x[3][j]);
-            let yj = loops[j].blocks_mut().0.measure(&xj);
-            (y[0][j], y[1][j]) = (yj[0], yj[1]);
-        }
+        by_width!(L::W, sensors.measure(&x[0], &x[1], alive, &mut y));
         // Step 2: estimate.
         if let Some(lin) = &mut linear {
             let bad = lin.update::<L>(&y, tick == 0, alive);
