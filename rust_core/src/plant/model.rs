@@ -9,6 +9,7 @@ use crate::plant::params::{ParamError, Params, NUM_PARAMS};
 use crate::simd::real::{Real, StageTrig};
 use crate::simd::trig::{sin_cos, Trig};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
+use std::hint::select_unpredictable;
 
 /// State [theta, alpha, theta_dot, alpha_dot] in rad and rad/s.
 pub type State = SVector<f64, 4>;
@@ -643,26 +644,41 @@ fn dr_alpha_minus(dr: Vector2<f64>, dh: Matrix2<f64>, qdd: Vector2<f64>) -> Vect
 /// Wraps an angle to (-pi, pi].
 #[inline]
 pub fn wrap_angle(a: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    let x = a + PI;
-    // rem_euclid(x, TAU) without its software fmod for x within one turn either side of
-    // [0, TAU) (every angle a loop wraps): fmod is exact, and so are x and x - TAU (Sterbenz),
-    // while x < 0 takes the same rounded x + TAU as rem_euclid; the bits are the same.
-    let r = if (0.0..TAU).contains(&x) {
-        x
-    } else if (TAU..2.0 * TAU).contains(&x) {
-        x - TAU
-    } else if (-TAU..0.0).contains(&x) {
-        x + TAU
-    } else {
-        x.rem_euclid(TAU)
-    };
-    let w = r - PI;
-    if w == -PI {
-        PI
+    let w = wrap_angle_near(a);
+    if w.is_nan() {
+        wrap_angle_far(a)
     } else {
         w
     }
+}
+
+/// [`wrap_angle`] of `a` for `a + pi` within one turn either side of [0, 2 pi) (every angle a
+/// loop wraps), NaN otherwise (then [`wrap_angle`] takes its general path). Selects, not
+/// branches, so a loop over lanes vectorizes it.
+#[inline(always)]
+pub fn wrap_angle_near(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let x = a + PI;
+    // rem_euclid(x, TAU) without its software fmod: within these turns fmod is exact, and so
+    // are x and x - TAU (Sterbenz), while x < 0 takes the same rounded x + TAU as rem_euclid;
+    // the bits are the same.
+    let r = select_unpredictable(x < 0.0, x + TAU, select_unpredictable(x >= TAU, x - TAU, x));
+    let near = (-TAU..2.0 * TAU).contains(&x);
+    wrapped(select_unpredictable(near, r, f64::NAN) - PI)
+}
+
+/// [`wrap_angle`] through rem_euclid (any angle, NaN for a non-finite one).
+#[cold]
+fn wrap_angle_far(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    wrapped((a + PI).rem_euclid(TAU) - PI)
+}
+
+/// -pi, the one value of [-pi, pi) outside (-pi, pi], as pi.
+#[inline(always)]
+fn wrapped(w: f64) -> f64 {
+    use std::f64::consts::PI;
+    select_unpredictable(w == -PI, PI, w)
 }
 
 #[cfg(test)]

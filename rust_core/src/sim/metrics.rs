@@ -9,6 +9,7 @@
 
 use crate::plant::model::wrap_angle;
 use crate::sim::closed_loop::{col, LoopConfig, LoopResult, NCOL};
+use std::hint::select_unpredictable;
 
 /// The paper's requirements: |alpha| < 15 deg, |V| < 6 V, 5 % overshoot, 2 s settling.
 pub const MAX_ALPHA_DEG: f64 = 15.0;
@@ -160,10 +161,10 @@ impl Summary {
 
 /// When a signal settled for good: the time after its last excursion out of its band.
 #[derive(Debug, Clone, Copy)]
-struct Settle {
-    any_out: bool,
-    last_out: bool,
-    t_after: f64,
+pub(crate) struct Settle {
+    pub(crate) any_out: bool,
+    pub(crate) last_out: bool,
+    pub(crate) t_after: f64,
 }
 
 impl Default for Settle {
@@ -180,12 +181,16 @@ impl Settle {
     /// One sample at `t`: inside the band or not (NaN counts as outside).
     #[inline]
     fn push(&mut self, inside: bool, t: f64) {
-        if !inside {
-            self.any_out = true;
-            self.last_out = true;
-        } else if self.last_out {
-            self.last_out = false;
-            self.t_after = t;
+        *self = self.pushed(inside, t);
+    }
+
+    /// The state after one sample (selects only, so a loop over lanes vectorizes it).
+    #[inline(always)]
+    pub(crate) fn pushed(self, inside: bool, t: f64) -> Self {
+        Self {
+            any_out: self.any_out | !inside,
+            last_out: !inside,
+            t_after: select_unpredictable(inside & self.last_out, t, self.t_after),
         }
     }
 
@@ -203,13 +208,13 @@ impl Settle {
 }
 
 #[derive(Debug, Clone)]
-struct WaypointAcc {
-    k0: Option<usize>,
-    t0: f64,
-    step: f64,
-    sign: f64,
-    max_signed_err: f64,
-    settle: Settle,
+pub(crate) struct WaypointAcc {
+    pub(crate) k0: Option<usize>,
+    pub(crate) t0: f64,
+    pub(crate) step: f64,
+    pub(crate) sign: f64,
+    pub(crate) max_signed_err: f64,
+    pub(crate) settle: Settle,
 }
 
 impl Default for WaypointAcc {
@@ -225,43 +230,100 @@ impl Default for WaypointAcc {
     }
 }
 
-fn max_nan(acc: f64, v: f64) -> f64 {
-    // NaN propagates: a non-finite record must not look good.
-    if acc.is_nan() || v.is_nan() {
-        f64::NAN
-    } else {
-        acc.max(v)
-    }
+// The rules a row is judged by, each stated once: the scalar `Summarizer` and the lanes'
+// (`sim::lane_metrics`) both call them. Non-short-circuit logic and selects rather than
+// branches (which LLVM would fill with the work of one side and predicate), so a loop over
+// lanes vectorizes them.
+
+/// The larger of `acc` and `v`; NaN propagates: a non-finite record must not look good.
+#[inline(always)]
+pub(crate) fn max_nan(acc: f64, v: f64) -> f64 {
+    select_unpredictable(acc.is_nan() | v.is_nan(), f64::NAN, acc.max(v))
+}
+
+/// |alpha| from `wrapped` = `wrap_angle(alpha)`; NaN for a non-finite alpha.
+#[inline(always)]
+pub(crate) fn abs_alpha(alpha: f64, wrapped: f64) -> f64 {
+    select_unpredictable(alpha.is_finite(), wrapped.abs(), f64::NAN)
+}
+
+/// A row in balance mode (the swing-up handed over).
+#[inline(always)]
+pub(crate) fn is_balance_mode(mode: f64) -> bool {
+    mode == 1.0
+}
+
+/// A hand-over at row `k`: balance mode on the first row or after a lower mode.
+#[inline(always)]
+pub(crate) fn is_catch(k: usize, mode: f64, prev_mode: f64) -> bool {
+    is_balance_mode(mode) & ((k == 0) | (mode > prev_mode))
+}
+
+/// After a catch, the pendulum is lost: back in swing-up mode, or |alpha| beyond
+/// [`LOST_ANGLE_DEG`] (or NaN).
+#[inline(always)]
+pub(crate) fn is_lost(mode: f64, alpha_abs: f64) -> bool {
+    (mode == 0.0) | !(alpha_abs <= LOST_ANGLE_DEG.to_radians())
+}
+
+/// Upright while balancing: |alpha| below [`MAX_ALPHA_DEG`] (NaN is not).
+#[inline(always)]
+pub(crate) fn is_upright(alpha_abs: f64) -> bool {
+    alpha_abs < MAX_ALPHA_DEG.to_radians()
+}
+
+/// The waypoint column `idx` names one of `n` waypoints (it is NaN before the reference runs).
+#[inline(always)]
+pub(crate) fn names_waypoint(idx: f64, n: f64) -> bool {
+    idx.is_finite() & (idx >= 0.0) & (idx.fract() == 0.0) & (idx < n)
+}
+
+/// The arm error `err` within the settling band of a waypoint's `step` (NaN is outside).
+#[inline(always)]
+pub(crate) fn in_band(err: f64, step: f64) -> bool {
+    err.abs() <= SETTLING_BAND * step.abs()
+}
+
+/// A row at time `t` counts towards the estimator RMS.
+#[inline(always)]
+pub(crate) fn in_rms_window(t: f64) -> bool {
+    t >= RMS_FROM
+}
+
+/// The estimator's angle errors (alpha's wrapped) within [`CONVERGED_TOL`] (NaN is not).
+#[inline(always)]
+pub(crate) fn has_converged(e_theta: f64, e_alpha: f64) -> bool {
+    (e_theta.abs() < CONVERGED_TOL) & (e_alpha.abs() < CONVERGED_TOL)
 }
 
 /// Reduces a stream of record rows to a [`Summary`]; reuse it across cases (`reset`), its
 /// buffers keep their capacity.
 #[derive(Debug, Clone, Default)]
 pub struct Summarizer {
-    swing: bool,
-    controller: bool,
-    estimator: bool,
-    basis: Basis,
-    waypoints_deg: Vec<f64>,
-    k: usize,
-    max_abs_u: f64,
-    prev_mode: f64,
-    catch_time: Option<f64>,
-    catches: u64,
-    lost: bool,
-    balancing: bool,
-    balance_rows: usize,
-    max_abs_alpha: f64,
-    max_abs_u_balance: f64,
-    upright: bool,
-    acc: Vec<WaypointAcc>,
+    pub(crate) swing: bool,
+    pub(crate) controller: bool,
+    pub(crate) estimator: bool,
+    pub(crate) basis: Basis,
+    pub(crate) waypoints_deg: Vec<f64>,
+    pub(crate) k: usize,
+    pub(crate) max_abs_u: f64,
+    pub(crate) prev_mode: f64,
+    pub(crate) catch_time: Option<f64>,
+    pub(crate) catches: u64,
+    pub(crate) lost: bool,
+    pub(crate) balancing: bool,
+    pub(crate) balance_rows: usize,
+    pub(crate) max_abs_alpha: f64,
+    pub(crate) max_abs_u_balance: f64,
+    pub(crate) upright: bool,
+    pub(crate) acc: Vec<WaypointAcc>,
     /// The waypoint whose segment is open, and the target of the previous one.
-    current: Option<usize>,
-    prev_target: f64,
-    err_sq: [f64; 4],
-    err_n: usize,
-    converged: Settle,
-    last_state: [f64; 4],
+    pub(crate) current: Option<usize>,
+    pub(crate) prev_target: f64,
+    pub(crate) err_sq: [f64; 4],
+    pub(crate) err_n: usize,
+    pub(crate) converged: Settle,
+    pub(crate) last_state: [f64; 4],
 }
 
 impl Summarizer {
@@ -306,26 +368,17 @@ impl Summarizer {
         let t = row[col::T];
         let u_abs = row[col::U].abs();
         self.max_abs_u = max_nan(self.max_abs_u, u_abs);
-        let alpha_abs = wrap_angle(row[col::X + 1]).abs();
-        let alpha_abs = if row[col::X + 1].is_finite() {
-            alpha_abs
-        } else {
-            f64::NAN
-        };
+        let alpha = row[col::X + 1];
+        let alpha_abs = abs_alpha(alpha, wrap_angle(alpha));
         if self.swing {
             let mode = row[col::MODE];
-            if mode == 1.0 {
-                if self.catch_time.is_none() {
-                    self.catch_time = Some(t);
-                    self.balancing = true;
-                }
-                if k == 0 || mode > self.prev_mode {
-                    self.catches += 1;
-                }
+            if is_balance_mode(mode) && self.catch_time.is_none() {
+                self.first_catch(t);
             }
-            if self.catch_time.is_some()
-                && (mode == 0.0 || !(alpha_abs <= LOST_ANGLE_DEG.to_radians()))
-            {
+            if is_catch(k, mode, self.prev_mode) {
+                self.catches += 1;
+            }
+            if self.catch_time.is_some() && is_lost(mode, alpha_abs) {
                 self.lost = true;
             }
             self.prev_mode = mode;
@@ -334,7 +387,7 @@ impl Summarizer {
             self.balance_rows += 1;
             self.max_abs_alpha = max_nan(self.max_abs_alpha, alpha_abs);
             self.max_abs_u_balance = max_nan(self.max_abs_u_balance, u_abs);
-            if !(alpha_abs < MAX_ALPHA_DEG.to_radians()) {
+            if !is_upright(alpha_abs) {
                 self.upright = false;
             }
         }
@@ -347,14 +400,13 @@ impl Summarizer {
                 *ej = row[col::X + j] - row[col::X_HAT + j];
             }
             e[1] = wrap_angle(e[1]);
-            if t >= RMS_FROM {
+            if in_rms_window(t) {
                 for (acc, ej) in self.err_sq.iter_mut().zip(e) {
                     *acc += ej * ej;
                 }
                 self.err_n += 1;
             }
-            let angle_err = max_nan(e[0].abs(), e[1].abs());
-            self.converged.push(angle_err < CONVERGED_TOL, t);
+            self.converged.push(has_converged(e[0], e[1]), t);
         }
         self.last_state = [
             row[col::X],
@@ -368,35 +420,44 @@ impl Summarizer {
     fn push_waypoint(&mut self, k: usize, t: f64, row: &[f64; NCOL]) {
         let idx = row[col::WAYPOINT];
         let target = row[col::WAYPOINT_THETA];
-        if !(idx.is_finite() && idx >= 0.0) || idx.fract() != 0.0 {
+        if !names_waypoint(idx, self.acc.len() as f64) {
             return;
         }
         let i = idx as usize;
-        if i >= self.acc.len() {
-            return;
-        }
         let theta = row[col::X];
         if self.current != Some(i) {
-            // A new segment: its step is from the previous target (or the arm's angle).
-            let prev = if self.current.is_some() {
-                self.prev_target
-            } else {
-                theta
-            };
-            self.current = Some(i);
-            let w = &mut self.acc[i];
-            if w.k0.is_none() {
-                w.k0 = Some(k);
-                w.t0 = t;
-                w.step = target - prev;
-                w.sign = w.step.signum();
-            }
+            self.open_segment(i, k, t, theta, target);
         }
         self.prev_target = target;
         let w = &mut self.acc[i];
         let err = theta - target;
         w.max_signed_err = max_nan(w.max_signed_err, w.sign * err);
-        w.settle.push(err.abs() <= SETTLING_BAND * w.step.abs(), t);
+        w.settle.push(in_band(err, w.step), t);
+    }
+
+    /// The first hand-over to the balance controller, at `t`: the balancing phase begins.
+    pub(crate) fn first_catch(&mut self, t: f64) {
+        self.catch_time = Some(t);
+        self.balancing = true;
+    }
+
+    /// Waypoint `i`'s segment opens at row `k` (time `t`, arm angle `theta`, tracked target
+    /// `target`); on its first opening its step is from the previous target (or the arm's
+    /// angle).
+    pub(crate) fn open_segment(&mut self, i: usize, k: usize, t: f64, theta: f64, target: f64) {
+        let prev = if self.current.is_some() {
+            self.prev_target
+        } else {
+            theta
+        };
+        self.current = Some(i);
+        let w = &mut self.acc[i];
+        if w.k0.is_none() {
+            w.k0 = Some(k);
+            w.t0 = t;
+            w.step = target - prev;
+            w.sign = w.step.signum();
+        }
     }
 
     /// The summary of the rows pushed so far, with the run's own report.
