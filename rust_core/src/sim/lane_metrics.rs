@@ -9,8 +9,10 @@
 //! reset and stored back into (a copy of) it at finish. Rare events take a per-lane scalar path
 //! found by a lane-wise test: a first catch, a waypoint's segment opening (only the open
 //! segment is in lanes), an angle that needs `wrap_angle`'s general path (far from one turn,
-//! or not finite), and a change of the lanes pushed (a lane left out keeps its state in its
-//! [`Summarizer`], so the hot loops update every lane without keeping the others' values).
+//! or not finite), a re-entry into a settling band, a row naming no waypoint once one is
+//! open, and a change of the lanes pushed (a lane left out keeps its state in its
+//! [`Summarizer`]). So the hot loops mostly write every lane: a select keeping some lanes'
+//! values would be compiled to a masked store, slow on some processors.
 
 use crate::plant::model::{wrap_angle, wrap_angle_near};
 use crate::sim::closed_loop::{col, LoopConfig, LoopResult, NCOL};
@@ -91,19 +93,16 @@ impl SettleLanes {
         self.t_after[j] = s.t_after;
     }
 
-    /// Lane `j`'s sample where `on`.
+    /// Lane `j`'s sample where `on`, but its time after the excursion: that is `t_after` if
+    /// this returns true (a re-entry, rare: see [`SummarizerLanes::push`]).
     #[inline(always)]
-    fn push(&mut self, j: usize, on: bool, inside: bool, t: f64) {
+    fn push(&mut self, j: usize, on: bool, inside: bool, t: f64, t_after: &mut f64) -> bool {
         let s = self.get(j);
         let n = s.pushed(inside, t);
-        self.set(
-            j,
-            Settle {
-                any_out: sel(on, n.any_out, s.any_out),
-                last_out: sel(on, n.last_out, s.last_out),
-                t_after: sel(on, n.t_after, s.t_after),
-            },
-        );
+        self.any_out.set(j, sel(on, n.any_out, s.any_out));
+        self.last_out.set(j, sel(on, n.last_out, s.last_out));
+        *t_after = n.t_after;
+        on & s.reenters(inside)
     }
 }
 
@@ -144,7 +143,6 @@ pub struct SummarizerLanes {
     settle: SettleLanes,
     err_sq: [[f64; PAD]; 4],
     err_n: [usize; PAD],
-    /// Pushed without an estimator too (then never read).
     converged: SettleLanes,
     last_state: [[f64; PAD]; 4],
 }
@@ -216,16 +214,28 @@ impl SummarizerLanes {
             let catch =
                 self.swing.get(j) & is_balance_mode(rows[col::MODE][j]) & !self.caught.get(j);
             let idx = rows[col::WAYPOINT][j];
-            let opens = names_waypoint(idx, self.n_waypoints[j]) & (idx != self.current[j]);
-            rare |= on & (far | catch | opens);
+            let names = names_waypoint(idx, self.n_waypoints[j]);
+            let opens = names & (idx != self.current[j]);
+            // A row naming no waypoint while a segment is open keeps the previous target.
+            let keeps = !names & !self.current[j].is_nan();
+            rare |= on & (far | catch | opens | keeps);
         }
-        if rare {
-            self.rare_lanes::<W>(rows, lanes, &mut alpha, &mut err[1]);
-        }
+        let mut kept = [0.0; W];
+        let keeps = if rare {
+            self.rare_lanes::<W>(rows, lanes, &mut alpha, &mut err[1], &mut kept)
+        } else {
+            0
+        };
         // NaN stays NaN and -inf leaves any other value as it is: a max left unchanged.
         let none = f64::NEG_INFINITY;
         let mut rms = [false; W];
+        // Re-entries into a band (rare) set the time after the excursion below, from here:
+        // a select keeping every other lane's value would be a masked store, slow.
+        let (mut settle_after, mut converged_after) = ([0.0; W], [0.0; W]);
+        let (mut settles, mut converges) = ([false; W], [false; W]);
+        let mut reentry = false;
         for j in 0..W {
+            let on = lanes & BIT[j] != 0;
             let u_abs = rows[col::U][j].abs();
             self.max_abs_u[j] = max_nan(self.max_abs_u[j], u_abs);
             let alpha_abs = abs_alpha(x[1][j], alpha[j]);
@@ -246,16 +256,37 @@ impl SummarizerLanes {
             let wp = names_waypoint(rows[col::WAYPOINT][j], self.n_waypoints[j]);
             let target = rows[col::WAYPOINT_THETA][j];
             let e = x[0][j] - target;
-            self.prev_target[j] = sel(wp, target, self.prev_target[j]);
+            // Rows naming no waypoint: before the first segment opens the previous target is
+            // not read, after it the lanes in `keeps` get theirs back below.
+            self.prev_target[j] = target;
             let signed = sel(wp, self.sign[j] * e, none);
             self.max_signed_err[j] = max_nan(self.max_signed_err[j], signed);
-            self.settle.push(j, wp, in_band(e, self.step[j]), t[j]);
+            let inside = in_band(e, self.step[j]);
+            settles[j] = on & self.settle.push(j, wp, inside, t[j], &mut settle_after[j]);
             // The estimator.
-            rms[j] = self.estimator.get(j) & in_rms_window(t[j]);
+            let est = self.estimator.get(j);
+            rms[j] = est & in_rms_window(t[j]);
             self.err_n[j] += usize::from(rms[j]);
-            self.converged
-                .push(j, true, has_converged(err[0][j], err[1][j]), t[j]);
+            let inside = has_converged(err[0][j], err[1][j]);
+            converges[j] = on
+                & self
+                    .converged
+                    .push(j, est, inside, t[j], &mut converged_after[j]);
+            reentry |= settles[j] | converges[j];
             self.k[j] += 1;
+        }
+        if reentry | (keeps != 0) {
+            for j in 0..W {
+                if settles[j] {
+                    self.settle.t_after[j] = settle_after[j];
+                }
+                if converges[j] {
+                    self.converged.t_after[j] = converged_after[j];
+                }
+                if keeps & BIT[j] != 0 {
+                    self.prev_target[j] = kept[j];
+                }
+            }
         }
         // Per column, so that no inner loop has a condition fixed within it (LLVM would split
         // the loop over lanes on it). The sums are never -0, so adding +0 leaves them as they
@@ -290,7 +321,8 @@ impl SummarizerLanes {
     }
 
     /// The per-lane path of [`Self::push`]: the angles the fast wrap left NaN, first catches,
-    /// and the segments this row opens.
+    /// the segments this row opens, and the lanes whose previous target this row keeps (into
+    /// `kept`; the mask of them is returned).
     #[cold]
     #[inline(never)]
     fn rare_lanes<const W: usize>(
@@ -299,7 +331,9 @@ impl SummarizerLanes {
         lanes: u32,
         alpha: &mut [f64; W],
         e_alpha: &mut [f64; W],
-    ) {
+        kept: &mut [f64; W],
+    ) -> u32 {
+        let mut keeps = 0;
         for j in (0..W).filter(|&j| lanes & BIT[j] != 0) {
             let a = rows[col::X + 1][j];
             if alpha[j].is_nan() {
@@ -317,7 +351,12 @@ impl SummarizerLanes {
                 self.cold[j] = s;
             }
             let idx = rows[col::WAYPOINT][j];
-            if names_waypoint(idx, self.n_waypoints[j]) && idx != self.current[j] {
+            if !names_waypoint(idx, self.n_waypoints[j]) {
+                if !self.current[j].is_nan() {
+                    kept[j] = self.prev_target[j];
+                    keeps |= BIT[j];
+                }
+            } else if idx != self.current[j] {
                 let mut s = std::mem::take(&mut self.cold[j]);
                 self.store_segment(j, &mut s);
                 let (theta, target) = (rows[col::X][j], rows[col::WAYPOINT_THETA][j]);
@@ -326,6 +365,7 @@ impl SummarizerLanes {
                 self.cold[j] = s;
             }
         }
+        keeps
     }
 
     /// What lane `j`'s [`Summarizer::finish`] returns.

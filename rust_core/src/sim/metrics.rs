@@ -190,8 +190,14 @@ impl Settle {
         Self {
             any_out: self.any_out | !inside,
             last_out: !inside,
-            t_after: select_unpredictable(inside & self.last_out, t, self.t_after),
+            t_after: select_unpredictable(self.reenters(inside), t, self.t_after),
         }
+    }
+
+    /// The sample is back in the band: the time after the excursion changes.
+    #[inline(always)]
+    pub(crate) fn reenters(&self, inside: bool) -> bool {
+        inside & self.last_out
     }
 
     /// `start` if it never left the band, the time after its last excursion if it ended
