@@ -9,6 +9,7 @@ use crate::plant::params::{ParamError, Params, NUM_PARAMS};
 use crate::simd::real::{Real, StageTrig};
 use crate::simd::trig::{sin_cos, Trig};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
+use std::hint::select_unpredictable;
 
 /// State [theta, alpha, theta_dot, alpha_dot] in rad and rad/s.
 pub type State = SVector<f64, 4>;
@@ -643,45 +644,41 @@ fn dr_alpha_minus(dr: Vector2<f64>, dh: Matrix2<f64>, qdd: Vector2<f64>) -> Vect
 /// Wraps an angle to (-pi, pi].
 #[inline]
 pub fn wrap_angle(a: f64) -> f64 {
-    if a.abs() <= WRAP_NEAR {
-        wrap_near(a)
-    } else {
-        let r = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU);
-        half_turn_down(r)
-    }
-}
-
-/// |a| up to which [`wrap_near`] gives [`wrap_angle`]'s bits: a + pi is then well inside
-/// [-2 pi, 4 pi), where its formulas are exact (every angle a loop wraps, nearly).
-pub const WRAP_NEAR: f64 = 2.5 * std::f64::consts::PI;
-
-/// [`wrap_angle`] for |a| <= [`WRAP_NEAR`], without branches (a loop over lanes vectorizes):
-/// x = a + pi, then rem_euclid(x, 2 pi) without its software fmod: for x in [-2 pi, 4 pi) fmod
-/// is exact, and so are x and x - 2 pi (Sterbenz), while x < 0 takes the same rounded x + 2 pi
-/// as rem_euclid; the bits are the same.
-#[inline(always)]
-pub fn wrap_near(a: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    let x = a + PI;
-    let r = if x < 0.0 {
-        x + TAU
-    } else if x >= TAU {
-        x - TAU
-    } else {
-        x
-    };
-    half_turn_down(r)
-}
-
-/// r - pi, with -pi mapped to pi (the wrapped range is (-pi, pi]).
-#[inline(always)]
-fn half_turn_down(r: f64) -> f64 {
-    let w = r - std::f64::consts::PI;
-    if w == -std::f64::consts::PI {
-        std::f64::consts::PI
+    let w = wrap_angle_near(a);
+    if w.is_nan() {
+        wrap_angle_far(a)
     } else {
         w
     }
+}
+
+/// [`wrap_angle`] of `a` for `a + pi` within one turn either side of [0, 2 pi) (every angle a
+/// loop wraps), NaN otherwise (then [`wrap_angle`] takes its general path). Selects, not
+/// branches, so a loop over lanes vectorizes it.
+#[inline(always)]
+pub fn wrap_angle_near(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let x = a + PI;
+    // rem_euclid(x, TAU) without its software fmod: within these turns fmod is exact, and so
+    // are x and x - TAU (Sterbenz), while x < 0 takes the same rounded x + TAU as rem_euclid;
+    // the bits are the same.
+    let r = select_unpredictable(x < 0.0, x + TAU, select_unpredictable(x >= TAU, x - TAU, x));
+    let near = (-TAU..2.0 * TAU).contains(&x);
+    wrapped(select_unpredictable(near, r, f64::NAN) - PI)
+}
+
+/// [`wrap_angle`] through rem_euclid (any angle, NaN for a non-finite one).
+#[cold]
+fn wrap_angle_far(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    wrapped((a + PI).rem_euclid(TAU) - PI)
+}
+
+/// -pi, the one value of [-pi, pi) outside (-pi, pi], as pi.
+#[inline(always)]
+fn wrapped(w: f64) -> f64 {
+    use std::f64::consts::PI;
+    select_unpredictable(w == -PI, PI, w)
 }
 
 #[cfg(test)]

@@ -32,15 +32,15 @@ use crate::control::sensor::{Sensor, SensorLanes};
 use crate::control::swing_up::{clamp, SwingLaw};
 use crate::control::{ReferenceGenerator, StateFeedback};
 use crate::plant::model::{
-    out_of_range, rk4, wrap_angle, wrap_near, ModelConstants, State, StepSizes, STATE_BOUNDS,
-    WRAP_NEAR,
+    out_of_range, rk4, wrap_angle, wrap_angle_near, ModelConstants, State, StepSizes, STATE_BOUNDS,
 };
 use crate::plant::scalar::{check_step, StepError};
 use crate::sim::closed_loop::{
     col, estimator_message, plant_message, pulse_voltage, unseen_message, ClosedLoop, Feedback,
-    LoopResult, NCOL,
+    LoopConfig, LoopResult, NCOL,
 };
-use crate::sim::metrics::{Basis, Summarizer, Summary};
+use crate::sim::lane_metrics::SummarizerLanes;
+use crate::sim::metrics::{Basis, Summary};
 
 // The SIMD items of this module, all imported here (the batch's lane types and trig).
 use crate::plant::batch::Kernel;
@@ -94,16 +94,16 @@ pub fn pack_width(kernel: Kernel) -> usize {
 }
 
 /// Runs the loops of one pack (at most [`pack_width`]`(kernel)`, all of one [`PackKind`])
-/// from their initial states to the end, each scored by its summarizer in `summarizers` (as
-/// many as loops; reset here); returns the summaries in order. `kernel` must be available on
-/// this CPU ([`Kernel::available`]).
+/// from their initial states to the end, each scored in its lane of `sums` (reset here, its
+/// buffers reused across packs); returns the summaries in order. `kernel` must be available
+/// on this CPU ([`Kernel::available`]).
 pub fn run_pack(
     loops: &mut [ClosedLoop],
-    summarizers: &mut [Summarizer],
+    sums: &mut SummarizerLanes,
     kernel: Kernel,
 ) -> Vec<Summary> {
     let n = loops.len();
-    assert!(n <= pack_width(kernel) && summarizers.len() >= n);
+    assert!(n <= pack_width(kernel));
     assert!(
         kernel.lanes().available(),
         "kernel {} unavailable",
@@ -118,10 +118,8 @@ pub fn run_pack(
         "mixed pack"
     );
     let mut outs = vec![LoopResult::default(); n];
-    for (cl, s) in loops.iter().zip(summarizers.iter_mut()) {
-        s.reset(&cl.config, Basis::TrueState);
-    }
-    let sums = &mut summarizers[..n];
+    let configs: Vec<&LoopConfig> = loops.iter().map(|cl| &cl.config).collect();
+    sums.reset(&configs, Basis::TrueState);
     match kernel.lanes() {
         Kernel::X4 => run_lanes::<f64x4>(loops, sums, &mut outs, kind),
         #[cfg(target_arch = "x86_64")]
@@ -132,7 +130,10 @@ pub fn run_pack(
         Kernel::Avx512 => unsafe { run_avx512(loops, sums, &mut outs, kind) },
         _ => run_lanes::<f64x8>(loops, sums, &mut outs, kind),
     }
-    sums.iter().zip(&outs).map(|(s, o)| s.finish(o)).collect()
+    outs.iter()
+        .enumerate()
+        .map(|(j, o)| sums.finish(j, o))
+        .collect()
 }
 
 /// [`run_lanes`] on the AVX2 kernel's lanes, compiled with AVX2.
@@ -143,7 +144,7 @@ pub fn run_pack(
 #[target_feature(enable = "avx2")]
 unsafe fn run_avx2(
     loops: &mut [ClosedLoop],
-    sums: &mut [Summarizer],
+    sums: &mut SummarizerLanes,
     outs: &mut [LoopResult],
     kind: PackKind,
 ) {
@@ -158,7 +159,7 @@ unsafe fn run_avx2(
 #[target_feature(enable = "avx512f")]
 unsafe fn run_avx512(
     loops: &mut [ClosedLoop],
-    sums: &mut [Summarizer],
+    sums: &mut SummarizerLanes,
     outs: &mut [LoopResult],
     kind: PackKind,
 ) {
@@ -400,7 +401,7 @@ type Rows = [Col; NCOL];
 #[inline(always)]
 fn run_lanes<L: Lane>(
     loops: &mut [ClosedLoop],
-    sums: &mut [Summarizer],
+    sums: &mut SummarizerLanes,
     outs: &mut [LoopResult],
     kind: PackKind,
 ) {
@@ -554,12 +555,8 @@ fn run_lanes<L: Lane>(
             failed |= v.out_of_range(bound);
             v.store(c);
         }
+        by_width!(L::W, sums.push(&r, alive));
         for j in set_bits(alive) {
-            let mut row = [0.0; NCOL];
-            for (v, c) in row.iter_mut().zip(&r) {
-                *v = c[j];
-            }
-            sums[j].push(&row);
             outs[j].steps = tick + 1;
         }
         for j in set_bits(alive & failed) {
@@ -606,14 +603,14 @@ fn run_lanes<L: Lane>(
 }
 
 /// `wrap_angle` of every lane of `a` (of `-a` with `negate`): the branch-free near path in
-/// every lane, the full function only in the lanes (if any) beyond it.
+/// every lane, the full function only in the lanes (if any) it leaves NaN.
 #[inline(always)]
 fn wrap_lanes<L: Lane>(a: &Col, negate: bool) -> Col {
     let mut out = [0.0; PAD];
     for j in 0..L::W {
-        out[j] = wrap_near(if negate { -a[j] } else { a[j] });
+        out[j] = wrap_angle_near(if negate { -a[j] } else { a[j] });
     }
-    for j in set_bits(L::load(a).out_of_range(WRAP_NEAR)) {
+    for j in set_bits(L::load(&out).out_of_range(f64::MAX)) {
         out[j] = wrap_angle(if negate { -a[j] } else { a[j] });
     }
     out
@@ -716,6 +713,7 @@ mod tests {
     use crate::plant::params::Params;
     use crate::rng::Rng;
     use crate::sim::closed_loop::{Feedback, LoopConfig, Pulse};
+    use crate::sim::metrics::Summarizer;
     use crate::sim::sweep::run_case;
     use std::f64::consts::PI;
 
@@ -797,7 +795,7 @@ mod tests {
                 .iter()
                 .map(|(m, d, c)| ClosedLoop::new(*m, *d, c.clone()).unwrap())
                 .collect();
-            let mut sums = vec![Summarizer::default(); loops.len()];
+            let mut sums = SummarizerLanes::default();
             out.extend(run_pack(&mut loops, &mut sums, kernel));
         }
         out

@@ -9,6 +9,7 @@ use crate::parallel::{Rows, Threads};
 use crate::plant::batch::Kernel;
 use crate::plant::model::Pendulum;
 use crate::sim::closed_loop::{ClosedLoop, LoopConfig, LoopResult};
+use crate::sim::lane_metrics::SummarizerLanes;
 use crate::sim::lanes::{pack_width, run_pack, PackKind};
 use crate::sim::metrics::{Basis, Summarizer, Summary};
 use std::borrow::Borrow;
@@ -47,12 +48,13 @@ impl Default for Engine {
     }
 }
 
-/// Builds and runs cases `range` in packs of uniform [`PackKind`] on `kernel`'s lanes (at most
-/// `summarizers.len()` a pack); invalid cases are summaries with their reason.
+/// Builds and runs cases `range` (at most a pack's width) in packs of uniform [`PackKind`] on
+/// `kernel`'s lanes, scored by `scores` (the lanes', and the scalar one for the cases the
+/// scalar loop runs); invalid cases are summaries with their reason.
 fn run_chunk<C: Borrow<Case>>(
     range: std::ops::Range<usize>,
     case: &(impl Fn(usize) -> C + Sync),
-    summarizers: &mut [Summarizer],
+    scores: &mut (SummarizerLanes, Summarizer),
     kernel: Kernel,
 ) -> Vec<Summary> {
     let mut out: Vec<Option<Summary>> = vec![None; range.len()];
@@ -62,7 +64,7 @@ fn run_chunk<C: Borrow<Case>>(
         if matches!(c.borrow(), Ok((m, _, _)) if m.require_frictionless("").is_err()) {
             // The lanes step the frictionless model: a plant with Coulomb friction runs on the
             // scalar loop (the reference), so every engine gives the same rows.
-            out[slot] = Some(run_case(c.borrow(), &mut summarizers[0]));
+            out[slot] = Some(run_case(c.borrow(), &mut scores.1));
             continue;
         }
         let built = match c.borrow() {
@@ -86,7 +88,7 @@ fn run_chunk<C: Borrow<Case>>(
     for (_, slots, mut loops) in groups {
         for (slot, s) in slots
             .into_iter()
-            .zip(run_pack(&mut loops, summarizers, kernel))
+            .zip(run_pack(&mut loops, &mut scores.0, kernel))
         {
             out[slot] = Some(s);
         }
@@ -96,8 +98,8 @@ fn run_chunk<C: Borrow<Case>>(
 
 /// Runs cases 0..n in parallel on `threads` and `engine` (a lane kernel must be available on
 /// this CPU) and returns their summaries in order; `case(i)` builds or lends case i. One case a
-/// task on the scalar loop, one pack a task on the lanes, with a summarizer per case of a pack
-/// kept by each thread. Identical for any thread count and engine.
+/// task on the scalar loop, one pack a task on the lanes, with the scorers (a pack's lanes,
+/// a scalar one) kept by each thread. Identical for any thread count and engine.
 pub fn run_each<C: Borrow<Case>>(
     threads: Threads,
     n: usize,
@@ -120,7 +122,7 @@ pub fn run_each<C: Borrow<Case>>(
             let w = pack_width(kernel);
             threads.run_parts(
                 Rows::new(&mut out, w),
-                || vec![Summarizer::default(); w],
+                || (SummarizerLanes::default(), Summarizer::default()),
                 |sums, p, rows| {
                     let start = p * w;
                     let summaries = run_chunk(start..start + rows.len(), &case, sums, kernel);
