@@ -297,6 +297,11 @@ impl NonlinearObserver {
         self.held.u
     }
 
+    /// The sample y_{k-1} the next update interpolates from (None before the first update).
+    pub fn held_sample(&self) -> Option<[f64; 2]> {
+        self.held.y_prev
+    }
+
     pub fn reset(&mut self, x_hat0: State) {
         self.x_hat = x_hat0;
         self.held = Held::EMPTY;

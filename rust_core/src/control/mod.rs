@@ -6,6 +6,7 @@
 pub mod design;
 pub mod estimator;
 pub mod feedback;
+pub mod observer_lanes;
 pub mod place;
 pub mod reference;
 pub mod sensor;

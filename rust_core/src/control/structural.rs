@@ -86,7 +86,7 @@ pub fn place_observer_structural(
 }
 
 /// (d1, d2) of the theta and alpha channels (see [`place_observer_structural`]).
-fn channel_coefficients(poles: &[C64; 4]) -> Result<[(f64, f64); 2], PlaceError> {
+pub(crate) fn channel_coefficients(poles: &[C64; 4]) -> Result<[(f64, f64); 2], PlaceError> {
     let is_real = is_real_pole;
     let conj_of = |p: C64, q: C64| is_conjugate(p, q) && !is_real(p);
     let coeffs = |p: C64, q: C64| -> Result<(f64, f64), PlaceError> {
