@@ -1,7 +1,8 @@
 //! The closed loop of a pack of cases at once: up to [`pack_width`] loops, each with its own
 //! plant, design, gains, seeds, initial state and configuration, ticked together, their
-//! plants (and linear observers) stepped in the SIMD lanes of the batch kernels, and each case
-//! scored by its own [`Summarizer`] as its rows come (nothing is recorded).
+//! plants (and linear and nonlinear observers) stepped in the SIMD lanes of the batch
+//! kernels, and each case scored by its own [`Summarizer`] as its rows come (nothing is
+//! recorded).
 //!
 //! The tick is [`ClosedLoop`]'s own, in its order, shared rather than rewritten: per lane the
 //! loop measures (`ClosedLoop::measure`), estimates (`estimate`), and decides the input and
@@ -14,19 +15,22 @@
 //! (tested in `lanes_equal_the_scalar_loop`). The plant's RK4 is the same generic function on
 //! lanes, the same IEEE operations in the same order (no FMA contraction), with libm's
 //! `f64::sin_cos` per lane where the scalar plant calls it (the batch's exact trig); the
-//! linear observer's update is nalgebra's order of operations written out on lanes; every
+//! linear observer's update is nalgebra's order of operations written out on lanes, the
+//! nonlinear observer's is [`NonlinearLanes`] (the scalar update's operations on lanes); every
 //! other block is the scalar block itself, per lane. The sensor noise of a case is drawn from
 //! its own generator in the same sequence as in the scalar loop.
 //!
-//! What runs where: the plant and the linear observer in lanes; the nonlinear observer and the
-//! EKF per lane with their scalar code (their cost is a pole placement, resp. a 4 x 4 matrix
-//! exponential, at every tick: branchy scalar algebra that does not vectorize). A pack is
-//! uniform in [`PackKind`] (the lane-wise linear observer or not, and the plant's RK4
-//! substeps, which the lanes share); [`crate::sim::sweep`] groups cases by it.
+//! What runs where: the plant and the linear and nonlinear observers in lanes (a nonlinear
+//! observer placing by KNV runs its own scalar code inside [`NonlinearLanes`]); the EKF per
+//! lane with its scalar code (its cost is a 4 x 4 matrix exponential at every tick: branchy
+//! scalar algebra that does not vectorize). A pack is uniform in [`PackKind`] (its
+//! estimator kind, and the plant's RK4 substeps, which the lanes share);
+//! [`crate::sim::sweep`] groups cases by it.
 
 // The lane loops index several columns by the same lane j.
 #![allow(clippy::needless_range_loop)]
-use crate::control::estimator::{Estimator, EstimatorError, EstimatorKind};
+use crate::control::estimator::{Estimator, EstimatorError, EstimatorKind, NonlinearObserver};
+use crate::control::observer_lanes::NonlinearLanes;
 use crate::control::reference::{arrived, filtered_next, held_next, hold_limit};
 use crate::control::swing_up::{clamp, SwingLaw};
 use crate::control::{ReferenceGenerator, StateFeedback};
@@ -54,7 +58,7 @@ use wide::{f64x4, f64x8};
 /// code branches per pack, not per lane) and the plant's RK4 substeps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PackKind {
-    /// The estimator (the linear observer runs in lanes, the others per lane).
+    /// The estimator (the linear and nonlinear observers run in lanes, the EKF per lane).
     pub estimator: EstimatorKind,
     /// What the controller sees.
     pub feedback: Feedback,
@@ -249,6 +253,18 @@ impl LinearLanes {
     }
 }
 
+/// The nonlinear observers of a pack in lanes, from the loops' own (None if a loop has none).
+fn nonlinear_lanes(loops: &[ClosedLoop]) -> Option<NonlinearLanes> {
+    let obs: Vec<&NonlinearObserver> = loops
+        .iter()
+        .filter_map(|cl| match cl.estimator() {
+            Some(Estimator::Nonlinear(o)) => Some(o),
+            _ => None,
+        })
+        .collect();
+    (obs.len() == loops.len()).then(|| NonlinearLanes::new(&obs))
+}
+
 /// The indices of the set bits of `mask`, lowest first.
 #[inline(always)]
 fn set_bits(mut mask: u32) -> impl Iterator<Item = usize> {
@@ -435,7 +451,11 @@ fn run_lanes<L: Lane>(
         sixth: L::load(&h[2]),
     };
     let mut linear = (kind.estimator == EstimatorKind::Linear).then(|| LinearLanes::new(loops));
-    let per_lane_estimator = !matches!(kind.estimator, EstimatorKind::None | EstimatorKind::Linear);
+    let mut nonlinear = (kind.estimator == EstimatorKind::Nonlinear)
+        .then(|| nonlinear_lanes(loops))
+        .flatten();
+    let per_lane_estimator = !matches!(kind.estimator, EstimatorKind::None | EstimatorKind::Linear)
+        && nonlinear.is_none();
     let mut r: Rows = [[f64::NAN; PAD]; NCOL];
     let (mut y, mut seen, mut u) = ([z; 2], [z; 4], z);
     let mut refused_mask = 0u32;
@@ -461,6 +481,18 @@ fn run_lanes<L: Lane>(
                 alive &= !(1 << j);
             }
             for (c, xh) in r[col::X_HAT..col::X_HAT + 4].iter_mut().zip(&lin.x_hat) {
+                *c = *xh;
+            }
+        } else if let Some(nl) = &mut nonlinear {
+            let (bad, failed) = nl.update::<L>(&y, &b.dt, alive);
+            for j in set_bits(failed) {
+                b.warnings[j] += 1;
+            }
+            for j in set_bits(bad) {
+                outs[j].error = Some(estimator_message(r[col::T][j], &EstimatorError::Diverged));
+                alive &= !(1 << j);
+            }
+            for (c, xh) in r[col::X_HAT..col::X_HAT + 4].iter_mut().zip(nl.estimate()) {
                 *c = *xh;
             }
         } else if per_lane_estimator {
@@ -574,6 +606,9 @@ fn run_lanes<L: Lane>(
         }
         if let Some(lin) = &mut linear {
             lin.u = u;
+        }
+        if let Some(nl) = &mut nonlinear {
+            nl.set_input(&u);
         }
         // The lanes go on from the new states; lanes out of the run restart from a benign
         // state (no fallback trig on huge or NaN angles).
