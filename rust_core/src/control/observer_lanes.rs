@@ -1,11 +1,12 @@
 //! The nonlinear observers of a pack in SIMD lanes ([`NonlinearLanes`]): per lane exactly
 //! [`NonlinearObserver::update`], bit for bit, for the closed loop in lanes (`sim::lanes`).
 //!
-//! The scalar update's arithmetic is written out over [`Real`] in its own order of
-//! operations: the Jacobian's rows ([`jacobian_rows`], `Pendulum::jacobians` without friction),
-//! the structural gain ([`structural_gain`], `place_observer_structural` for the pendulum's
-//! A and C), and `rk4_tv` of x' = f(x, u) + L (y(s) - C x) (nalgebra's products column by
-//! column, no FMA contraction); the sin/cos is `sin_cos_lanes`, the model's own.
+//! The scalar update's arithmetic, on lanes: the Jacobian's rows and the structural gain are
+//! the very functions the scalar code calls (`ModelConstants::jacobian_rows`,
+//! `structural::structural_gain`, generic over `Real`), and `rk4_tv` of
+//! x' = f(x, u) + L (y(s) - C x) is written out in its order of operations (nalgebra's
+//! products column by column, no FMA contraction); the sin/cos is `sin_cos_lanes`, the
+//! model's own.
 //!
 //! What stays scalar: a lane whose observer places by KNV, whose model has Coulomb friction
 //! (never in a pack: packs are frictionless) or whose poles the closed form refuses runs
@@ -15,88 +16,12 @@
 // The lane loops index several columns by the same lane j.
 #![allow(clippy::needless_range_loop)]
 use crate::control::estimator::{EstimatorError, NonlinearObserver};
-use crate::control::structural::{channel_coefficients, Placement};
+use crate::control::structural::{channel_coefficients, structural_gain, Placement};
 use crate::plant::model::{ModelConstants, State};
-use crate::simd::real::Real;
 use crate::simd::{sin_cos_lanes, Lane, PAD};
 
 /// One value per lane.
 type Col = [f64; PAD];
-
-/// Rows 3 and 4 of the Jacobian df/dx at alpha's (s, c), the rates (td, ad) and the input u,
-/// as [d/d alpha, d/d theta_dot, d/d alpha_dot] (its first column is 0, its first two rows
-/// [0 I]): `Pendulum::jacobians` of the frictionless model, operation for operation.
-#[inline(always)]
-pub fn jacobian_rows<T: Real>(
-    k: &ModelConstants<T>,
-    s: T,
-    c: T,
-    td: T,
-    ad: T,
-    u: T,
-) -> [[T; 3]; 2] {
-    let sp = T::splat;
-    let s2 = sp(2.0) * s * c;
-    let c2 = c * c - s * s;
-    // H^-1 and r (`ModelConstants::inverse_mass_and_rhs`).
-    let h11 = k.a1 + k.c1 * s * s;
-    let h12 = -k.h12 * c;
-    let inv_det = sp(1.0) / (h11 * k.h22 - h12 * h12);
-    let hinv = [
-        [k.h22 * inv_det, -h12 * inv_det],
-        [-h12 * inv_det, h11 * inv_det],
-    ];
-    let r = [
-        k.kv * u - k.br_eff * td - k.c1 * s2 * ad * td - k.h12 * s * ad * ad,
-        sp(0.5) * k.c1 * s2 * td * td - k.bp * ad + k.gt * s,
-    ];
-    let qdd = mat2_vec(&hinv, r);
-    // dH/d alpha q_dd, its (1, 1) entry the literal 0 the scalar code multiplies by.
-    let dh = [[k.c1 * s2, k.h12 * s], [k.h12 * s, sp(0.0)]];
-    let dh_qdd = mat2_vec(&dh, qdd);
-    let dr_dalpha = [
-        sp(-2.0) * k.c1 * c2 * ad * td - k.h12 * c * ad * ad,
-        k.c1 * c2 * td * td + k.gt * c,
-    ];
-    let dr_dtd = [-k.br_eff - k.c1 * s2 * ad, k.c1 * s2 * td];
-    let dr_dad = [-k.c1 * s2 * td - sp(2.0) * k.h12 * s * ad, -k.bp];
-    let d_alpha = mat2_vec(&hinv, [dr_dalpha[0] - dh_qdd[0], dr_dalpha[1] - dh_qdd[1]]);
-    let d_td = mat2_vec(&hinv, dr_dtd);
-    let d_ad = mat2_vec(&hinv, dr_dad);
-    [
-        [d_alpha[0], d_td[0], d_ad[0]],
-        [d_alpha[1], d_td[1], d_ad[1]],
-    ]
-}
-
-/// A 2 x 2 matrix (rows) times a vector, in nalgebra's order (column 0's product first).
-#[inline(always)]
-fn mat2_vec<T: Real>(m: &[[T; 2]; 2], v: [T; 2]) -> [T; 2] {
-    [
-        m[0][0] * v[0] + m[0][1] * v[1],
-        m[1][0] * v[0] + m[1][1] * v[1],
-    ]
-}
-
-/// The structural observer gain L (4 x 2, rows) for the Jacobian rows `a` (of
-/// [`jacobian_rows`]) and the channels' `d = [d1_theta, d2_theta, d1_alpha, d2_alpha]`
-/// (`channel_coefficients`): L1 = A22 + D1, L2 = A21 + A22 L1 + D2, operation for operation
-/// as `place_observer_structural`.
-#[inline(always)]
-pub fn structural_gain<T: Real>(a: &[[T; 3]; 2], d: &[T; 4]) -> [[T; 2]; 4] {
-    let a21 = [[T::splat(0.0), a[0][0]], [T::splat(0.0), a[1][0]]];
-    let a22 = [[a[0][1], a[0][2]], [a[1][1], a[1][2]]];
-    let l1 = [[a22[0][0] + d[0], a22[0][1]], [a22[1][0], a22[1][1] + d[2]]];
-    let mut l2 = [[a21[0][0]; 2]; 2];
-    for i in 0..2 {
-        for j in 0..2 {
-            l2[i][j] = a21[i][j] + (a22[i][0] * l1[0][j] + a22[i][1] * l1[1][j]);
-        }
-    }
-    l2[0][0] = l2[0][0] + d[1];
-    l2[1][1] = l2[1][1] + d[3];
-    [l1[0], l1[1], l2[0], l2[1]]
-}
 
 /// What the observer's right-hand side holds over a step: the model, the input, the gain and
 /// the samples y_{k-1} and dy = y_k - y_{k-1} (`interpolate`'s difference).
@@ -330,15 +255,15 @@ impl NonlinearLanes {
         let u = L::load(&self.u);
         // The gain at x_hat; a lane whose Jacobian is not finite keeps its previous one.
         let sc0 = sin_cos_lanes(x0[1]);
-        let a = jacobian_rows(&k, sc0.0, sc0.1, x0[2], x0[3], u);
+        let [j2, j3] = k.jacobian_rows(sc0.0, sc0.1, x0[2], x0[3], u, None);
         let mut place_failed = 0;
-        for row in &a {
-            for v in row {
-                place_failed |= v.out_of_range(f64::MAX);
-            }
+        for v in [j2[0], j2[1], j2[2], j3[0], j3[1], j3[2]] {
+            place_failed |= v.out_of_range(f64::MAX);
         }
-        let d = load4(&self.d);
-        let placed = structural_gain(&a, &d);
+        let zero = L::splat(0.0);
+        let a21 = [[zero, j2[0]], [zero, j3[0]]];
+        let a22 = [[j2[1], j2[2]], [j3[1], j3[2]]];
+        let placed = structural_gain(&a21, &a22, &load4(&self.d));
         let mut gain = placed;
         for r in 0..4 {
             for c in 0..2 {

@@ -4,6 +4,7 @@
 //! configured with.
 
 use crate::control::place::{is_conjugate, is_real_pole, place_observer, PlaceError};
+use crate::simd::real::Real;
 use nalgebra::{Complex, SMatrix};
 
 type C64 = Complex<f64>;
@@ -71,18 +72,32 @@ pub fn place_observer_structural(
         return Err(PlaceError::NotStructured);
     }
     let [(d1t, d2t), (d1a, d2a)] = channel_coefficients(poles)?;
-    let a21 = a.fixed_view::<2, 2>(2, 0);
-    let a22 = a.fixed_view::<2, 2>(2, 2);
-    let mut l1 = a22.clone_owned();
-    l1[(0, 0)] += d1t;
-    l1[(1, 1)] += d1a;
-    let mut l2 = a21 + a22 * l1;
-    l2[(0, 0)] += d2t;
-    l2[(1, 1)] += d2a;
-    let mut l = SMatrix::<f64, 4, 2>::zeros();
-    l.fixed_view_mut::<2, 2>(0, 0).copy_from(&l1);
-    l.fixed_view_mut::<2, 2>(2, 0).copy_from(&l2);
-    Ok(l)
+    let block = |r: usize, c: usize| {
+        [
+            [a[(r, c)], a[(r, c + 1)]],
+            [a[(r + 1, c)], a[(r + 1, c + 1)]],
+        ]
+    };
+    let l = structural_gain(&block(2, 0), &block(2, 2), &[d1t, d2t, d1a, d2a]);
+    Ok(SMatrix::<f64, 4, 2>::from_fn(|r, c| l[r][c]))
+}
+
+/// The closed form of [`place_observer_structural`] on A's lower blocks A21, A22 (rows) and
+/// the channels' `d = [d1_theta, d2_theta, d1_alpha, d2_alpha]`: L (4 x 2, rows) = [L1; L2]
+/// with L1 = A22 + D1, L2 = A21 + A22 L1 + D2 (the products in nalgebra's order), for f64
+/// and for lanes (`control::observer_lanes`).
+#[inline(always)]
+pub fn structural_gain<T: Real>(a21: &[[T; 2]; 2], a22: &[[T; 2]; 2], d: &[T; 4]) -> [[T; 2]; 4] {
+    let l1 = [[a22[0][0] + d[0], a22[0][1]], [a22[1][0], a22[1][1] + d[2]]];
+    let mut l2 = *a21;
+    for i in 0..2 {
+        for j in 0..2 {
+            l2[i][j] = a21[i][j] + (a22[i][0] * l1[0][j] + a22[i][1] * l1[1][j]);
+        }
+    }
+    l2[0][0] = l2[0][0] + d[1];
+    l2[1][1] = l2[1][1] + d[3];
+    [l1[0], l1[1], l2[0], l2[1]]
 }
 
 /// (d1, d2) of the theta and alpha channels (see [`place_observer_structural`]).

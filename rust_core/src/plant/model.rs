@@ -146,16 +146,11 @@ impl ModelConstants<f64> {
         ad: f64,
         u: f64,
     ) -> (Matrix2<f64>, Vector2<f64>) {
-        let s2 = 2.0 * s * c;
-        let h11 = self.a1 + self.c1 * s * s;
-        let h12 = -self.h12 * c;
-        let inv_det = 1.0 / (h11 * self.h22 - h12 * h12);
-        let hinv = Matrix2::new(self.h22, -h12, -h12, h11) * inv_det;
-        let r = Vector2::new(
-            self.kv * u - self.br_eff * td - self.c1 * s2 * ad * td - self.h12 * s * ad * ad,
-            0.5 * self.c1 * s2 * td * td - self.bp * ad + self.gt * s,
-        );
-        (hinv, r)
+        let (h, r) = self.inverse_mass_and_rhs_sc(s, c, td, ad, u);
+        (
+            Matrix2::new(h[0][0], h[0][1], h[1][0], h[1][1]),
+            Vector2::new(r[0], r[1]),
+        )
     }
 
     /// The constants of a validated parameter set; refuses a set whose constants are not
@@ -234,6 +229,69 @@ impl ModelConstants<f64> {
 }
 
 impl<T: Real> ModelConstants<T> {
+    /// H^-1 (rows) and r of [`ModelConstants::inverse_mass_and_rhs`], for f64 and lanes.
+    #[inline(always)]
+    pub fn inverse_mass_and_rhs_sc(&self, s: T, c: T, td: T, ad: T, u: T) -> ([[T; 2]; 2], [T; 2]) {
+        let s2 = T::splat(2.0) * s * c;
+        let h11 = self.a1 + self.c1 * s * s;
+        let h12 = -self.h12 * c;
+        let inv_det = T::splat(1.0) / (h11 * self.h22 - h12 * h12);
+        let hinv = [
+            [self.h22 * inv_det, -h12 * inv_det],
+            [-h12 * inv_det, h11 * inv_det],
+        ];
+        let r = [
+            self.kv * u - self.br_eff * td - self.c1 * s2 * ad * td - self.h12 * s * ad * ad,
+            T::splat(0.5) * self.c1 * s2 * td * td - self.bp * ad + self.gt * s,
+        ];
+        (hinv, r)
+    }
+
+    /// Rows 3 and 4 of the Jacobians at alpha's (s, c), the rates (td, ad) and the input u,
+    /// each [df/d alpha, df/d theta_dot, df/d alpha_dot, df/du] (df/dx's first column is 0,
+    /// its first two rows [0 I]): d q_dd / dz = H^-1 (dr/dz - dH/dz q_dd), with `friction`'s
+    /// torques and their slopes d tau / d rate added where the model has it.
+    #[inline(always)]
+    pub fn jacobian_rows(
+        &self,
+        s: T,
+        c: T,
+        td: T,
+        ad: T,
+        u: T,
+        friction: Option<([T; 2], [T; 2])>,
+    ) -> [[T; 4]; 2] {
+        let sp = T::splat;
+        let s2 = sp(2.0) * s * c;
+        let c2 = c * c - s * s;
+        let (hinv, mut r) = self.inverse_mass_and_rhs_sc(s, c, td, ad, u);
+        if let Some((tau, _)) = friction {
+            r = [r[0] + tau[0], r[1] + tau[1]];
+        }
+        let qdd = mat2_vec(&hinv, r);
+        // dH/d alpha, its (1, 1) entry a 0 that is multiplied (as a matrix entry is).
+        let dh = [[self.c1 * s2, self.h12 * s], [self.h12 * s, sp(0.0)]];
+        let dh_qdd = mat2_vec(&dh, qdd);
+        let dr_dalpha = [
+            sp(-2.0) * self.c1 * c2 * ad * td - self.h12 * c * ad * ad,
+            self.c1 * c2 * td * td + self.gt * c,
+        ];
+        let mut dr_dtd = [-self.br_eff - self.c1 * s2 * ad, self.c1 * s2 * td];
+        let mut dr_dad = [-self.c1 * s2 * td - sp(2.0) * self.h12 * s * ad, -self.bp];
+        if let Some((_, slopes)) = friction {
+            dr_dtd[0] = dr_dtd[0] + slopes[0];
+            dr_dad[1] = dr_dad[1] + slopes[1];
+        }
+        let d_alpha = mat2_vec(&hinv, [dr_dalpha[0] - dh_qdd[0], dr_dalpha[1] - dh_qdd[1]]);
+        let d_td = mat2_vec(&hinv, dr_dtd);
+        let d_ad = mat2_vec(&hinv, dr_dad);
+        let d_u = mat2_vec(&hinv, [self.kv, sp(0.0)]);
+        [
+            [d_alpha[0], d_td[0], d_ad[0], d_u[0]],
+            [d_alpha[1], d_td[1], d_ad[1], d_u[1]],
+        ]
+    }
+
     /// x_dot = f(x, u) given (s, c) = (sin x[1], cos x[1]): the model's arithmetic, written
     /// out once for one pendulum and for SIMD lanes (no FMA contraction: the same IEEE
     /// operations in the same order, so the same bits in every lane type).
@@ -578,39 +636,18 @@ impl Pendulum {
     /// Analytic Jacobians (df/dx, df/du) at any (x, u):
     /// d q_dd / dz = H^-1 (dr/dz - dH/dz q_dd).
     pub fn jacobians(&self, x: &State, u: f64) -> (Mat4, State) {
-        let k = &self.k;
         let (s, c) = sin_cos(x[1]);
-        let (td, ad) = (x[2], x[3]);
-        let s2 = 2.0 * s * c;
-        let c2 = c * c - s * s;
-        let (hinv, r) = self.inverse_mass_and_rhs(s, c, td, ad, u);
-        let qdd = hinv * r;
-
-        let dh_dalpha = Matrix2::new(k.c1 * s2, k.h12 * s, k.h12 * s, 0.0);
-        let dr_dalpha = Vector2::new(
-            -2.0 * k.c1 * c2 * ad * td - k.h12 * c * ad * ad,
-            k.c1 * c2 * td * td + k.gt * c,
-        );
-        let mut dr_dtd = Vector2::new(-k.br_eff - k.c1 * s2 * ad, k.c1 * s2 * td);
-        let mut dr_dad = Vector2::new(-k.c1 * s2 * td - 2.0 * k.h12 * s * ad, -k.bp);
-        if let Some(f) = self.coulomb {
-            let [sr, sp] = f.slopes(td, ad);
-            dr_dtd[0] += sr;
-            dr_dad[1] += sp;
-        }
-
-        let d_alpha = hinv * (dr_alpha_minus(dr_dalpha, dh_dalpha, qdd));
-        let d_td = hinv * dr_dtd;
-        let d_ad = hinv * dr_dad;
-        let d_u = hinv * Vector2::new(k.kv, 0.0);
-
+        let friction = self
+            .coulomb
+            .map(|f| (f.torques(x[2], x[3]), f.slopes(x[2], x[3])));
+        let [j2, j3] = self.k.jacobian_rows(s, c, x[2], x[3], u, friction);
         let a = Mat4::new(
             0.0, 0.0, 1.0, 0.0, //
             0.0, 0.0, 0.0, 1.0, //
-            0.0, d_alpha[0], d_td[0], d_ad[0], //
-            0.0, d_alpha[1], d_td[1], d_ad[1],
+            0.0, j2[0], j2[1], j2[2], //
+            0.0, j3[0], j3[1], j3[2],
         );
-        (a, State::new(0.0, 0.0, d_u[0], d_u[1]))
+        (a, State::new(0.0, 0.0, j2[3], j3[3]))
     }
 
     /// Total mechanical energy (1/2) q_d^T H q_d + (1/2) m_p g L_p cos(alpha), in J.
@@ -635,9 +672,13 @@ impl Pendulum {
     }
 }
 
-#[inline]
-fn dr_alpha_minus(dr: Vector2<f64>, dh: Matrix2<f64>, qdd: Vector2<f64>) -> Vector2<f64> {
-    dr - dh * qdd
+/// A 2 x 2 matrix (rows) times a vector, in nalgebra's order (column 0's product first).
+#[inline(always)]
+fn mat2_vec<T: Real>(m: &[[T; 2]; 2], v: [T; 2]) -> [T; 2] {
+    [
+        m[0][0] * v[0] + m[0][1] * v[1],
+        m[1][0] * v[0] + m[1][1] * v[1],
+    ]
 }
 
 /// Wraps an angle to (-pi, pi].
