@@ -15,8 +15,11 @@ use crate::control::design::paper_observer_poles;
 use crate::control::place::place_observer;
 use crate::control::place::PlaceError;
 use crate::control::structural::{place_observer_with, Placement};
-use crate::plant::integrate::{rk4, rk4_tv};
+use crate::plant::integrate::rk4;
+use crate::plant::model::{axpy, Dynamics, WithCoulomb};
 use crate::plant::model::{output_matrix, Mat4, Pendulum, State};
+use crate::simd::real::Real;
+use crate::simd::{sin_cos_lanes, Lane};
 use nalgebra::{Complex, Matrix2, SMatrix, Vector2};
 use std::fmt;
 
@@ -108,12 +111,6 @@ fn check_finite(values: &[f64], name: &str) -> Result<(), EstimatorError> {
 
 fn innovation(y: &[f64; 2], x: &State) -> Vector2<f64> {
     Vector2::new(y[0] - x[0], y[1] - x[1])
-}
-
-/// y at fraction `s` of the step, between the previous and the current sample.
-#[inline]
-fn interpolate(y0: &[f64; 2], y1: &[f64; 2], s: f64) -> [f64; 2] {
-    [y0[0] + s * (y1[0] - y0[0]), y0[1] + s * (y1[1] - y0[1])]
 }
 
 /// The samples an estimator holds between ticks.
@@ -326,11 +323,18 @@ impl NonlinearObserver {
                 Ok(l) => (l, Ok(())),
                 Err(e) => (self.l, Err(EstimatorError::Place(e))),
             };
-        let m = &self.model;
-        let f = |s: f64, x: &State| {
-            m.derivatives(x, u) + l * innovation(&interpolate(&y0, y, s / dt), x)
-        };
-        let next = rk4_tv(f, &self.x_hat, dt, self.substeps);
+        let x = [self.x_hat[0], self.x_hat[1], self.x_hat[2], self.x_hat[3]];
+        let (gain, dy) = (gain_rows(&l), [y[0] - y0[0], y[1] - y0[1]]);
+        let n = self.substeps.max(1);
+        let steps = TvSteps::new(dt, f64::from(n));
+        let k = self.model.constants();
+        let next = State::from(match self.model.coulomb() {
+            None => ObserverRhs::new(k, u, gain, y0, dy).integrate(x, n, &steps),
+            Some(&friction) => {
+                let with = WithCoulomb { k, friction };
+                ObserverRhs::new(&with, u, gain, y0, dy).integrate(x, n, &steps)
+            }
+        });
         if !next.iter().all(|v| v.is_finite()) {
             return Err(EstimatorError::Diverged);
         }
@@ -342,6 +346,104 @@ impl NonlinearObserver {
         self.held.y_prev = Some(*y);
         // A failed placement is reported but not fatal: the step ran with the previous gain.
         result
+    }
+}
+
+/// L (4 x 2) as rows.
+pub(crate) fn gain_rows<T: Copy>(l: &SMatrix<T, 4, 2>) -> [[T; 2]; 4] {
+    std::array::from_fn(|r| [l[(r, 0)], l[(r, 1)]])
+}
+
+/// The step sizes of the nonlinear observer's RK4 over an update of `dt`: h = dt / substeps,
+/// h / 2 and h / 6 (f64 or lanes).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct TvSteps<L> {
+    pub dt: L,
+    pub h: L,
+    pub half: L,
+    pub sixth: L,
+}
+
+impl<L: Real> TvSteps<L> {
+    #[inline(always)]
+    pub fn new(dt: L, substeps: L) -> Self {
+        let h = dt / substeps;
+        Self {
+            dt,
+            h,
+            half: L::splat(0.5) * h,
+            sixth: h / L::splat(6.0),
+        }
+    }
+}
+
+/// The nonlinear observer's right-hand side over one update, x' = f(x, u) + L (y(s) - C x)
+/// with y(s) from y_{k-1} to y_k in a straight line, and its RK4 (classical, the stage times
+/// s, s + h/2, s + h): one statement of the arithmetic for [`NonlinearObserver::update`]
+/// (f64) and `control::observer_lanes` (lanes).
+pub(crate) struct ObserverRhs<'a, L, D> {
+    dynamics: &'a D,
+    u: L,
+    gain: [[L; 2]; 4],
+    y0: [L; 2],
+    /// y_k - y_{k-1}.
+    dy: [L; 2],
+}
+
+impl<'a, L: Lane, D: Dynamics<L>> ObserverRhs<'a, L, D> {
+    #[inline(always)]
+    pub fn new(dynamics: &'a D, u: L, gain: [[L; 2]; 4], y0: [L; 2], dy: [L; 2]) -> Self {
+        Self {
+            dynamics,
+            u,
+            gain,
+            y0,
+            dy,
+        }
+    }
+
+    /// The right-hand side at x, a fraction `frac` into the step, alpha's (sin, cos) `sc`.
+    #[inline(always)]
+    fn at(&self, x: &[L; 4], frac: L, sc: (L, L)) -> [L; 4] {
+        let f = self.dynamics.derivatives_sc(x, self.u, sc.0, sc.1);
+        let (y0, dy, g) = (&self.y0, &self.dy, &self.gain);
+        let e = [(y0[0] + frac * dy[0]) - x[0], (y0[1] + frac * dy[1]) - x[1]];
+        [
+            f[0] + (g[0][0] * e[0] + g[0][1] * e[1]),
+            f[1] + (g[1][0] * e[0] + g[1][1] * e[1]),
+            f[2] + (g[2][0] * e[0] + g[2][1] * e[1]),
+            f[3] + (g[3][0] * e[0] + g[3][1] * e[1]),
+        ]
+    }
+
+    /// RK4 substep `i` (from s = i h) from x, whose alpha's (sin, cos) is `sc`.
+    #[inline(always)]
+    pub fn substep(&self, x: &[L; 4], i: u32, st: &TvSteps<L>, sc: (L, L)) -> [L; 4] {
+        let s = L::splat(f64::from(i)) * st.h;
+        let mid = (s + st.half) / st.dt;
+        let k1 = self.at(x, s / st.dt, sc);
+        let x2 = axpy(x, &k1, st.half);
+        let k2 = self.at(&x2, mid, sin_cos_lanes(x2[1]));
+        let x3 = axpy(x, &k2, st.half);
+        let k3 = self.at(&x3, mid, sin_cos_lanes(x3[1]));
+        let x4 = axpy(x, &k3, st.h);
+        let k4 = self.at(&x4, (s + st.h) / st.dt, sin_cos_lanes(x4[1]));
+        let two = L::splat(2.0);
+        let mut next = *x;
+        for r in 0..4 {
+            next[r] = x[r] + (k1[r] + (k2[r] + k3[r]) * two + k4[r]) * st.sixth;
+        }
+        next
+    }
+
+    /// `substeps` substeps from x over the update.
+    #[inline(always)]
+    pub fn integrate(&self, x: [L; 4], substeps: u32, st: &TvSteps<L>) -> [L; 4] {
+        let mut x = x;
+        for i in 0..substeps {
+            x = self.substep(&x, i, st, sin_cos_lanes(x[1]));
+        }
+        x
     }
 }
 

@@ -1,12 +1,13 @@
 //! The nonlinear observers of a pack in SIMD lanes ([`NonlinearLanes`]): per lane exactly
 //! [`NonlinearObserver::update`], bit for bit, for the closed loop in lanes (`sim::lanes`).
 //!
-//! The scalar update's arithmetic, on lanes: the Jacobian's rows and the structural gain are
-//! the very functions the scalar code calls (`ModelConstants::jacobian_rows`,
-//! `structural::structural_gain`, generic over `Real`), and `rk4_tv` of
-//! x' = f(x, u) + L (y(s) - C x) is written out in its order of operations (nalgebra's
-//! products column by column, no FMA contraction); the sin/cos is `sin_cos_lanes`, the
-//! model's own.
+//! The arithmetic is the scalar update's own, on lanes: the Jacobian's rows, the structural
+//! gain and the RK4 of x' = f(x, u) + L (y(s) - C x) are the very functions the scalar code
+//! calls (`ModelConstants::jacobian_rows`, `structural::structural_gain`,
+//! `estimator::ObserverRhs`, generic over `Real` / `Lane`: the same IEEE operations in the
+//! same order, no FMA contraction), the sin/cos `sin_cos_lanes`, the model's own. What is
+//! this module's: the lanes' bookkeeping (masks, a failed placement's kept gain, lanes with
+//! fewer substeps stopping early, a diverged lane left unchanged).
 //!
 //! What stays scalar: a lane whose observer places by KNV, whose model has Coulomb friction
 //! (never in a pack: packs are frictionless) or whose poles the closed form refuses runs
@@ -15,48 +16,13 @@
 
 // The lane loops index several columns by the same lane j.
 #![allow(clippy::needless_range_loop)]
-use crate::control::estimator::{EstimatorError, NonlinearObserver};
+use crate::control::estimator::{EstimatorError, NonlinearObserver, ObserverRhs, TvSteps};
 use crate::control::structural::{channel_coefficients, structural_gain, Placement};
 use crate::plant::model::{ModelConstants, State};
 use crate::simd::{sin_cos_lanes, Lane, PAD};
 
 /// One value per lane.
 type Col = [f64; PAD];
-
-/// What the observer's right-hand side holds over a step: the model, the input, the gain and
-/// the samples y_{k-1} and dy = y_k - y_{k-1} (`interpolate`'s difference).
-struct Rhs<'a, L> {
-    k: &'a ModelConstants<L>,
-    u: L,
-    gain: &'a [[L; 2]; 4],
-    y0: [L; 2],
-    dy: [L; 2],
-}
-
-impl<L: Lane> Rhs<'_, L> {
-    /// f(x, u) + L (y(s) - C x) at alpha's (s, c) = `sc`, with y(s) = y0 + frac dy.
-    #[inline(always)]
-    fn at(&self, x: &[L; 4], frac: L, sc: (L, L)) -> [L; 4] {
-        let f = self.k.derivatives_sc(x, self.u, sc.0, sc.1);
-        let (y0, dy) = (&self.y0, &self.dy);
-        let e = [(y0[0] + frac * dy[0]) - x[0], (y0[1] + frac * dy[1]) - x[1]];
-        let mut out = f;
-        for r in 0..4 {
-            out[r] = f[r] + (self.gain[r][0] * e[0] + self.gain[r][1] * e[1]);
-        }
-        out
-    }
-}
-
-#[inline(always)]
-fn axpy<L: Lane>(x: &[L; 4], k: &[L; 4], h: L) -> [L; 4] {
-    [
-        x[0] + k[0] * h,
-        x[1] + k[1] * h,
-        x[2] + k[2] * h,
-        x[3] + k[3] * h,
-    ]
-}
 
 #[inline(always)]
 fn load4<L: Lane>(c: &[Col; 4]) -> [L; 4] {
@@ -272,37 +238,15 @@ impl NonlinearLanes {
                 }
             }
         }
-        // rk4_tv over s in [0, dt] with y interpolated from y_{k-1} to y_k.
+        // The update's RK4 over s in [0, dt] with y interpolated from y_{k-1} to y_k.
         let y0 = [L::load(&self.y_prev[0]), L::load(&self.y_prev[1])];
         let dy = [L::load(&y[0]) - y0[0], L::load(&y[1]) - y0[1]];
-        let dtl = L::load(dt);
-        let h = dtl / L::load(&self.substeps);
-        let half = L::splat(0.5) * h;
-        let sixth = h / L::splat(6.0);
-        let two = L::splat(2.0);
-        let rhs = Rhs {
-            k: &k,
-            u,
-            gain: &gain,
-            y0,
-            dy,
-        };
+        let steps = TvSteps::new(L::load(dt), L::load(&self.substeps));
+        let rhs = ObserverRhs::new(&k, u, gain, y0, dy);
         let mut x = x0;
         for i in 0..self.max_substeps {
-            let s = L::splat(f64::from(i)) * h;
-            let (f_s, f_mid, f_end) = (s / dtl, (s + half) / dtl, (s + h) / dtl);
             let sc = if i == 0 { sc0 } else { sin_cos_lanes(x[1]) };
-            let k1 = rhs.at(&x, f_s, sc);
-            let x2 = axpy(&x, &k1, half);
-            let k2 = rhs.at(&x2, f_mid, sin_cos_lanes(x2[1]));
-            let x3 = axpy(&x, &k2, half);
-            let k3 = rhs.at(&x3, f_mid, sin_cos_lanes(x3[1]));
-            let x4 = axpy(&x, &k3, h);
-            let k4 = rhs.at(&x4, f_end, sin_cos_lanes(x4[1]));
-            let mut next = x;
-            for r in 0..4 {
-                next[r] = x[r] + (k1[r] + (k2[r] + k3[r]) * two + k4[r]) * sixth;
-            }
+            let mut next = rhs.substep(&x, i, &steps, sc);
             if self.ragged {
                 let mut on = 0u32;
                 for j in 0..L::W {

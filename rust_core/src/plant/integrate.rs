@@ -36,31 +36,6 @@ where
     y
 }
 
-/// `substeps` RK4 steps of the time-varying x_dot = f(s, x) over s in [0, dt].
-#[inline]
-pub fn rk4_tv<const N: usize, F>(
-    f: F,
-    x: &SVector<f64, N>,
-    dt: f64,
-    substeps: u32,
-) -> SVector<f64, N>
-where
-    F: Fn(f64, &SVector<f64, N>) -> SVector<f64, N>,
-{
-    let n = substeps.max(1);
-    let h = dt / f64::from(n);
-    let mut y = *x;
-    for i in 0..n {
-        let s = f64::from(i) * h;
-        let k1 = f(s, &y);
-        let k2 = f(s + 0.5 * h, &(y + k1 * (0.5 * h)));
-        let k3 = f(s + 0.5 * h, &(y + k2 * (0.5 * h)));
-        let k4 = f(s + h, &(y + k3 * h));
-        y += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
-    }
-    y
-}
-
 /// Why an adaptive integration stopped early.
 #[derive(Debug, Clone, PartialEq)]
 pub enum IntegrateError {

@@ -386,8 +386,9 @@ impl<T: Real> StepSizes<T> {
     }
 }
 
+/// x + k h, component by component.
 #[inline(always)]
-fn axpy<T: Real>(x: &[T; 4], k: &[T; 4], h: T) -> [T; 4] {
+pub(crate) fn axpy<T: Real>(x: &[T; 4], k: &[T; 4], h: T) -> [T; 4] {
     [
         x[0] + k[0] * h,
         x[1] + k[1] * h,
