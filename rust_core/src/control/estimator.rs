@@ -350,7 +350,7 @@ impl NonlinearObserver {
 }
 
 /// L (4 x 2) as rows.
-pub(crate) fn gain_rows<T: Copy>(l: &SMatrix<T, 4, 2>) -> [[T; 2]; 4] {
+fn gain_rows<T: Copy>(l: &SMatrix<T, 4, 2>) -> [[T; 2]; 4] {
     std::array::from_fn(|r| [l[(r, 0)], l[(r, 1)]])
 }
 
