@@ -81,7 +81,7 @@ pub(crate) fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
 
 /// The law's numbers, fixed once the law is built: every method is a pure function of them
 /// and the state the law sees, so the scalar [`SwingUp`] and the closed loop in lanes (one
-/// `SwingLaw` per lane) run the same statements. `cos_alpha` is cos(x[1]) of that state.
+/// `SwingLaw` per lane) run the same statements. `cos_alpha` is `cos(x[1])` of that state.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SwingLaw {
     /// The voltage limit in use (the config's, or the balance controller's).

@@ -1,31 +1,32 @@
 //! The closed loop of a pack of cases at once: up to [`pack_width`] loops, each with its own
-//! plant, design, gains, seeds, initial state and configuration, ticked together, their
-//! plants (and linear and nonlinear observers) stepped in the SIMD lanes of the batch
-//! kernels, and each case scored by its own [`Summarizer`] as its rows come (nothing is
-//! recorded).
+//! plant, design, gains, seeds, initial state and configuration, ticked together in the SIMD
+//! lanes of the batch kernels, and each case scored in its lane of a [`SummarizerLanes`] as
+//! its rows come (nothing is recorded).
 //!
-//! The tick is [`ClosedLoop`]'s own, in its order, shared rather than rewritten: per lane the
-//! loop measures (`ClosedLoop::measure`), estimates (`estimate`), and decides the input and
-//! the record row (`decide`: feedback, swing-up switch, reference, saturation, pulses); then
-//! every lane's plant takes its step in one [`rk4`] over the lanes, and each loop finishes its
-//! tick with that state (`finish_lane_step`). Divergent cases are lane masks: a lane whose run
-//! ended (its last tick, or an error) drops out of the mask, the others go on.
+//! The tick is [`ClosedLoop`]'s, in its order, over a pack's columns (one value per lane):
+//! the sensors measure ([`SensorLanes`]), the estimators update (the linear observer's
+//! transition written out on lanes, the nonlinear observer's [`NonlinearLanes`], the EKF per
+//! lane), then the switch, the reference, the state feedback, the swing-up law, the pulses
+//! and the saturation (`decide`), and every plant steps in one [`rk4`] over the lanes. Each
+//! block's rule is one pure function that the scalar block and the lanes both call
+//! (`SwingLaw`, the reference's `arrived` / `held_next` / `filtered_next`,
+//! `StateFeedback::raw_wrapped`, `wrap_angle_near`), over the lanes' columns here. Divergent
+//! cases are lane masks: a mode is a column, a lane whose run ended (its last tick, or an
+//! error) drops out of the mask, and the rare events (a first catch, a completed hold) go to
+//! the loop's own reference generator, kept in step for them.
 //!
-//! Accuracy contract: bit-identical to [`ClosedLoop::run_with`] for every case, every metric
-//! (tested in `lanes_equal_the_scalar_loop`). The plant's RK4 is the same generic function on
-//! lanes, the same IEEE operations in the same order (no FMA contraction), with libm's
-//! `f64::sin_cos` per lane where the scalar plant calls it (the batch's exact trig); the
-//! linear observer's update is nalgebra's order of operations written out on lanes, the
-//! nonlinear observer's is [`NonlinearLanes`] (the scalar update's operations on lanes); every
-//! other block is the scalar block itself, per lane. The sensor noise of a case is drawn from
-//! its own generator in the same sequence as in the scalar loop.
+//! Accuracy contract: bit-identical to [`ClosedLoop::run_with`] for every case, every metric,
+//! on every kernel (tested in `lanes_equal_the_scalar_loop` and its neighbours): the same IEEE
+//! operations in the same order (no FMA contraction), the plant's sin/cos the same function
+//! on lanes and on `f64` (`simd::trig`), and the sensor noise of a case drawn from its own
+//! generator in the same sequence as in the scalar loop.
 //!
-//! What runs where: the plant and the linear and nonlinear observers in lanes (a nonlinear
-//! observer placing by KNV runs its own scalar code inside [`NonlinearLanes`]); the EKF per
-//! lane with its scalar code (its cost is a 4 x 4 matrix exponential at every tick: branchy
-//! scalar algebra that does not vectorize). A pack is uniform in [`PackKind`] (its
-//! estimator kind, and the plant's RK4 substeps, which the lanes share);
-//! [`crate::sim::sweep`] groups cases by it.
+//! What runs where: everything in lanes but the EKF, which runs per lane with its scalar code
+//! (its cost is a 4 x 4 matrix exponential at every tick, by a scaling and squaring whose
+//! count depends on the lane's data), and a nonlinear observer placing by KNV (the general
+//! placement's iterations), which [`NonlinearLanes`] runs on its own scalar code. A pack is
+//! uniform in [`PackKind`] (its estimator, feedback, controller and swing-up, and the plant's
+//! RK4 substeps); [`crate::sim::sweep`] groups cases by it.
 
 // The lane loops index several columns by the same lane j.
 #![allow(clippy::needless_range_loop)]
