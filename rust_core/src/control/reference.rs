@@ -218,11 +218,7 @@ pub(crate) fn arrived(x: &State, alpha: f64, waypoint: f64, tol: [f64; 3]) -> bo
 /// The held time after a tick of `dt`: it grows while arrived and restarts otherwise.
 #[inline(always)]
 pub(crate) fn held_next(held: f64, arrived: bool, dt: f64) -> f64 {
-    if arrived {
-        held + dt
-    } else {
-        0.0
-    }
+    std::hint::select_unpredictable(arrived, held + dt, 0.0)
 }
 
 /// The held time at which the hold completes. Whole ticks: the hold is complete at the first

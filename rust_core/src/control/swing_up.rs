@@ -20,6 +20,7 @@
 use crate::config::{validate, ConfigError};
 use crate::plant::model::{wrap_angle, Pendulum, State};
 use crate::simd::trig::sin_cos;
+use std::hint::select_unpredictable;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -70,13 +71,8 @@ crate::config! {
 /// the bounds (valid by construction here), so that a loop over lanes vectorizes.
 #[inline(always)]
 pub(crate) fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
-    if x < lo {
-        lo
-    } else if x > hi {
-        hi
-    } else {
-        x
-    }
+    // Selects, not branches (see `select_unpredictable`): both sides are cheap.
+    select_unpredictable(x < lo, lo, select_unpredictable(x > hi, hi, x))
 }
 
 /// The law's numbers, fixed once the law is built: every method is a pure function of them
@@ -153,13 +149,7 @@ impl SwingLaw {
     #[inline(always)]
     pub fn acceleration(&self, alpha_dot: f64, cos_alpha: f64) -> f64 {
         let s = alpha_dot * cos_alpha;
-        let sign = if s > 0.0 {
-            1.0
-        } else if s < 0.0 {
-            -1.0
-        } else {
-            0.0
-        };
+        let sign = select_unpredictable(s > 0.0, 1.0, select_unpredictable(s < 0.0, -1.0, 0.0));
         let a = self.mu * (self.e_ref - self.energy(alpha_dot, cos_alpha)) * sign;
         clamp(a, -self.u_max, self.u_max)
     }
@@ -183,13 +173,12 @@ impl SwingLaw {
         alpha_dot: f64,
         cos_alpha: f64,
     ) -> bool {
-        if balancing {
-            !(alpha_abs > self.release)
-        } else {
-            let energy_ok = ((self.energy(alpha_dot, cos_alpha) - self.e_ref) / self.e_ref).abs()
-                < self.energy_tol;
-            alpha_abs < self.catch_angle && energy_ok && theta_dot.abs() < self.arm_speed
-        }
+        let held = !(alpha_abs > self.release);
+        let energy_ok =
+            ((self.energy(alpha_dot, cos_alpha) - self.e_ref) / self.e_ref).abs() < self.energy_tol;
+        let caught =
+            (alpha_abs < self.catch_angle) & energy_ok & (theta_dot.abs() < self.arm_speed);
+        select_unpredictable(balancing, held, caught)
     }
 
     /// The voltage of the mode: the energy law, or `balance_voltage` (saturated).
@@ -202,11 +191,11 @@ impl SwingLaw {
         cos_alpha: f64,
         balance_voltage: f64,
     ) -> f64 {
-        if balancing {
-            clamp(balance_voltage, -self.v_max, self.v_max)
-        } else {
-            self.swing_voltage(theta_dot, alpha_dot, cos_alpha)
-        }
+        select_unpredictable(
+            balancing,
+            clamp(balance_voltage, -self.v_max, self.v_max),
+            self.swing_voltage(theta_dot, alpha_dot, cos_alpha),
+        )
     }
 }
 

@@ -54,6 +54,7 @@ use crate::simd::avx2::Avx2Lanes;
 #[cfg(target_arch = "x86_64")]
 use crate::simd::avx512::Avx512Lanes;
 use crate::simd::{sin_cos_lanes, Lane, Trig, PAD};
+use std::hint::select_unpredictable;
 use wide::{f64x4, f64x8};
 
 /// What the lanes of one pack share: the blocks in the loop and their kinds (so that the lane
@@ -690,7 +691,7 @@ fn decide<L: Lane>(
             let now = law.balancing_next(was, a, seen[2][j], seen[3][j], cos[j]);
             b.balancing[j] = now;
             flag[j] = now & !b.running[j];
-            r[col::MODE][j] = if now { 1.0 } else { 0.0 };
+            r[col::MODE][j] = select_unpredictable(now, 1.0, 0.0);
         }
         // The first catch: the reference starts from the arm angle of that moment.
         for j in set_bits(mask_of(&flag, w) & alive) {
@@ -707,14 +708,14 @@ fn decide<L: Lane>(
         let (wp, running) = (b.waypoint[j], b.running[j]);
         let tol = [b.tol[0][j], b.tol[1][j], b.tol[2][j]];
         let at = arrived(&s, alpha[j], wp, tol);
-        let theta_ref = if running { b.filtered[j] } else { s[0] };
+        let theta_ref = select_unpredictable(running, b.filtered[j], s[0]);
         r[col::THETA_REF][j] = theta_ref;
-        r[col::WAYPOINT][j] = if running { b.index[j] } else { f64::NAN };
-        r[col::WAYPOINT_THETA][j] = if running { wp } else { f64::NAN };
+        r[col::WAYPOINT][j] = select_unpredictable(running, b.index[j], f64::NAN);
+        r[col::WAYPOINT_THETA][j] = select_unpredictable(running, wp, f64::NAN);
         let held = held_next(b.held[j], at, b.dt[j]);
         let filtered = filtered_next(b.filtered[j], wp, b.decay[j]);
-        b.held[j] = if running { held } else { b.held[j] };
-        b.filtered[j] = if running { filtered } else { b.filtered[j] };
+        b.held[j] = select_unpredictable(running, held, b.held[j]);
+        b.filtered[j] = select_unpredictable(running, filtered, b.filtered[j]);
         flag[j] = running & (held >= b.hold_limit[j]);
         let fb = StateFeedback {
             k: [b.gain[0][j], b.gain[1][j], b.gain[2][j], b.gain[3][j]],
