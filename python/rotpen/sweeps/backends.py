@@ -53,7 +53,8 @@ def local(plan: Plan, todo: list[int], chunk_size: int | None, threads: int | No
           kernel: str | None = None) -> Iterator[dict]:
     """Chunks through the core on this machine, two in flight: while one chunk's last cases
     leave a core idle, the next chunk's fill it (both calls share the core's one thread pool
-    and release the GIL). Rows come back in chunk order."""
+    and release the GIL). With `threads=1`, one in flight, so that the sweep runs on one core
+    as asked (there is no idle core to fill). Rows come back in chunk order."""
     ncpu = os.cpu_count() or 1
     size = chunk_size or max(2 * ncpu, min(4096, math.ceil(len(todo) / 20)))
     nthreads = 0 if threads is None else threads
@@ -65,9 +66,10 @@ def local(plan: Plan, todo: list[int], chunk_size: int | None, threads: int | No
             return None
         return pool.submit(run_chunk, (cases.inputs(plan, ids), cases.chunk(plan, ids)), ids, nthreads, kernel)
 
-    pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="rotpen-sweep")
+    depth = 1 if threads == 1 else 2
+    pool = ThreadPoolExecutor(max_workers=depth, thread_name_prefix="rotpen-sweep")
     try:
-        flight = [f for f in (submit(pool), submit(pool)) if f is not None]
+        flight = [f for f in (submit(pool) for _ in range(depth)) if f is not None]
         while flight:
             cols = flight.pop(0).result()
             nxt = submit(pool)
