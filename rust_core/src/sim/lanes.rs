@@ -499,7 +499,7 @@ fn run_lanes<L: Lane>(
                 alive &= !(1 << j);
             }
             for (c, xh) in r[col::X_HAT..col::X_HAT + 4].iter_mut().zip(&lin.x_hat) {
-                *c = *xh;
+                copy_lanes(c, xh, w);
             }
         } else if let Some(nl) = &mut nonlinear {
             let (bad, failed) = nl.update::<L>(&y, &b.dt, alive);
@@ -511,7 +511,7 @@ fn run_lanes<L: Lane>(
                 alive &= !(1 << j);
             }
             for (c, xh) in r[col::X_HAT..col::X_HAT + 4].iter_mut().zip(nl.estimate()) {
-                *c = *xh;
+                copy_lanes(c, xh, w);
             }
         } else if per_lane_estimator {
             for j in set_bits(alive) {
@@ -535,11 +535,19 @@ fn run_lanes<L: Lane>(
         }
         // Step 3: what the controller sees.
         match kind.feedback {
-            Feedback::TrueState => seen = x,
-            Feedback::Measured => seen = [y[0], y[1], x[2], x[3]],
+            Feedback::TrueState => {
+                for (s, c) in seen.iter_mut().zip(&x) {
+                    copy_lanes(s, c, w);
+                }
+            }
+            Feedback::Measured => {
+                for (s, c) in seen.iter_mut().zip([&y[0], &y[1], &x[2], &x[3]]) {
+                    copy_lanes(s, c, w);
+                }
+            }
             Feedback::Estimate => {
                 for (i, s) in seen.iter_mut().enumerate() {
-                    *s = r[col::X_HAT + i];
+                    copy_lanes(s, &r[col::X_HAT + i], w);
                 }
             }
         }
@@ -571,9 +579,11 @@ fn run_lanes<L: Lane>(
             u[j] = clamp(u[j], -b.u_lim[j], b.u_lim[j]);
             r[col::U][j] = u[j];
         }
-        r[col::X..col::X + 4].copy_from_slice(&x);
-        r[col::Y] = y[0];
-        r[col::Y + 1] = y[1];
+        for (c, v) in r[col::X..col::X + 4].iter_mut().zip(&x) {
+            copy_lanes(c, v, w);
+        }
+        copy_lanes(&mut r[col::Y], &y[0], w);
+        copy_lanes(&mut r[col::Y + 1], &y[1], w);
         // Step 7: every plant's step in lanes; each lane's row is scored.
         let xl = [
             L::load(&x[0]),
@@ -619,7 +629,7 @@ fn run_lanes<L: Lane>(
             }
         }
         if let Some(lin) = &mut linear {
-            lin.u = u;
+            copy_lanes(&mut lin.u, &u, w);
         }
         if let Some(nl) = &mut nonlinear {
             nl.set_input(&u);
@@ -651,6 +661,12 @@ fn wrap_lanes<L: Lane>(a: &Col, negate: bool) -> Col {
         out[j] = wrap_angle(if negate { -a[j] } else { a[j] });
     }
     out
+}
+
+/// The first `w` lanes of `src` into `dst` (a pack uses `w` of the `PAD` lanes a column has).
+#[inline(always)]
+fn copy_lanes(dst: &mut Col, src: &Col, w: usize) {
+    dst[..w].copy_from_slice(&src[..w]);
 }
 
 /// The lanes whose flag is set, as a bit mask.
@@ -701,7 +717,7 @@ fn decide<L: Lane>(
             b.pull(j, g);
         }
     } else {
-        r[col::MODE] = [1.0; PAD];
+        r[col::MODE][..w].fill(1.0);
     }
     for j in 0..w {
         let s = State::new(seen[0][j], seen[1][j], seen[2][j], seen[3][j]);
