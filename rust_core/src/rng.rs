@@ -9,7 +9,7 @@
 //! [`RngLanes`] holds the generators of a pack of closed loops side by side and draws in all
 //! of them at once in SIMD lanes, each lane exactly its own generator's sequence.
 
-use crate::simd::PAD;
+use crate::simd::{set_bits, PAD};
 use std::sync::OnceLock;
 
 #[derive(Debug, Clone, PartialEq)]
@@ -193,9 +193,7 @@ impl RngLanes {
             bits[j] = b;
             slow |= u32::from(on & !(u.abs() < ratio)) << j;
         }
-        while slow != 0 {
-            let j = slow.trailing_zeros() as usize;
-            slow &= slow - 1;
+        for j in set_bits(slow) {
             let mut rng = self.get(j);
             out[j] = rng.normal_rejected(bits[j]);
             self.set(j, &rng);

@@ -19,32 +19,7 @@
 use crate::control::estimator::{EstimatorError, NonlinearObserver, ObserverRhs, TvSteps};
 use crate::control::structural::{channel_coefficients, structural_gain, Placement};
 use crate::plant::model::{ModelConstants, State};
-use crate::simd::{sin_cos_lanes, Lane, PAD};
-
-/// One value per lane.
-type Col = [f64; PAD];
-
-#[inline(always)]
-fn load4<L: Lane>(c: &[Col; 4]) -> [L; 4] {
-    [
-        L::load(&c[0]),
-        L::load(&c[1]),
-        L::load(&c[2]),
-        L::load(&c[3]),
-    ]
-}
-
-/// The indices of the set bits of `mask`, lowest first.
-#[inline(always)]
-fn set_bits(mut mask: u32) -> impl Iterator<Item = usize> {
-    std::iter::from_fn(move || {
-        (mask != 0).then(|| {
-            let j = mask.trailing_zeros() as usize;
-            mask &= mask - 1;
-            j
-        })
-    })
-}
+use crate::simd::{set_bits, sin_cos_lanes, Col, Lane, PAD};
 
 /// The nonlinear observers of a pack (up to [`PAD`] lanes), structure of arrays: each lane
 /// its own model constants, poles (as channel coefficients), substeps, gain, estimate and held
@@ -206,18 +181,8 @@ impl NonlinearLanes {
     /// One update of the lanes in `mask` (all holding a sample, all in lanes).
     #[inline(always)]
     fn step<L: Lane>(&mut self, y: &[Col; 2], dt: &Col, mask: u32) -> (u32, u32) {
-        let kc = &self.k;
-        let k = ModelConstants {
-            a1: L::load(&kc[0]),
-            c1: L::load(&kc[1]),
-            h12: L::load(&kc[2]),
-            h22: L::load(&kc[3]),
-            gt: L::load(&kc[4]),
-            kv: L::load(&kc[5]),
-            br_eff: L::load(&kc[6]),
-            bp: L::load(&kc[7]),
-        };
-        let x0: [L; 4] = load4(&self.x_hat);
+        let k = ModelConstants::from_array(L::load_columns(&self.k));
+        let x0: [L; 4] = L::load_columns(&self.x_hat);
         let u = L::load(&self.u);
         // The gain at x_hat; a lane whose Jacobian is not finite keeps its previous one.
         let sc0 = sin_cos_lanes(x0[1]);
@@ -229,7 +194,7 @@ impl NonlinearLanes {
         let zero = L::splat(0.0);
         let a21 = [[zero, j2[0]], [zero, j3[0]]];
         let a22 = [[j2[1], j2[2]], [j3[1], j3[2]]];
-        let placed = structural_gain(&a21, &a22, &load4(&self.d));
+        let placed = structural_gain(&a21, &a22, &L::load_columns(&self.d));
         let mut gain = placed;
         for r in 0..4 {
             for c in 0..2 {

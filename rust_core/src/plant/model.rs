@@ -230,6 +230,23 @@ impl ModelConstants<f64> {
 }
 
 impl<T: Real> ModelConstants<T> {
+    /// The constants from their values in the order of [`MODEL_CONSTANT_NAMES`] (the inverse
+    /// of [`ModelConstants::to_array`]; lanes: one column of a pack each).
+    #[inline(always)]
+    pub fn from_array(v: [T; 8]) -> Self {
+        let [a1, c1, h12, h22, gt, kv, br_eff, bp] = v;
+        Self {
+            a1,
+            c1,
+            h12,
+            h22,
+            gt,
+            kv,
+            br_eff,
+            bp,
+        }
+    }
+
     /// H^-1 (rows) and r of [`ModelConstants::inverse_mass_and_rhs`], for f64 and lanes.
     #[inline(always)]
     pub fn inverse_mass_and_rhs_sc(&self, s: T, c: T, td: T, ad: T, u: T) -> ([[T; 2]; 2], [T; 2]) {

@@ -53,7 +53,7 @@ use crate::plant::batch::Kernel;
 use crate::simd::avx2::Avx2Lanes;
 #[cfg(target_arch = "x86_64")]
 use crate::simd::avx512::Avx512Lanes;
-use crate::simd::{sin_cos_lanes, Lane, Trig, PAD};
+use crate::simd::{set_bits, sin_cos_lanes, Col, Lane, Trig, PAD};
 use std::hint::select_unpredictable;
 use wide::{f64x4, f64x8};
 
@@ -172,9 +172,6 @@ unsafe fn run_avx512(
     run_lanes::<Avx512Lanes>(loops, sums, outs, kind)
 }
 
-/// One value per lane.
-type Col = [f64; PAD];
-
 /// `$obj.$method::<W>(args)` with W the lane width `$w` of a lane type (a constant per
 /// monomorphization, so the match folds away): the lane blocks take their width as a const
 /// generic, which a lane type's associated constant cannot be given as directly.
@@ -240,12 +237,7 @@ impl LinearLanes {
             return 0;
         }
         // No closures: they would not inherit the caller's target features.
-        let x = [
-            L::load(&self.x_hat[0]),
-            L::load(&self.x_hat[1]),
-            L::load(&self.x_hat[2]),
-            L::load(&self.x_hat[3]),
-        ];
+        let x: [L; 4] = L::load_columns(&self.x_hat);
         let (y0, y1) = (L::load(&self.y_prev[0]), L::load(&self.y_prev[1]));
         let w0 = [L::load(&self.u), y0, y1];
         let dw = [L::splat(0.0), L::load(&y[0]) - y0, L::load(&y[1]) - y1];
@@ -281,18 +273,6 @@ fn nonlinear_lanes(loops: &[ClosedLoop]) -> Option<NonlinearLanes> {
         })
         .collect();
     (obs.len() == loops.len()).then(|| NonlinearLanes::new(&obs))
-}
-
-/// The indices of the set bits of `mask`, lowest first.
-#[inline(always)]
-fn set_bits(mut mask: u32) -> impl Iterator<Item = usize> {
-    std::iter::from_fn(move || {
-        (mask != 0).then(|| {
-            let j = mask.trailing_zeros() as usize;
-            mask &= mask - 1;
-            j
-        })
-    })
 }
 
 /// What the blocks of a pack hold per lane, structure of arrays: their numbers (read once from
@@ -457,16 +437,7 @@ fn run_lanes<L: Lane>(
         let refs: Vec<&Sensor> = loops.iter().map(|cl| cl.sensor()).collect();
         SensorLanes::new(&refs)
     };
-    let k = ModelConstants {
-        a1: L::load(&kc[0]),
-        c1: L::load(&kc[1]),
-        h12: L::load(&kc[2]),
-        h22: L::load(&kc[3]),
-        gt: L::load(&kc[4]),
-        kv: L::load(&kc[5]),
-        br_eff: L::load(&kc[6]),
-        bp: L::load(&kc[7]),
-    };
+    let k = ModelConstants::from_array(L::load_columns(&kc));
     let hs = StepSizes {
         full: L::load(&h[0]),
         half: L::load(&h[1]),
@@ -585,14 +556,8 @@ fn run_lanes<L: Lane>(
         copy_lanes(&mut r[col::Y], &y[0], w);
         copy_lanes(&mut r[col::Y + 1], &y[1], w);
         // Step 7: every plant's step in lanes; each lane's row is scored.
-        let xl = [
-            L::load(&x[0]),
-            L::load(&x[1]),
-            L::load(&x[2]),
-            L::load(&x[3]),
-        ];
         let ul = L::load(&u);
-        let next = rk4(&k, xl, ul, &hs, kind.substeps, &Trig);
+        let next = rk4(&k, L::load_columns(&x), ul, &hs, kind.substeps, &Trig);
         let mut nx = [z; 4];
         let mut failed = ul.out_of_range(f64::MAX) | refused_mask;
         for ((c, v), bound) in nx.iter_mut().zip(next).zip(STATE_BOUNDS) {

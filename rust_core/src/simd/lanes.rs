@@ -10,6 +10,21 @@ use wide::{f64x4, f64x8};
 /// The widest lane type has at most this many lanes (sizes the lane buffers).
 pub const PAD: usize = 32;
 
+/// One value per lane: a column of a pack (the lane code's structure-of-arrays storage).
+pub type Col = [f64; PAD];
+
+/// The indices of the set bits of a lane mask, lowest first.
+#[inline(always)]
+pub fn set_bits(mut mask: u32) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        (mask != 0).then(|| {
+            let j = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            j
+        })
+    })
+}
+
 /// A SIMD vector of `W` (<= [`PAD`]) f64 lanes the batch kernel is written over.
 pub trait Lane: Real {
     const W: usize;
@@ -22,6 +37,16 @@ pub trait Lane: Real {
     fn quadrant(t: Self, s: Self, c: Self) -> (Self, Self);
     /// Bit mask of the lanes with |x| > bound or NaN.
     fn out_of_range(self, bound: f64) -> u32;
+    /// The first `W` values of each of `N` columns.
+    #[inline(always)]
+    fn load_columns<const N: usize>(cols: &[Col; N]) -> [Self; N] {
+        // A loop, no closure: a closure would not inherit the caller's target features.
+        let mut out = [Self::splat(0.0); N];
+        for (o, c) in out.iter_mut().zip(cols) {
+            *o = Self::load(c);
+        }
+        out
+    }
     /// `other` in the lanes whose bit is set in `mask`, `self` elsewhere.
     #[inline(always)]
     fn blend(self, other: Self, mask: u32) -> Self {

@@ -11,7 +11,7 @@ pub mod lanes;
 pub mod real;
 pub mod trig;
 
-pub use lanes::{Lane, Pair, Tri, PAD};
+pub use lanes::{set_bits, Col, Lane, Pair, Tri, PAD};
 pub use trig::{
     sin_cos, sin_cos_lanes, sin_cos_slice, Trig, SIMD_TRIG_MAX_ARG, TRIG_ABS_BOUND, TRIG_REL_BOUND,
 };
