@@ -792,22 +792,16 @@ impl<X: External> ClosedLoop<X> {
         &self.sensor
     }
 
-    /// The blocks a driver that runs the tick elsewhere (`sim::lanes`) reads its numbers from
-    /// and hands rare events to: sensor, state feedback, swing-up, reference generator.
-    pub(crate) fn blocks_mut(
-        &mut self,
-    ) -> (
-        &mut Sensor,
-        Option<StateFeedback>,
-        Option<&SwingUp>,
-        &mut ReferenceGenerator,
-    ) {
-        (
-            &mut self.sensor,
-            self.controller,
-            self.swing_up.as_ref(),
-            &mut self.reference,
-        )
+    /// The laws a driver that runs the tick elsewhere (`sim::lanes`) reads its numbers from:
+    /// the state feedback and the swing-up.
+    pub(crate) fn laws(&self) -> (Option<StateFeedback>, Option<&SwingUp>) {
+        (self.controller, self.swing_up.as_ref())
+    }
+
+    /// The reference generator, for such a driver to hand it the rare events (a first catch,
+    /// a completed hold).
+    pub(crate) fn reference_mut(&mut self) -> &mut ReferenceGenerator {
+        &mut self.reference
     }
 }
 

@@ -345,7 +345,7 @@ impl Blocks {
             b.tol[1][j] = rc.alpha_tol;
             b.tol[2][j] = rc.speed_tol;
             let swing = c.swing_up.enabled;
-            let (_, fb, sw, reference) = cl.blocks_mut();
+            let (fb, sw) = cl.laws();
             if let Some(fb) = fb {
                 for (g, k) in b.gain.iter_mut().zip(fb.k) {
                     g[j] = k;
@@ -357,6 +357,7 @@ impl Blocks {
                     c[j] = v;
                 }
             }
+            let reference = cl.reference_mut();
             b.decay[j] = reference.decay(dt);
             b.running[j] = !swing;
             b.pull(j, reference);
@@ -608,9 +609,9 @@ fn run_lanes<L: Lane>(
         }
         tick += 1;
     }
-    for (j, (cl, out)) in loops.iter_mut().zip(outs.iter_mut()).enumerate() {
+    for (j, (cl, out)) in loops.iter().zip(outs.iter_mut()).enumerate() {
         out.estimator_warnings = b.warnings[j];
-        out.reference_finished = cl.blocks_mut().3.output().finished;
+        out.reference_finished = cl.reference_finished();
     }
 }
 
@@ -677,7 +678,7 @@ fn decide<L: Lane>(
         // The first catch: the reference starts from the arm angle of that moment.
         for j in set_bits(mask_of(&flag, w) & alive) {
             b.running[j] = true;
-            let g = loops[j].blocks_mut().3;
+            let g = loops[j].reference_mut();
             g.reset_near(seen[0][j]);
             b.pull(j, g);
         }
@@ -711,7 +712,7 @@ fn decide<L: Lane>(
     }
     // A completed hold: the generator moves on (or finishes); its filter output stays ours.
     for j in set_bits(mask_of(&flag, w) & alive & !b.finished) {
-        let g = loops[j].blocks_mut().3;
+        let g = loops[j].reference_mut();
         b.push(j, g);
         g.advance();
         let filtered = b.filtered[j];
